@@ -1,0 +1,168 @@
+"""One episode's critic update, qnav's batched paths against the per-step baseline.
+
+The update: forward plus backward for 500 inputs of size 6 through the
+reduced circuit (2 qubits, 1 layer), gradients to inputs and weights.
+The baseline, on the same settings, is what the authors could do: one
+PennyLane QNode call per input with ``diff_method="parameter-shift"``
+(it refuses broadcast inputs that need gradients). It is measured on a few
+inputs and scaled to the batch size.
+
+    python benchmarks/critic_update.py [--inputs 500] [--baseline-inputs 10] [--repeats 3] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pennylane as qml
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import qnav  # noqa: E402
+from qnav.noise import Depolarizing  # noqa: E402
+
+warnings.filterwarnings("ignore")
+
+# (label, make_backend kwargs, target seconds, target speed-up over the per-step baseline)
+SETTINGS = [
+    ("exact", dict(name="exact"), 0.1, 100),
+    ("shots=1000", dict(name="shots", shots=1000), 0.5, 50),
+    ("depolarizing", dict(name="depolarizing"), 0.5, None),
+    ("gate-error", dict(name="gate-error"), 0.5, None),
+    ("depolarizing+gate-error+shots=1000", dict(name="depolarizing", gate_error=0.01, shots=1000), 0.5, 50),
+]
+
+
+def _batch(circuit, n_inputs, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.randn(n_inputs, circuit.input_dim, generator=gen, requires_grad=True)
+    w = (torch.rand(circuit.weight_shape, generator=gen) * 6.28).requires_grad_()
+    return x, w
+
+
+def _median_time(fn, repeats):
+    fn()  # warm-up: QNode construction, caches
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def qnav_update(backend_kwargs, method, circuit, n_inputs, repeats):
+    backend = qnav.make_backend(**backend_kwargs, seed=0)
+    x, w = _batch(circuit, n_inputs)
+
+    def step():
+        x.grad = w.grad = None
+        backend.expvals(circuit, x, w, method).sum().backward()
+
+    seconds = _median_time(step, repeats)
+    backend.stats.reset()
+    step()
+    return seconds, backend.stats.circuits
+
+
+def per_step_baseline(backend_kwargs, circuit, n_inputs, n_measured, repeats):
+    """One QNode call per input, PennyLane's own parameter-shift; scaled to ``n_inputs``."""
+    name = backend_kwargs["name"]
+    dep = Depolarizing() if name == "depolarizing" else None
+    shots = backend_kwargs.get("shots")
+    eps = backend_kwargs.get("gate_error", 0.01 if name == "gate-error" else None)
+    rng = np.random.default_rng(0)
+    kraus = Depolarizing.kraus(dep.p2, 2) if dep else None
+    ansatz = circuit.angle_mask("ansatz").numpy()
+
+    def body(angles):
+        for g in circuit.gates:
+            if g.is_rotation:
+                getattr(qml, g.name)(angles[g.angle], wires=g.wires)
+            else:
+                qml.CZ(wires=g.wires)
+            if dep is not None:
+                if len(g.wires) == 1:
+                    qml.DepolarizingChannel(3 * dep.p1 / 4, wires=g.wires[0])
+                else:
+                    qml.QubitChannel(kraus, wires=g.wires)
+        return [qml.expval(qml.Z(j)) for j in range(circuit.n_qubits)]
+
+    dev = qml.device("default.mixed" if dep else "default.qubit", wires=circuit.n_qubits)
+    qnode = qml.QNode(body, dev, interface="torch", diff_method="parameter-shift",
+                      **({"shots": shots} if shots else {}))
+    x, w = _batch(circuit, n_measured)
+
+    def run():
+        for i in range(n_measured):
+            angles = circuit.angles(x[i:i + 1], w)[0]
+            if eps:
+                # as the authors did: the over-rotation is drawn per step for the trainable gates
+                delta = torch.from_numpy(rng.random(angles.shape[0]) * ansatz).to(angles.dtype)
+                angles = angles * (1 + eps * delta)
+            torch.stack(qnode(angles)).sum().backward()
+
+    return _median_time(run, repeats) * n_inputs / n_measured
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--inputs", type=int, default=500)
+    parser.add_argument("--baseline-inputs", type=int, default=10, help="inputs measured for the per-step baseline")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--json", action="store_true", help="print JSON rows instead of a table")
+    parser.add_argument("--no-aer", action="store_true", help="skip the Qiskit Aer rows")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)  # like a training worker; keeps numbers comparable across machines
+
+    circuit = qnav.QIDEP(2, 1, 6)
+    rows = []
+    for label, kwargs, target_s, target_x in SETTINGS:
+        backend = qnav.make_backend(**kwargs)
+        baseline = per_step_baseline(kwargs, circuit, args.inputs, args.baseline_inputs, 1)
+        for method in backend.diff_methods:
+            seconds, circuits = qnav_update(kwargs, method, circuit, args.inputs, args.repeats)
+            target = target_s if method == "parameter-shift" else None
+            rows.append({
+                "engine": "pennylane", "backend": label, "diff_method": method, "seconds": seconds,
+                "circuits": circuits, "baseline": "per-step QNode, parameter-shift", "baseline_seconds": baseline,
+                "speedup": baseline / seconds, "target_seconds": target,
+                "target_speedup": target_x if method == "parameter-shift" else None,
+            })
+    if not args.no_aer:
+        try:
+            from aer_rows import aer_rows
+        except ImportError as err:
+            print(f"(Aer rows skipped: {err})", file=sys.stderr)
+        else:
+            rows += aer_rows(args.inputs, args.repeats)
+
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return
+    print(f"critic update: {args.inputs} inputs, 2 qubits, 1 layer, 6 inputs; median of {args.repeats}")
+    head = f"{'engine':<9} {'backend':<36} {'method':<16} {'qnav s':>8} {'baseline s':>10} {'speed-up':>9}  target"
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        base = r.get("baseline_seconds")
+        goals = []
+        if r.get("target_seconds"):
+            goals.append(f"<{r['target_seconds']} s {'ok' if r['seconds'] < r['target_seconds'] else 'MISSED'}")
+        if r.get("target_speedup"):
+            goals.append(f">={r['target_speedup']}x {'ok' if r['speedup'] >= r['target_speedup'] else 'MISSED'}")
+        if r.get("over_floor") is not None:
+            goals.append(f"{r['over_floor']:.2f}x Aer floor")
+        print(f"{r['engine']:<9} {r['backend']:<36} {r['diff_method']:<16} {r['seconds']:>8.3f} "
+              f"{base if base is None else format(base, '10.2f'):>10} "
+              f"{'' if base is None else format(r['speedup'], '8.0f') + 'x':>9}  {', '.join(goals)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,84 @@
+"""The PennyLane engine: ``default.qubit`` (exact), ``default.mixed`` (noise),
+``lightning.qubit`` (adjoint, where installed).
+
+Every call runs the whole angle batch as one broadcast QNode execution. With
+shots, the engine computes exact outcome probabilities and draws a multinomial
+sample from them (statistically identical to sampling the circuit; see
+:mod:`qnav.backends.sampling`).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import pennylane as qml
+import torch
+
+from ..circuit import QIDEP
+from ..noise import Depolarizing
+from .base import Engine
+from .sampling import sample_expvals, z_signs
+
+HAS_LIGHTNING = importlib.util.find_spec("pennylane_lightning") is not None
+
+
+class PennyLaneEngine(Engine):
+    name = "pennylane"
+    backends = ("exact", "shots", "depolarizing", "gate-error")
+    autodiff = ("backprop", "adjoint")
+    autodiff_noisy = ("backprop",)
+
+    def __init__(self, backend: str = "exact", depolarizing: Depolarizing | None = None, **options):
+        super().__init__(backend, depolarizing, **options)
+        self._qnodes: dict = {}
+        self._kraus = {}
+        if depolarizing is not None:
+            self._kraus = {1: Depolarizing.kraus(depolarizing.p1, 1), 2: Depolarizing.kraus(depolarizing.p2, 2)}
+
+    def device_name(self, diff_method: str | None) -> str:
+        if self.depolarizing is not None:
+            return "default.mixed"
+        if diff_method == "adjoint" and HAS_LIGHTNING:
+            return "lightning.qubit"  # its adjoint is several times faster than default.qubit's
+        return "default.qubit"
+
+    def _qnode(self, circuit: QIDEP, diff_method: str | None, measure: str):
+        key = (id(circuit), diff_method, measure)
+        if key not in self._qnodes:
+            dev = qml.device(self.device_name(diff_method), wires=circuit.n_qubits)
+            dep = self.depolarizing
+
+            def body(angles):
+                for g in circuit.gates:
+                    if g.is_rotation:
+                        getattr(qml, g.name)(angles[..., g.angle], wires=g.wires)
+                    else:
+                        qml.CZ(wires=g.wires)
+                    if dep is not None:
+                        if len(g.wires) == 1:
+                            # PennyLane's p is 3/4 of Qiskit's lam (REFERENCE.md section 2).
+                            qml.DepolarizingChannel(3 * dep.p1 / 4, wires=g.wires[0])
+                        else:
+                            qml.QubitChannel(self._kraus[2], wires=g.wires)
+                if measure == "probs":
+                    return qml.probs(wires=range(circuit.n_qubits))
+                return [qml.expval(qml.Z(j)) for j in range(circuit.n_qubits)]
+
+            # Keep the circuit alive with its QNode so id() stays unique.
+            self._qnodes[key] = (qml.QNode(body, dev, interface="torch", diff_method=diff_method), circuit)
+        return self._qnodes[key][0]
+
+    def run(self, circuit, angles, *, shots, rng, diff_method):
+        if diff_method == "adjoint":  # adjoint differentiates expectation values only
+            out = self._qnode(circuit, diff_method, "expval")(angles)
+            return torch.stack([torch.as_tensor(o).reshape(-1) for o in out], dim=-1)
+        if diff_method is None:
+            angles = angles.detach()
+        # One probability vector per row serves exact <Z_j> (probs @ signs, differentiable
+        # for backprop) and shot sampling alike; on default.mixed it is also cheaper than
+        # n separate expectation values.
+        probs = self._qnode(circuit, diff_method, "probs")(angles).reshape(-1, 2**circuit.n_qubits)
+        if shots is not None:
+            return torch.from_numpy(sample_expvals(probs, circuit.n_qubits, shots, rng))
+        return probs @ torch.from_numpy(z_signs(circuit.n_qubits)).to(probs.dtype)

@@ -1,0 +1,60 @@
+"""Critic modules: Nav-Q's hybrid quantum critic and NavA2C's classical one."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .backends import Backend
+from .circuit import QIDEP
+
+
+class QuantumCritic(nn.Module):
+    """Nav-Q's critic: QIDEP circuit ``<Z_j>`` then ``Linear(n, 1)``.
+
+    The PQC weights (shape ``circuit.weight_shape``) start uniform in
+    ``[0, 2 pi)``, as PennyLane's ``TorchLayer`` initialises them.
+    """
+
+    def __init__(self, circuit: QIDEP, backend: Backend, diff_method: str = "backprop"):
+        super().__init__()
+        if not isinstance(circuit, QIDEP):
+            raise TypeError(f"circuit must be a qnav.QIDEP, got {type(circuit).__name__}")
+        if not isinstance(backend, Backend):
+            raise TypeError(f"backend must be a qnav Backend (see qnav.make_backend), got {type(backend).__name__}")
+        self.circuit = circuit
+        self.backend = backend
+        self.diff_method = backend.check_diff_method(diff_method)
+        backend.engine.check_circuit(circuit)
+        self.weights = nn.Parameter(torch.rand(circuit.weight_shape) * 2 * math.pi)
+        self.linear = nn.Linear(circuit.n_qubits, 1)
+
+    def expvals(self, x: torch.Tensor) -> torch.Tensor:
+        """``<Z_j>`` ``[B, n]`` for inputs ``x [B, input_dim]``."""
+        return self.backend.expvals(self.circuit, x, self.weights, self.diff_method)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.linear(self.expvals(x).to(self.linear.weight.dtype))
+
+    def extra_repr(self) -> str:
+        return f"{self.circuit!r}, {self.backend.describe()}, diff_method={self.diff_method!r}"
+
+
+class ClassicalCritic(nn.Module):
+    """NavA2C's critic: ``Linear(h, 64) -> LayerNorm(64) -> ReLU -> Linear(64, 1)``."""
+
+    def __init__(self, hidden_dim: int, width: int = 64):
+        super().__init__()
+        for name, v in (("hidden_dim", hidden_dim), ("width", width)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive int, got {v!r}")
+        self.net = nn.Sequential(nn.Linear(hidden_dim, width), nn.LayerNorm(width), nn.ReLU(), nn.Linear(width, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+def num_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
