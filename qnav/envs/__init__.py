@@ -1,0 +1,53 @@
+"""Driving environments. Importing this package registers ``qnav/PedestrianCrossing-v0``.
+
+>>> import gymnasium as gym, qnav.envs
+>>> env = gym.make("qnav/PedestrianCrossing-v0")
+>>> obs, info = env.reset(seed=0, options={"ped_speed": 1.2, "ped_distance": 25})
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from qnav.envs.pedestrian_crossing import (
+    ACCELERATE,
+    ACTION_NAMES,
+    DECELERATE,
+    GRID_CHANNELS,
+    MAINTAIN,
+    REWARD_TERMS,
+    PedestrianCrossingEnv,
+)
+from qnav.envs.recording import record_episode
+from qnav.envs.scenes import test_scenes, train_scenes, validate_scene
+
+PEDESTRIAN_CROSSING_ID = "qnav/PedestrianCrossing-v0"
+
+
+def register_envs() -> None:
+    """Register the qnav environments with Gymnasium; safe to call more than once."""
+    if PEDESTRIAN_CROSSING_ID not in gym.registry:
+        gym.register(
+            id=PEDESTRIAN_CROSSING_ID,
+            entry_point="qnav.envs.pedestrian_crossing:PedestrianCrossingEnv",
+            # No max_episode_steps: the env truncates itself at config["max_steps"].
+        )
+
+
+register_envs()
+
+__all__ = [
+    "PEDESTRIAN_CROSSING_ID",
+    "PedestrianCrossingEnv",
+    "ACCELERATE",
+    "MAINTAIN",
+    "DECELERATE",
+    "ACTION_NAMES",
+    "REWARD_TERMS",
+    "GRID_CHANNELS",
+    "record_episode",
+    "register_envs",
+    "train_scenes",
+    "test_scenes",
+    "validate_scene",
+]
