@@ -4,6 +4,7 @@ from .backends import BACKENDS, DIFF_METHODS, Backend, capabilities, make_backen
 from .circuit import QIDEP
 from .critic import ClassicalCritic, QuantumCritic, num_parameters
 from .noise import Depolarizing, GateError
+from . import envs  # noqa: F401  (registers qnav/PedestrianCrossing-v0 with Gymnasium)
 
 __version__ = "0.1.0"
 

@@ -1,0 +1,83 @@
+"""The Nav-Q / NavA2C agent: feature encoder, LSTM, actor, and a quantum or classical critic.
+
+    grid --CNN--> features --+
+    scalars (prev reward, speed, prev action) --+--> LSTMCell --> h_t --> actor  -> 3 logits
+                                                                    \\--> critic -> V(h_t)
+
+The critic's gradient flows into the LSTM and the encoder, as in the paper's architecture.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .critic import ClassicalCritic, QuantumCritic
+
+NUM_ACTIONS = 3
+
+
+class FeatureEncoder(nn.Module):
+    """A small CNN over the bird's-eye "car intention" grid ``[B, C, H, W]``."""
+
+    def __init__(self, grid_shape: tuple[int, int, int], out_dim: int = 32):
+        super().__init__()
+        c, h, w = grid_shape
+        self.conv = nn.Sequential(
+            nn.Conv2d(c, 16, kernel_size=5, stride=2, padding=2), nn.ReLU(),
+            nn.Conv2d(16, 32, kernel_size=3, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(32, 32, kernel_size=3, stride=2, padding=1), nn.ReLU(),
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            flat = self.conv(torch.zeros(1, c, h, w)).shape[1]
+        self.head = nn.Sequential(nn.Linear(flat, out_dim), nn.LayerNorm(out_dim), nn.ReLU())
+
+    def forward(self, grid: torch.Tensor) -> torch.Tensor:
+        return self.head(self.conv(grid))
+
+
+class Actor(nn.Module):
+    """``Linear(h, 64) -> LayerNorm -> ReLU -> Linear(64, 3)``: logits for accelerate, maintain, decelerate."""
+
+    def __init__(self, latent_dim: int, width: int = 64):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(latent_dim, width), nn.LayerNorm(width), nn.ReLU(),
+                                 nn.Linear(width, NUM_ACTIONS))
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return self.net(h)
+
+
+class Agent(nn.Module):
+    def __init__(self, grid_shape, num_scalars: int, latent_dim: int, critic: nn.Module, feature_dim: int = 32):
+        super().__init__()
+        if not isinstance(critic, (QuantumCritic, ClassicalCritic)):
+            raise TypeError(f"critic must be a QuantumCritic or ClassicalCritic, got {type(critic).__name__}")
+        self.latent_dim = latent_dim
+        self.encoder = FeatureEncoder(tuple(grid_shape), feature_dim)
+        self.lstm = nn.LSTMCell(feature_dim + num_scalars, latent_dim)
+        self.actor = Actor(latent_dim)
+        self.critic = critic
+
+    def initial_state(self, batch: int = 1):
+        zeros = torch.zeros(batch, self.latent_dim, dtype=self.lstm.weight_hh.dtype)
+        return zeros, zeros.clone()
+
+    def step(self, grid: torch.Tensor, scalars: torch.Tensor, state):
+        """One time step for a batch of environments: ``(logits, h, new_state)``."""
+        features = torch.cat([self.encoder(grid), scalars], dim=1)
+        h, c = self.lstm(features, state)
+        return self.actor(h), h, (h, c)
+
+    def unroll(self, grids: torch.Tensor, scalars: torch.Tensor):
+        """Replay one episode ``[T, ...]``: the encoder runs on all T grids in one batch, the
+        LSTM steps through time. Returns ``(logits [T, 3], h [T, latent])``."""
+        features = torch.cat([self.encoder(grids), scalars], dim=1)
+        state = self.initial_state(1)
+        hs = []
+        for t in range(features.shape[0]):
+            state = self.lstm(features[t:t + 1], state)
+            hs.append(state[0])
+        h = torch.cat(hs)
+        return self.actor(h), h

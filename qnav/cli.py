@@ -1,0 +1,215 @@
+"""The ``qnav`` command line: ``train``, ``eval``, ``backends``.
+
+User errors (bad flags, invalid combinations, missing run directories) print one line on
+stderr and exit with status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import warnings
+
+from .config import MODELS, TrainConfig
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line instead of usage + message
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _nonneg_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return value
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    from .backends import BACKENDS, DIFF_METHODS
+    parser = _Parser(prog="qnav", description="Noise and hardware realism for quantum-supported RL (Nav-Q).")
+    sub = parser.add_subparsers(dest="command", metavar="{train,eval,backends}", parser_class=_Parser)
+    sub.required = True
+
+    d = TrainConfig()
+    t = sub.add_parser("train", help="train Nav-Q or NavA2C on scenario 1",
+                       description="Train Nav-Q (quantum critic) or NavA2C (classical critic) on the "
+                                   "pedestrian-crossing scenario. Backend flags compose like make_backend: "
+                                   "--backend depolarizing --gate-error 0.01 --shots 1000.")
+    # Every flag defaults to None so that --resume can tell which ones were given.
+    t.add_argument("--model", choices=MODELS, default=None, help=f"default {d.model}")
+    t.add_argument("--backend", choices=BACKENDS, default=None, help=f"quantum backend (default {d.backend})")
+    t.add_argument("--engine", choices=("pennylane", "aer"), default=None, help=f"default {d.engine}")
+    t.add_argument("--diff-method", choices=DIFF_METHODS, default=None, help=f"default {d.diff_method}")
+    t.add_argument("--shots", type=_positive_int, default=None, help="shots per circuit (default exact)")
+    t.add_argument("--p1", type=float, default=None, help="one-qubit depolarizing strength (default 0.001)")
+    t.add_argument("--p2", type=float, default=None, help="two-qubit depolarizing strength (default 0.01)")
+    t.add_argument("--gate-error", type=float, default=None, metavar="EPS", help="over-rotation strength")
+    t.add_argument("--gate-error-targets", choices=("ansatz", "all"), default=None, help="default ansatz")
+    t.add_argument("--device", default=None, metavar="NAME", help="device snapshot for --backend device")
+    t.add_argument("--qubits", type=_positive_int, default=None, help=f"default {d.qubits}")
+    t.add_argument("--layers", type=_positive_int, default=None, help=f"default {d.layers}")
+    t.add_argument("--latent-dim", type=_positive_int, default=None, help=f"LSTM size (default {d.latent_dim})")
+    t.add_argument("--episodes", type=_positive_int, default=None, help=f"default {d.episodes}")
+    t.add_argument("--seed", type=_nonneg_int, default=None, help=f"default {d.seed}")
+    t.add_argument("--lr", type=float, default=None, help=f"Adam learning rate (default {d.lr})")
+    t.add_argument("--entropy-coef", type=float, default=None, help=f"default {d.entropy_coef}")
+    t.add_argument("--entropy-coef-final", type=float, default=None, help="linear schedule end value")
+    t.add_argument("--checkpoint-every", type=_positive_int, default=None, help=f"default {d.checkpoint_every}")
+    t.add_argument("--env", action="append", default=None, metavar="KEY=JSON",
+                   help="override an env config key, e.g. --env max_steps=300 (repeatable)")
+    t.add_argument("--out", required=True, metavar="DIR", help="run directory")
+    t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--threads", type=_positive_int, default=1,
+                   help="torch threads (default 1: fastest per run; run seeds in parallel instead)")
+
+    e = sub.add_parser("eval", help="driving-policy metrics of a trained run",
+                       description="Play every scene of a grid with a run's trained actor and report time to "
+                                   "goal, crash rate, near-miss rate, safety index and mean return.")
+    e.add_argument("run_dir", metavar="RUN_DIR")
+    e.add_argument("--scenes", choices=("test", "train"), default="test", help="scene grid (default test)")
+    e.add_argument("--deterministic", action="store_true", help="greedy actions instead of sampling")
+    e.add_argument("--limit", type=_positive_int, default=None, help="evaluate an even spread of N scenes")
+    e.add_argument("--seed", type=_nonneg_int, default=0)
+    e.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    e.add_argument("--no-progress", action="store_true")
+
+    b = sub.add_parser("backends", help="the backend x engine x gradient-method matrix",
+                       description="Which gradient methods each backend supports on each engine.")
+    b.add_argument("--json", action="store_true")
+    return parser
+
+
+def _config_from_args(args) -> tuple[TrainConfig, dict]:
+    given = {}
+    for f in dataclasses.fields(TrainConfig):
+        value = getattr(args, f.name, None)
+        if f.name == "env":
+            continue
+        if value is not None:
+            given[f.name] = value
+    if args.env:
+        env = {}
+        for item in args.env:
+            key, sep, raw = item.partition("=")
+            if not sep or not key:
+                raise UsageError(f"qnav train: --env expects KEY=JSON, got {item!r}")
+            try:
+                env[key] = json.loads(raw)
+            except json.JSONDecodeError:
+                env[key] = raw
+        given["env"] = env
+    return TrainConfig(**given), given
+
+
+def _cmd_train(args) -> int:
+    from .rundir import RunDir
+    from .trainer import train
+    config, given = _config_from_args(args)
+    run = RunDir(args.out)
+    if args.resume:
+        if not run.exists():
+            raise UsageError(f"qnav train: --resume: {args.out} holds no run (no config.json); drop --resume to start one")
+        saved = TrainConfig.from_dict(run.read_config())
+        conflicts = [k for k, v in given.items() if k != "episodes" and getattr(saved, k) != v]
+        if conflicts:
+            k = conflicts[0]
+            raise UsageError(f"qnav train: --resume: the run was started with {k}={getattr(saved, k)!r}, not "
+                             f"{given[k]!r}; drop the flag (only --episodes may change on resume)")
+        if "episodes" in given:
+            saved.episodes = given["episodes"]
+        config = saved
+    elif run.exists():
+        raise UsageError(f"qnav train: {args.out} already holds a run; add --resume to continue it or choose another --out")
+    config.validate()
+    _check_backend(config)
+    path = train(config, args.out, resume=args.resume, progress=not args.no_progress, threads=args.threads)
+    print(f"run saved to {path}")
+    return 0
+
+
+def _check_backend(config: TrainConfig) -> None:
+    """Build the critic once so that invalid backend combinations fail before any file is written."""
+    from .trainer import make_critic
+    make_critic(config)
+
+
+def _cmd_eval(args) -> int:
+    import torch
+
+    from .evaluation import evaluate_run, format_metrics
+    torch.set_num_threads(1)
+    result = evaluate_run(args.run_dir, scenes=args.scenes, deterministic=args.deterministic, limit=args.limit,
+                          seed=args.seed, progress=not args.no_progress)
+    if args.json:
+        print(json.dumps(result["metrics"], indent=2))
+    else:
+        mode = "greedy" if args.deterministic else "sampled"
+        print(f"{args.run_dir}: {args.scenes} scenes, {mode} actions")
+        print(format_metrics(result["metrics"]))
+    return 0
+
+
+def _cmd_backends(args) -> int:
+    from .backends import DIFF_METHODS, capabilities
+    rows = capabilities()
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    table = {}
+    for r in rows:
+        table.setdefault((r["backend"], r["engine"]), {})[r["diff_method"]] = "yes" if r["valid"] else "-"
+    head = f"{'backend':<14} {'engine':<10} " + " ".join(f"{m:<16}" for m in DIFF_METHODS)
+    print(head)
+    print("-" * len(head))
+    for (backend, engine), cells in table.items():
+        print(f"{backend:<14} {engine:<10} " + " ".join(f"{cells[m]:<16}" for m in DIFF_METHODS))
+    print("\n'-': invalid; `qnav backends --json` gives the reason for each cell.")
+    return 0
+
+
+def main(argv=None) -> int:
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    warnings.filterwarnings("ignore", category=UserWarning)
+    parser = _build_parser()
+    try:
+        args = parser.parse_args(argv)
+        handler = {"train": _cmd_train, "eval": _cmd_eval, "backends": _cmd_backends}[args.command]
+        return handler(args)
+    except UsageError as err:
+        print(str(err), file=sys.stderr)
+        return EXIT_USAGE
+    except (ValueError, TypeError) as err:
+        # invalid values and combinations from the API: one line, no traceback
+        print(f"qnav: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("qnav: interrupted; resume with --resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""Training configuration: every flag of ``qnav train`` with its default, in one place."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+MODELS = ("navq", "nava2c")
+
+
+@dataclass
+class TrainConfig:
+    # model
+    model: str = "navq"                 # navq (quantum critic) or nava2c (classical critic)
+    qubits: int = 2
+    layers: int = 1
+    latent_dim: int = 6                 # LSTM hidden size = critic input size
+    feature_dim: int = 32               # CNN feature size
+    # quantum backend (navq only)
+    backend: str = "exact"
+    engine: str = "pennylane"
+    diff_method: str = "backprop"
+    shots: int | None = None
+    p1: float | None = None
+    p2: float | None = None
+    gate_error: float | None = None
+    gate_error_targets: str = "ansatz"
+    device: str | None = None
+    # training (paper and authors' code)
+    episodes: int = 2500
+    seed: int = 0
+    lr: float = 5e-4
+    gamma: float = 0.99
+    value_coef: float = 1.0
+    entropy_coef: float = 0.01          # entropy bonus at the first episode
+    entropy_coef_final: float | None = None  # linear schedule to this value at the last episode
+    return_floor: float | None = -1.0   # authors' code clamps discounted returns at -1
+    max_grad_norm: float | None = None
+    # bookkeeping
+    checkpoint_every: int = 10          # episodes between resumable checkpoints
+    snapshot_every: int = 500           # episodes between kept copies under checkpoints/
+    env: dict = field(default_factory=dict)  # overrides of the env's default_config()
+
+    def validate(self) -> "TrainConfig":
+        if self.model not in MODELS:
+            raise ValueError(f"model must be one of {', '.join(MODELS)}, got {self.model!r}")
+        for name in ("qubits", "layers", "latent_dim", "feature_dim", "episodes", "checkpoint_every",
+                     "snapshot_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+        for name in ("entropy_coef", "value_coef"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.model == "nava2c":
+            quantum = {k: getattr(self, k) for k in ("shots", "p1", "p2", "gate_error", "device") if getattr(self, k) is not None}
+            if self.backend != "exact" or quantum:
+                raise ValueError("--backend/--shots/--p1/--p2/--gate-error/--device configure the quantum critic "
+                                 "and apply only to --model navq")
+        return self
+
+    def entropy_coef_at(self, episode: int) -> float:
+        if self.entropy_coef_final is None or self.episodes == 1:
+            return self.entropy_coef
+        frac = min(episode / (self.episodes - 1), 1.0)
+        return self.entropy_coef + frac * (self.entropy_coef_final - self.entropy_coef)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "TrainConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown config keys {unknown}; valid: {sorted(names)}")
+        return cls(**data)

@@ -1,0 +1,97 @@
+"""Driving-policy metrics on a scene grid: time to goal, crash rate, near-miss rate, safety index."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+
+from .envs import test_scenes, train_scenes
+from .rundir import atomic_write_bytes
+
+SAFETY_THRESHOLD = 0.20  # a scenario is "safe" if crash and near-miss rates are both below 20 %
+
+
+def driving_metrics(outcomes: list[dict], dt: float, scenario: str = "scenario-1") -> dict:
+    """Aggregate per-episode outcomes (keys ``goal``, ``collision``, ``near_miss``, ``steps``, ``return``,
+    optionally ``scenario``) into the paper's driving-policy metrics.
+
+    Time to goal is the mean episode duration over episodes that reached the goal (NaN if none).
+    The safety index counts scenarios whose crash and near-miss rates are both below 20 %.
+    """
+    if not outcomes:
+        raise ValueError("no episodes to evaluate")
+    n = len(outcomes)
+    goal_times = [o["steps"] * dt for o in outcomes if o["goal"]]
+    by_scenario: dict[str, list[dict]] = {}
+    for o in outcomes:
+        by_scenario.setdefault(o.get("scenario", scenario), []).append(o)
+    safe = sum(
+        1 for eps in by_scenario.values()
+        if sum(e["collision"] for e in eps) / len(eps) < SAFETY_THRESHOLD
+        and sum(e["near_miss"] for e in eps) / len(eps) < SAFETY_THRESHOLD
+    )
+    return {
+        "episodes": n,
+        "time_to_goal_s": sum(goal_times) / len(goal_times) if goal_times else math.nan,
+        "goal_rate_pct": 100 * len(goal_times) / n,
+        "crash_rate_pct": 100 * sum(o["collision"] for o in outcomes) / n,
+        "near_miss_rate_pct": 100 * sum(o["near_miss"] for o in outcomes) / n,
+        "safety_index": safe,
+        "scenarios": len(by_scenario),
+        "mean_return": sum(o["return"] for o in outcomes) / n,
+    }
+
+
+@torch.no_grad()
+def run_episodes(agent, env, scenes, *, deterministic: bool, seed: int = 0, progress: bool = False) -> list[dict]:
+    """Play each scene once with the actor; per-episode outcomes."""
+    from tqdm import tqdm
+
+    from .trainer import collect_episode
+    generator = torch.Generator().manual_seed(seed)
+    outcomes = []
+    for i, scene in enumerate(tqdm(scenes, disable=not progress, unit="scene", desc="eval", dynamic_ncols=True)):
+        ep = collect_episode(env, agent, scene, generator, seed=seed + i, deterministic=deterministic)
+        outcomes.append({"ped_speed": scene[0], "ped_distance": scene[1], "steps": len(ep.actions),
+                         "return": float(ep.rewards.sum()), "goal": bool(ep.info["goal_reached"]),
+                         "collision": bool(ep.info["collision"]), "near_miss": ep.near_miss})
+    return outcomes
+
+
+def evaluate_run(run_dir, *, scenes: str = "test", deterministic: bool = False, limit: int | None = None,
+                 seed: int = 0, progress: bool = False) -> dict:
+    """Evaluate a run's trained agent; writes ``eval_<scenes>.json`` into the run directory."""
+    from .trainer import load_agent
+    grids = {"test": test_scenes, "train": train_scenes}
+    if scenes not in grids:
+        raise ValueError(f"scenes must be one of {', '.join(grids)}, got {scenes!r}")
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
+        raise ValueError(f"limit must be a positive integer, got {limit!r}")
+    agent, config, env = load_agent(run_dir)
+    chosen = grids[scenes]()
+    if limit is not None and limit < len(chosen):
+        # an even spread over the grid, not just its first rows
+        step = len(chosen) / limit
+        chosen = [chosen[int(i * step)] for i in range(limit)]
+    outcomes = run_episodes(agent, env, chosen, deterministic=deterministic, seed=seed, progress=progress)
+    dt = 1.0 / env.config["policy_frequency"]
+    result = {"run": str(Path(run_dir).name), "scenes": scenes, "deterministic": deterministic,
+              "metrics": driving_metrics(outcomes, dt), "episodes": outcomes}
+    suffix = "_deterministic" if deterministic else ""
+    atomic_write_bytes(Path(run_dir) / f"eval_{scenes}{suffix}.json", (json.dumps(result, indent=2) + "\n").encode())
+    return result
+
+
+def format_metrics(metrics: dict) -> str:
+    rows = [("episodes", f"{metrics['episodes']}"),
+            ("time to goal", f"{metrics['time_to_goal_s']:.2f} s"),
+            ("goal rate", f"{metrics['goal_rate_pct']:.2f} %"),
+            ("crash rate", f"{metrics['crash_rate_pct']:.2f} %"),
+            ("near-miss rate", f"{metrics['near_miss_rate_pct']:.2f} %"),
+            ("safety index", f"{metrics['safety_index']} of {metrics['scenarios']} scenario(s)"),
+            ("mean return", f"{metrics['mean_return']:+.4f}")]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)

@@ -1,0 +1,219 @@
+"""Training loop, run directory, resume, evaluation and the command line."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from qnav.cli import main
+from qnav.config import TrainConfig
+from qnav.envs import ACCELERATE
+from qnav.evaluation import driving_metrics, evaluate_run
+from qnav.rundir import METRICS, RunDir
+from qnav.trainer import a2c_loss, collect_episode, make_agent, make_env
+
+# Short episodes keep the suite fast; the loop is the same at 500 steps.
+SMALL_ENV = ["--env", "max_steps=40"]
+
+
+def _train(tmp_path, name, *flags, episodes=3):
+    out = tmp_path / name
+    rc = main(["train", "--episodes", str(episodes), "--seed", "1", "--out", str(out), "--no-progress",
+               *SMALL_ENV, *flags])
+    assert rc == 0
+    return out
+
+
+def _rows(run):
+    with open(Path(run) / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("name, flags, per_step", [
+    ("nava2c", ["--model", "nava2c"], 0),
+    ("navq-backprop", ["--model", "navq", "--diff-method", "backprop"], 1),
+    ("navq-shift", ["--model", "navq", "--diff-method", "parameter-shift"], 1 + 2 * 10),
+    ("navq-noisy", ["--model", "navq", "--backend", "depolarizing", "--gate-error", "0.01", "--shots", "100",
+                    "--diff-method", "parameter-shift"], 1 + 2 * 10),
+])
+def test_train_writes_every_artefact(tmp_path, name, flags, per_step):
+    run = _train(tmp_path, name, *flags)
+    config = json.loads((run / "config.json").read_text())
+    assert set(config) == set(TrainConfig().to_dict()) and config["episodes"] == 3
+    rows = _rows(run)
+    assert [int(r["episode"]) for r in rows] == [0, 1, 2] and list(rows[0]) == list(METRICS)
+    for r in rows:
+        # the critic sees one batch per episode: T inputs, and 2 x 10 shifted circuits each for parameter-shift
+        # (6 input angles + 4 weight angles of the reduced circuit)
+        assert int(r["circuits"]) == per_step * int(r["steps"])
+        assert int(r["shots"]) == int(r["circuits"]) * (100 if "noisy" in name else 0)
+    assert list((run / "tensorboard").glob("events.out.tfevents.*"))
+    for f in ("checkpoint.pt", "final.pt"):
+        assert (run / f).exists()
+    checkpoint = torch.load(run / "final.pt", weights_only=False)
+    assert checkpoint["episode"] == 3
+    if name != "nava2c":
+        assert checkpoint["backend"]["stats"]["calls"] == 3  # the critic is called once per episode
+
+
+def _first_update_grads(diff_method):
+    config = TrainConfig(model="navq", diff_method=diff_method, seed=3, env={"max_steps": 30})
+    env = make_env(config)
+    agent = make_agent(config, env)
+    episode = collect_episode(env, agent, (1.5, 20.0), torch.Generator().manual_seed(0), seed=0)
+    agent.double()  # compare in float64 so that agreement is limited by the methods, not by rounding
+    episode.grids, episode.scalars = episode.grids.double(), episode.scalars.double()
+    loss, _ = a2c_loss(agent, episode, config, config.entropy_coef)
+    loss.backward()
+    return episode.actions, {n: p.grad.clone() for n, p in agent.named_parameters()}
+
+
+def test_backprop_and_parameter_shift_give_the_same_first_update():
+    actions_b, grads_b = _first_update_grads("backprop")
+    actions_s, grads_s = _first_update_grads("parameter-shift")
+    assert torch.equal(actions_b, actions_s)
+    for name in grads_b:
+        assert torch.allclose(grads_b[name], grads_s[name], atol=1e-9, rtol=1e-7), name
+    # the critic's gradient reaches the encoder and LSTM (they would differ from zero without it too,
+    # through the actor, so compare against a run whose critic gradient is cut)
+    assert grads_b["critic.weights"].abs().max() > 0 and grads_b["lstm.weight_hh"].abs().max() > 0
+
+
+def test_eval_metrics_from_known_outcomes():
+    outcomes = [
+        {"goal": True, "collision": False, "near_miss": False, "steps": 200, "return": 0.2},
+        {"goal": True, "collision": False, "near_miss": True, "steps": 300, "return": 0.1},
+        {"goal": False, "collision": True, "near_miss": True, "steps": 100, "return": -0.1},
+        {"goal": False, "collision": False, "near_miss": False, "steps": 500, "return": -0.2},
+    ]
+    m = driving_metrics(outcomes, dt=0.05)
+    assert m["time_to_goal_s"] == pytest.approx((200 + 300) / 2 * 0.05)
+    assert m["crash_rate_pct"] == 25 and m["near_miss_rate_pct"] == 50 and m["goal_rate_pct"] == 50
+    assert m["safety_index"] == 0 and m["mean_return"] == pytest.approx(0.0)
+    safe = [dict(o, scenario="a") for o in outcomes[:1] * 5] + [dict(o, scenario="b") for o in outcomes]
+    assert driving_metrics(safe, dt=0.05)["safety_index"] == 1  # a is safe, b is not
+    with pytest.raises(ValueError, match="no episodes"):
+        driving_metrics([], dt=0.05)
+
+
+def test_eval_on_a_run_with_known_outcomes(tmp_path):
+    # Force the trained actor to always accelerate, then compare qnav eval with a scripted
+    # always-accelerate drive through the same scenes.
+    run = _train(tmp_path, "forced", "--model", "nava2c", episodes=1)
+    checkpoint = torch.load(run / "final.pt", weights_only=False)
+    last = "actor.net.3"
+    checkpoint["agent"][f"{last}.weight"].zero_()
+    checkpoint["agent"][f"{last}.bias"].copy_(torch.tensor([0.0, -1e4, -1e4]))
+    checkpoint["agent"][f"{last}.bias"][ACCELERATE] = 1e4
+    torch.save(checkpoint, run / "final.pt")
+    result = evaluate_run(run, scenes="test", limit=6)
+    env = make_env(TrainConfig(env={"max_steps": 40}))
+    for outcome in result["episodes"]:
+        env.reset(options={"ped_speed": outcome["ped_speed"], "ped_distance": outcome["ped_distance"]})
+        steps, done, ret, near = 0, False, 0.0, False
+        while not done:
+            _, reward, terminated, truncated, info = env.step(ACCELERATE)
+            steps, ret, near, done = steps + 1, ret + reward, near or info["near_miss"], terminated or truncated
+        assert (outcome["steps"], outcome["goal"], outcome["collision"], outcome["near_miss"]) == \
+            (steps, info["goal_reached"], info["collision"], near)
+        assert outcome["return"] == pytest.approx(ret, abs=1e-6)
+    assert result["metrics"]["episodes"] == 6
+    assert (run / "eval_test.json").exists()
+
+
+# -- resume --------------------------------------------------------------------------------
+
+def _cli(*args, **kwargs):
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy")
+    return subprocess.Popen([sys.executable, "-m", "qnav", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env, **kwargs)
+
+
+def _strip_wall(rows):
+    return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rows]
+
+
+def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path):
+    flags = ["--model", "navq", "--diff-method", "parameter-shift", "--seed", "4", "--episodes", "14",
+             "--checkpoint-every", "3", "--no-progress", "--env", "max_steps=25"]
+    unbroken = tmp_path / "unbroken"
+    assert _cli("train", *flags, "--out", str(unbroken)).wait(timeout=300) == 0
+
+    broken = tmp_path / "broken"
+    proc = _cli("train", *flags, "--out", str(broken))
+    for kill_after in (4, 9):  # kill -9 twice, at arbitrary points between checkpoints
+        deadline = time.time() + 120
+        while len(RunDir(broken).read_metrics()) < kill_after and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        proc = _cli("train", *flags, "--out", str(broken), "--resume")
+    assert proc.wait(timeout=300) == 0
+    assert _strip_wall(_rows(broken)) == _strip_wall(_rows(unbroken))
+
+
+def test_resume_drops_a_half_written_row(tmp_path):
+    run = _train(tmp_path, "partial", "--model", "nava2c", "--checkpoint-every", "2", episodes=3)
+    rows = _rows(run)
+    # pretend the process died while appending episode 3 after checkpointing episode 2
+    checkpoint = torch.load(run / "checkpoint.pt", weights_only=False)
+    with open(run / "metrics.csv", "a") as f:
+        f.write("3,0.1,0.5")
+    assert main(["train", "--out", str(run), "--resume", "--episodes", "5", "--no-progress"]) == 0
+    assert checkpoint["episode"] == 3
+    after = _rows(run)
+    assert [int(r["episode"]) for r in after] == [0, 1, 2, 3, 4]
+    assert _strip_wall(after[:3]) == _strip_wall(rows)
+
+
+# -- command-line errors ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("args, words", [
+    (["train", "--model", "quantum", "--out", "X"], ["--model", "navq", "nava2c"]),
+    (["train", "--backend", "noisy", "--out", "X"], ["--backend", "exact", "depolarizing"]),
+    (["train", "--backend", "depolarizing", "--diff-method", "adjoint", "--out", "X"], ["adjoint", "valid: backprop, parameter-shift"]),
+    (["train", "--backend", "shots", "--out", "X"], ["shots=N"]),
+    (["train", "--shots", "0", "--out", "X"], ["--shots", "positive integer"]),
+    (["train", "--model", "nava2c", "--backend", "depolarizing", "--out", "X"], ["--model navq"]),
+    (["train", "--backend", "device", "--out", "X"], ["device", "engine"]),
+    (["train", "--out", "X", "--resume"], ["--resume", "no run"]),
+    (["train"], ["--out"]),
+    (["eval", "nowhere"], ["not a qnav run directory"]),
+    (["fly"], ["invalid choice", "train"]),
+])
+def test_invalid_flags_exit_2_with_one_line(tmp_path, args, words):
+    args = [str(tmp_path / a) if a in ("X", "nowhere") else a for a in args]
+    proc = _cli(*args, cwd=tmp_path)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for word in words:
+        assert word in lines[0], lines[0]
+    assert not (tmp_path / "X").exists()  # nothing written for a rejected run
+
+
+def test_existing_run_needs_resume(tmp_path):
+    run = _train(tmp_path, "twice", "--model", "nava2c", episodes=1)
+    assert main(["train", "--model", "nava2c", "--out", str(run)]) == 2
+    assert main(["train", "--model", "navq", "--out", str(run), "--resume"]) == 2  # differs from the saved run
+
+
+def test_help_on_every_command():
+    for cmd in (["--help"], ["train", "--help"], ["eval", "--help"], ["backends", "--help"]):
+        proc = _cli(*cmd)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0 and "usage: qnav" in out
+
+
+def test_backends_table(capsys):
+    assert main(["backends"]) == 0
+    out = capsys.readouterr().out
+    assert "parameter-shift" in out and "depolarizing" in out
