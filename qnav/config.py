@@ -6,6 +6,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 MODELS = ("navq", "nava2c")
+RETURN_NORMALIZATIONS = ("running", "episode", "none")
 
 
 @dataclass
@@ -35,6 +36,10 @@ class TrainConfig:
     entropy_coef: float = 0.01          # entropy bonus at the first episode
     entropy_coef_final: float | None = None  # linear schedule to this value at the last episode
     return_floor: float | None = -1.0   # authors' code clamps discounted returns at -1
+    # "episode": zero mean / unit variance within each episode (authors' code); "running": with the
+    # mean and variance of all returns seen so far, which keeps "this episode went better than the
+    # last ones" in the advantage (see README, learning check)
+    return_normalization: str = "running"
     max_grad_norm: float | None = None
     # bookkeeping
     checkpoint_every: int = 10          # episodes between resumable checkpoints
@@ -51,6 +56,9 @@ class TrainConfig:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if self.return_normalization not in RETURN_NORMALIZATIONS:
+            raise ValueError(f"return_normalization must be one of {', '.join(RETURN_NORMALIZATIONS)}, "
+                             f"got {self.return_normalization!r}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if not 0 < self.gamma <= 1:

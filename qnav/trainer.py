@@ -105,7 +105,45 @@ def discounted_returns(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
     return out
 
 
-def a2c_loss(agent: Agent, episode: Episode, config: TrainConfig, entropy_coef: float):
+class RunningMoments:
+    """Mean and variance of every return seen so far (Chan et al.'s parallel update), for
+    ``return_normalization="running"``. Plain floats, so it checkpoints exactly."""
+
+    def __init__(self):
+        self.count, self.mean, self.m2 = 0, 0.0, 0.0
+
+    def update(self, values: torch.Tensor) -> None:
+        n = values.numel()
+        mean = float(values.double().mean())
+        m2 = float(((values.double() - mean) ** 2).sum())
+        total = self.count + n
+        delta = mean - self.mean
+        self.mean += delta * n / total
+        self.m2 += m2 + delta**2 * self.count * n / total
+        self.count = total
+
+    @property
+    def std(self) -> float:
+        return (self.m2 / self.count) ** 0.5 if self.count else 1.0
+
+    def state_dict(self) -> dict:
+        return {"count": self.count, "mean": self.mean, "m2": self.m2}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.count, self.mean, self.m2 = state["count"], state["mean"], state["m2"]
+
+
+def normalize_returns(returns: torch.Tensor, mode: str, moments: RunningMoments | None = None) -> torch.Tensor:
+    if mode == "episode":
+        return (returns - returns.mean()) / (returns.std(unbiased=False) + 1e-8)
+    if mode == "running":
+        moments.update(returns)
+        return (returns - moments.mean) / (moments.std + 1e-8)
+    return returns
+
+
+def a2c_loss(agent: Agent, episode: Episode, config: TrainConfig, entropy_coef: float,
+             moments: RunningMoments | None = None):
     """The A2C loss of one episode and its parts."""
     logits, h = agent.unroll(episode.grids, episode.scalars)
     values = agent.critic(h).squeeze(1)  # the whole episode in one critic (backend) call
@@ -116,7 +154,7 @@ def a2c_loss(agent: Agent, episode: Episode, config: TrainConfig, entropy_coef: 
     returns = discounted_returns(episode.rewards, config.gamma).to(values.dtype)
     if config.return_floor is not None:
         returns = returns.clamp(min=config.return_floor)
-    returns = (returns - returns.mean()) / (returns.std(unbiased=False) + 1e-8)
+    returns = normalize_returns(returns, config.return_normalization, moments or RunningMoments())
 
     advantage = returns - values.detach()
     policy_loss = -(log_probs * advantage).mean()
@@ -155,6 +193,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.lr)
     actions_gen = torch.Generator().manual_seed(config.seed)
     scene_rng = np.random.default_rng(config.seed)
+    moments = RunningMoments()
     grid = env.config["train_grid"]  # the env's training scenes (615 by default)
     scenes = scene_grid(grid["ped_speed"], grid["ped_distance"])
     start, wall = 0, 0.0
@@ -166,6 +205,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
         actions_gen.set_state(checkpoint["actions_rng"])
         scene_rng.bit_generator.state = checkpoint["scene_rng"]
         _restore_backend(agent, checkpoint["backend"])
+        moments.load_state_dict(checkpoint["return_moments"])
         start, wall = checkpoint["episode"], checkpoint["wall_seconds"]
     run.write_config(config.to_dict())
     run.start_metrics(keep_episodes=start)
@@ -180,7 +220,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
             scene = scenes[int(scene_rng.integers(len(scenes)))]
             stats_before = _backend_counts(agent)
             rollout = collect_episode(env, agent, scene, actions_gen, seed=config.seed * 1_000_003 + episode)
-            loss, parts = a2c_loss(agent, rollout, config, config.entropy_coef_at(episode))
+            loss, parts = a2c_loss(agent, rollout, config, config.entropy_coef_at(episode), moments)
             optimizer.zero_grad()
             loss.backward()
             if config.max_grad_norm is not None:
@@ -204,7 +244,8 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                 run.save_checkpoint({
                     "episode": done, "agent": agent.state_dict(), "optimizer": optimizer.state_dict(),
                     "actions_rng": actions_gen.get_state(), "scene_rng": scene_rng.bit_generator.state,
-                    "backend": _rng_state(agent), "wall_seconds": wall, "config": config.to_dict(),
+                    "backend": _rng_state(agent), "return_moments": moments.state_dict(),
+                    "wall_seconds": wall, "config": config.to_dict(),
                 }, snapshot=done % config.snapshot_every == 0, final=done == config.episodes)
             smoothed = row["return"] if smoothed is None else 0.95 * smoothed + 0.05 * row["return"]
             total_circuits, total_shots = _backend_counts(agent)

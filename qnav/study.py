@@ -1,0 +1,346 @@
+"""Studies: sets of independent training runs (variant x seed), executed in parallel,
+skipped when already finished, and summarised as CSV, figures and Markdown.
+
+A study script (``studies/*.py``) declares its variants and presets and calls
+:func:`run_study`; everything else (execution, resume, curves, AUC, plots) lives here.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import re
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .config import TrainConfig
+from .rundir import RunDir, atomic_write_bytes
+
+EXECUTORS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One training setting of a study: a name and its ``TrainConfig`` overrides."""
+
+    name: str
+    config: dict
+
+    @property
+    def slug(self) -> str:
+        return re.sub(r"[^a-z0-9]+", "-", self.name.lower()).strip("-")
+
+
+@dataclass(frozen=True)
+class Preset:
+    episodes: int
+    seeds: tuple[int, ...]
+    window: int                      # smoothing window of the curves, episodes
+    eval_limit: int | None = None    # test scenes evaluated per run (None: all 1242)
+    env: dict = field(default_factory=dict)
+    checkpoint_every: int = 10
+
+
+# -- one run -------------------------------------------------------------------------------
+
+def run_is_finished(run_dir: Path) -> bool:
+    return (Path(run_dir) / "final.pt").exists() and (Path(run_dir) / "eval_test.json").exists()
+
+
+def execute_run(run_dir: str, config: dict, eval_limit: int | None) -> str:
+    """Train (or resume) one run and evaluate it on the test grid. Safe to call again after a kill."""
+    import torch
+
+    from .evaluation import evaluate_run
+    from .trainer import train
+    torch.set_num_threads(1)
+    run_dir = Path(run_dir)
+    if not (run_dir / "final.pt").exists():
+        train(TrainConfig.from_dict(config), run_dir, resume=RunDir(run_dir).exists(), progress=False)
+    if not (run_dir / "eval_test.json").exists():
+        evaluate_run(run_dir, scenes="test", limit=eval_limit)
+    return str(run_dir)
+
+
+def _run_star(args):
+    return execute_run(*args)
+
+
+def execute(jobs: list[tuple], executor: str = "local", workers: int | None = None,
+            address: str | None = None, progress: bool = True) -> None:
+    """Run ``execute_run`` jobs in parallel on local processes or a Ray cluster."""
+    from tqdm import tqdm
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
+    if not jobs:
+        return
+    bar = tqdm(total=len(jobs), disable=not progress, unit="run", desc="study", dynamic_ncols=True)
+    try:
+        if executor == "ray":
+            try:
+                import ray
+            except ImportError:
+                raise ValueError("--executor ray needs Ray: pip install 'qnav[ray]'") from None
+            started = not ray.is_initialized()
+            if started:
+                ray.init(address=address, num_cpus=None if address else (workers or os.cpu_count()),
+                         include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+            remote = ray.remote(num_cpus=1)(execute_run)
+            pending = [remote.remote(*job) for job in jobs]
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                ray.get(done)
+                bar.update(len(done))
+            if started:
+                ray.shutdown()
+        else:
+            workers = workers or os.cpu_count() or 1
+            if workers == 1:
+                for job in jobs:
+                    execute_run(*job)
+                    bar.update(1)
+            else:
+                import multiprocessing as mp
+                with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
+                    for future in as_completed([pool.submit(_run_star, job) for job in jobs]):
+                        future.result()
+                        bar.update(1)
+    finally:
+        bar.close()
+
+
+# -- curves and metrics ------------------------------------------------------------------------
+
+def smooth(values, window: int) -> np.ndarray:
+    """Trailing moving average: point ``i`` is the mean of the last ``window`` values up to ``i``
+    (fewer at the start), so the curve has one point per episode."""
+    v = np.asarray(values, dtype=float)
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
+    csum = np.concatenate([[0.0], np.cumsum(v)])
+    idx = np.arange(1, len(v) + 1)
+    lo = np.maximum(idx - window, 0)
+    return (csum[idx] - csum[lo]) / (idx - lo)
+
+
+def auc(values, window: int) -> float:
+    """The paper's trainability metric: area under the smoothed return curve (trapezoids, unit
+    episode spacing)."""
+    s = smooth(values, window)
+    return float(np.sum((s[1:] + s[:-1]) / 2)) if len(s) > 1 else 0.0
+
+
+def read_run(run_dir: Path) -> dict:
+    rows = RunDir(run_dir).read_metrics()
+    data = {key: np.array([float(r[key]) for r in rows]) for key in ("return", "entropy", "circuits", "shots",
+                                                                     "goal", "collision", "wall_seconds")}
+    eval_path = Path(run_dir) / "eval_test.json"
+    data["eval"] = json.loads(eval_path.read_text())["metrics"] if eval_path.exists() else {}
+    return data
+
+
+def summarise_run(data: dict, window: int) -> dict:
+    n = len(data["return"])
+    tail = max(1, n // 10)  # the last 10 % of training
+    out = {
+        "episodes": n,
+        "auc": auc(data["return"], window),
+        "final_return": float(data["return"][-tail:].mean()),
+        "late_entropy": float(data["entropy"][-tail:].mean()),
+        "late_goal_pct": float(100 * data["goal"][-tail:].mean()),
+        "late_collision_pct": float(100 * data["collision"][-tail:].mean()),
+        "circuits": int(data["circuits"].sum()),
+        "shots": int(data["shots"].sum()),
+        "wall_seconds": float(data["wall_seconds"][-1]) if n else 0.0,
+    }
+    for key in ("time_to_goal_s", "crash_rate_pct", "near_miss_rate_pct", "safety_index", "mean_return"):
+        out[f"eval_{key}"] = data["eval"].get(key, math.nan)
+    return out
+
+
+def mean_std(values) -> tuple[float, float]:
+    v = np.asarray([x for x in values if not (isinstance(x, float) and math.isnan(x))], dtype=float)
+    if len(v) == 0:
+        return math.nan, math.nan
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
+
+
+# -- the study --------------------------------------------------------------------------------
+
+@dataclass
+class StudyResult:
+    out_dir: Path
+    variants: list[Variant]
+    curves: dict            # variant name -> {"return": [seeds x episodes], "entropy": ...}
+    runs: list[dict]        # one summary row per run
+    table: list[dict]       # one row per variant: mean and std over seeds
+
+
+def run_dir_for(out_dir: Path, variant: Variant, seed: int) -> Path:
+    return Path(out_dir) / "runs" / variant.slug / f"seed{seed}"
+
+
+def run_study(variants: list[Variant], preset: Preset, out_dir, *, executor: str = "local",
+              workers: int | None = None, address: str | None = None, progress: bool = True) -> StudyResult:
+    """Train every variant x seed (skipping finished runs, resuming interrupted ones), then aggregate."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    jobs = []
+    for variant in variants:
+        for seed in preset.seeds:
+            config = TrainConfig(**{**variant.config, "episodes": preset.episodes, "seed": seed,
+                                    "checkpoint_every": preset.checkpoint_every,
+                                    "env": {**preset.env, **variant.config.get("env", {})}}).validate()
+            run_dir = run_dir_for(out_dir, variant, seed)
+            if not run_is_finished(run_dir):
+                jobs.append((str(run_dir), config.to_dict(), preset.eval_limit))
+    execute(jobs, executor=executor, workers=workers, address=address, progress=progress)
+    return collect(variants, preset, out_dir)
+
+
+def collect(variants: list[Variant], preset: Preset, out_dir: Path) -> StudyResult:
+    curves, runs, table = {}, [], []
+    for variant in variants:
+        per_seed = [read_run(run_dir_for(out_dir, variant, s)) for s in preset.seeds]
+        curves[variant.name] = {key: np.stack([d[key] for d in per_seed]) for key in ("return", "entropy")}
+        rows = []
+        for seed, data in zip(preset.seeds, per_seed):
+            row = {"variant": variant.name, "seed": seed, **summarise_run(data, preset.window)}
+            rows.append(row)
+            runs.append(row)
+        agg = {"variant": variant.name, "seeds": len(rows)}
+        for key in rows[0]:
+            if key in ("variant", "seed", "episodes"):
+                continue
+            if key in ("circuits", "shots", "wall_seconds"):
+                agg[key] = sum(r[key] for r in rows)  # the variant's total cost
+            else:
+                agg[f"{key}_mean"], agg[f"{key}_std"] = mean_std([r[key] for r in rows])
+        table.append(agg)
+    write_csv(out_dir / "runs.csv", runs)
+    write_csv(out_dir / "summary.csv", table)
+    return StudyResult(out_dir, variants, curves, runs, table)
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    if not rows:
+        return
+    import io
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_bytes(Path(path), out.getvalue().encode())
+
+
+# -- figures ------------------------------------------------------------------------------------
+
+def plot_curves(result: StudyResult, key: str, window: int, path: Path, ylabel: str, title: str):
+    """Smoothed curves, as in the paper: mean line, standard-deviation band, min/max dotted."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, variant in enumerate(result.variants):
+        curves = np.stack([smooth(c, window) for c in result.curves[variant.name][key]])
+        x = np.arange(1, curves.shape[1] + 1)
+        mean, std = curves.mean(0), curves.std(0)
+        color = colors[i % len(colors)]
+        ax.plot(x, mean, color=color, lw=1.8, label=variant.name)
+        ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.18, lw=0)
+        ax.plot(x, curves.min(0), color=color, lw=0.7, ls=":")
+        ax.plot(x, curves.max(0), color=color, lw=0.7, ls=":")
+    ax.set_xlabel("episode")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return fig
+
+
+def fmt(mean: float, std: float, digits: int = 3) -> str:
+    if isinstance(mean, float) and math.isnan(mean):
+        return "n/a"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def markdown_table(result: StudyResult) -> str:
+    head = ("| variant | seeds | AUC (smoothed return) | final return | late entropy | late goal % | "
+            "late collision % | eval crash % | eval near-miss % | eval TTG s | circuits | shots |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in result.table:
+        lines.append(
+            f"| {r['variant']} | {r['seeds']} | {fmt(r['auc_mean'], r['auc_std'], 2)} | "
+            f"{fmt(r['final_return_mean'], r['final_return_std'])} | {fmt(r['late_entropy_mean'], r['late_entropy_std'])} | "
+            f"{fmt(r['late_goal_pct_mean'], r['late_goal_pct_std'], 1)} | "
+            f"{fmt(r['late_collision_pct_mean'], r['late_collision_pct_std'], 1)} | "
+            f"{fmt(r['eval_crash_rate_pct_mean'], r['eval_crash_rate_pct_std'], 1)} | "
+            f"{fmt(r['eval_near_miss_rate_pct_mean'], r['eval_near_miss_rate_pct_std'], 1)} | "
+            f"{fmt(r['eval_time_to_goal_s_mean'], r['eval_time_to_goal_s_std'], 2)} | "
+            f"{r['circuits']:,} | {r['shots']:,} |")
+    return "\n".join(lines)
+
+
+def compare(result: StudyResult, a: str, b: str, key: str = "auc") -> str:
+    """A sentence comparing two variants on ``key`` (mean ± std over seeds), saying whether the
+    difference exceeds the seed-to-seed spread."""
+    rows = {r["variant"]: r for r in result.table}
+    ma, sa = rows[a][f"{key}_mean"], rows[a][f"{key}_std"]
+    mb, sb = rows[b][f"{key}_mean"], rows[b][f"{key}_std"]
+    n = min(rows[a]["seeds"], rows[b]["seeds"])
+    se = math.sqrt((sa**2 + sb**2) / max(n, 1))
+    diff = ma - mb
+    verdict = ("within the seed-to-seed noise" if se == 0 or abs(diff) < 2 * se
+               else ("clearly higher" if diff > 0 else "clearly lower"))
+    return (f"{a}: {key} {ma:.3f} ± {sa:.3f}; {b}: {mb:.3f} ± {sb:.3f}; difference {diff:+.3f} "
+            f"(2 standard errors = {2 * se:.3f}): {a} is {verdict}.")
+
+
+def add_study_arguments(parser, presets: dict) -> None:
+    parser.add_argument("--preset", choices=list(presets), default="quick",
+                        help="smoke: seconds to minutes (tests); quick: about an hour here; paper: full size")
+    parser.add_argument("--out", default=None, help="results folder (default studies/results/<study>-<preset>)")
+    parser.add_argument("--executor", choices=EXECUTORS, default="local",
+                        help="local: parallel processes on this machine; ray: a Ray cluster")
+    parser.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
+    parser.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPU count)")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def study_main(name: str, presets: dict, body, results_root, argv=None) -> int:
+    """Shared command line of the study scripts: one-line errors, exit status 2."""
+    import argparse
+    import sys
+    import warnings
+    warnings.filterwarnings("ignore")
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
+    class Parser(argparse.ArgumentParser):
+        def error(self, message):
+            print(f"{self.prog}: error: {message}", file=sys.stderr)
+            raise SystemExit(2)
+
+    parser = Parser(prog=f"studies/{name}.py", description=(body.__doc__ or "").strip())
+    add_study_arguments(parser, presets)
+    args = parser.parse_args(argv)
+    if args.workers is not None and args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    out = Path(args.out) if args.out else Path(results_root) / f"{name}-{args.preset}"
+    try:
+        summary = body(presets[args.preset], out, args)
+    except ValueError as err:
+        print(f"studies/{name}.py: error: {err}", file=sys.stderr)
+        return 2
+    print(f"results in {out}")
+    if summary:
+        print(summary)
+    return 0

@@ -1,0 +1,113 @@
+"""Study scripts: smoke presets end to end, AUC, plots, resume, and the Ray executor."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qnav.study import Preset, Variant, auc, plot_curves, run_dir_for, run_study, smooth
+
+STUDIES = Path(__file__).resolve().parent.parent / "studies"
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, STUDIES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_smoothing_and_auc_by_hand():
+    returns = [0.0, 1.0, 2.0, 3.0]
+    # trailing window 2: [0, (0+1)/2, (1+2)/2, (2+3)/2]
+    assert smooth(returns, 2).tolist() == [0.0, 0.5, 1.5, 2.5]
+    # trapezoids: (0+.5)/2 + (.5+1.5)/2 + (1.5+2.5)/2
+    assert auc(returns, 2) == pytest.approx(3.25)
+    assert auc(returns, 1) == pytest.approx(0.5 + 1.5 + 2.5)
+    with pytest.raises(ValueError, match="window"):
+        smooth(returns, 0)
+
+
+@pytest.mark.parametrize("study, figures", [
+    ("noisy_training", ["return_vs_episodes.png", "entropy_vs_episodes.png"]),
+    ("gradient_methods", ["return_vs_episodes.png", "entropy_vs_episodes.png", "gradient_variance.png"]),
+    ("noise_sweep", ["noise_sweep.png"]),
+])
+def test_smoke_preset_end_to_end(tmp_path, study, figures):
+    module = _load(study)
+    out = tmp_path / study
+    assert module.study_main(study, module.PRESETS, getattr(module, study), STUDIES / "results",
+                             ["--preset", "smoke", "--out", str(out), "--no-progress"]) == 0
+    for f in ["runs.csv", "summary.csv", "summary.md", *figures]:
+        assert (out / f).stat().st_size > 0, f
+    preset = module.PRESETS["smoke"]
+    runs = (out / "runs.csv").read_text().splitlines()
+    assert len(runs) == 1 + len(module.VARIANTS) * len(preset.seeds)
+    summary = (out / "summary.md").read_text()
+    for variant in module.VARIANTS:
+        assert variant.name in summary
+
+
+def test_plot_has_every_series(tmp_path):
+    module = _load("noisy_training")
+    preset = module.PRESETS["smoke"]
+    variants = module.VARIANTS[:2]
+    result = run_study(variants, preset, tmp_path, progress=False, workers=1)
+    fig = plot_curves(result, "return", preset.window, tmp_path / "r.png", "return", "t")
+    ax = fig.axes[0]
+    labels = [line.get_label() for line in ax.get_lines() if not line.get_label().startswith("_")]
+    assert labels == [v.name for v in variants]
+    # per variant: mean, min and max lines, and one std band
+    assert len(ax.get_lines()) == 3 * len(variants) and len(ax.collections) == len(variants)
+    mean_line = ax.get_lines()[0]
+    expected = np.stack([smooth(c, preset.window) for c in result.curves[variants[0].name]["return"]]).mean(0)
+    assert np.allclose(mean_line.get_ydata(), expected)
+
+
+def test_interrupted_study_resumes_without_rerunning(tmp_path):
+    from qnav.config import TrainConfig
+    from qnav.rundir import RunDir
+    from qnav.trainer import train
+
+    preset = Preset(episodes=4, seeds=(0, 1), window=2, eval_limit=1, env={"max_steps": 20}, checkpoint_every=2)
+    variant = Variant("NavA2C", {"model": "nava2c"})
+    first = Preset(**{**preset.__dict__, "seeds": (0,)})
+    run_study([variant], first, tmp_path, progress=False, workers=1)
+    done = run_dir_for(tmp_path, variant, 0)
+    stamp = (done / "final.pt").stat().st_mtime_ns
+    # seed 1 was interrupted after its episode-2 checkpoint: two CSV rows, no final checkpoint
+    cut = run_dir_for(tmp_path, variant, 1)
+    config = dict(model="nava2c", seed=1, checkpoint_every=2, env={"max_steps": 20})
+    train(TrainConfig(episodes=2, **config), cut, progress=False)
+    (cut / "final.pt").unlink()
+
+    result = run_study([variant], preset, tmp_path, progress=False, workers=1)
+    assert (done / "final.pt").stat().st_mtime_ns == stamp  # the finished run was not rerun
+    assert [r["episodes"] for r in result.runs] == [4, 4]
+    resumed = RunDir(cut).read_metrics()
+    assert [int(r["episode"]) for r in resumed] == [0, 1, 2, 3]
+    unbroken = tmp_path / "unbroken"
+    train(TrainConfig(episodes=4, **config), unbroken, progress=False)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rows]  # noqa: E731
+    assert strip(resumed) == strip(RunDir(unbroken).read_metrics())
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (pip install 'qnav[ray]')")
+def test_ray_executor_runs_a_smoke_study(tmp_path):
+    preset = Preset(episodes=2, seeds=(0, 1), window=1, eval_limit=1, env={"max_steps": 15}, checkpoint_every=1)
+    variants = [Variant("NavA2C", {"model": "nava2c"})]
+    result = run_study(variants, preset, tmp_path, executor="ray", workers=2, progress=False)
+    assert [r["seed"] for r in result.runs] == [0, 1]
+    assert all(r["episodes"] == 2 for r in result.runs)
+    assert all((run_dir_for(tmp_path, variants[0], s) / "eval_test.json").exists() for s in (0, 1))
+
+
+def test_bad_study_arguments_exit_2(tmp_path, capsys):
+    module = _load("noisy_training")
+    with pytest.raises(SystemExit) as exc:
+        module.study_main("noisy_training", module.PRESETS, module.noisy_training, tmp_path,
+                          ["--preset", "huge"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--preset" in err[0] and "quick" in err[0]
