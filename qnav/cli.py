@@ -77,6 +77,9 @@ def _build_parser() -> argparse.ArgumentParser:
     t.add_argument("--lr", type=float, default=None, help=f"Adam learning rate (default {d.lr})")
     t.add_argument("--entropy-coef", type=float, default=None, help=f"default {d.entropy_coef}")
     t.add_argument("--entropy-coef-final", type=float, default=None, help="linear schedule end value")
+    t.add_argument("--return-normalization", choices=("running", "episode", "none"), default=None,
+                   help=f"how returns are normalised (default {d.return_normalization})")
+    t.add_argument("--gamma", type=float, default=None, help=f"discount (default {d.gamma})")
     t.add_argument("--checkpoint-every", type=_positive_int, default=None, help=f"default {d.checkpoint_every}")
     t.add_argument("--env", action="append", default=None, metavar="KEY=JSON",
                    help="override an env config key, e.g. --env max_steps=300 (repeatable)")
@@ -144,8 +147,20 @@ def _cmd_train(args) -> int:
         config = saved
     elif run.exists():
         raise UsageError(f"qnav train: {args.out} already holds a run; add --resume to continue it or choose another --out")
-    config.validate()
-    _check_backend(config)
+    try:
+        config.validate()
+        _check_backend(config)
+        if args.resume:
+            checkpoint = run.load_checkpoint()
+            if checkpoint is not None and config.episodes < checkpoint["episode"]:
+                raise UsageError(f"qnav train: --episodes {config.episodes} is fewer than the {checkpoint['episode']} "
+                                 "episodes this run already has")
+        run.path.mkdir(parents=True, exist_ok=True)
+    except (ValueError, TypeError) as err:
+        raise UsageError(f"qnav: error: {err}") from None
+    except OSError as err:
+        raise UsageError(f"qnav train: cannot use --out {args.out}: {err.strerror or err}") from None
+    # From here on a failure is not a usage error: let it show its traceback.
     path = train(config, args.out, resume=args.resume, progress=not args.no_progress, threads=args.threads)
     print(f"run saved to {path}")
     return 0
@@ -161,7 +176,13 @@ def _cmd_eval(args) -> int:
     import torch
 
     from .evaluation import evaluate_run, format_metrics
+    from .rundir import RunDir
     torch.set_num_threads(1)
+    run = RunDir(args.run_dir)
+    if not run.exists():
+        raise UsageError(f"qnav eval: {args.run_dir} is not a qnav run directory (no config.json)")
+    if run.load_checkpoint(final_first=True) is None:
+        raise UsageError(f"qnav eval: {args.run_dir} has no checkpoint yet")
     result = evaluate_run(args.run_dir, scenes=args.scenes, deterministic=args.deterministic, limit=args.limit,
                           seed=args.seed, progress=not args.no_progress)
     if args.json:
@@ -195,6 +216,7 @@ def main(argv=None) -> int:
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     warnings.filterwarnings("ignore", category=UserWarning)
     parser = _build_parser()
+    args = argparse.Namespace(command=None)
     try:
         args = parser.parse_args(argv)
         handler = {"train": _cmd_train, "eval": _cmd_eval, "backends": _cmd_backends}[args.command]
@@ -202,12 +224,9 @@ def main(argv=None) -> int:
     except UsageError as err:
         print(str(err), file=sys.stderr)
         return EXIT_USAGE
-    except (ValueError, TypeError) as err:
-        # invalid values and combinations from the API: one line, no traceback
-        print(f"qnav: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
     except KeyboardInterrupt:
-        print("qnav: interrupted; resume with --resume", file=sys.stderr)
+        hint = "; continue with the same command plus --resume" if args.command == "train" else ""
+        print(f"qnav: interrupted{hint}", file=sys.stderr)
         return 130
 
 

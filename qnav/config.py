@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 MODELS = ("navq", "nava2c")
@@ -59,8 +60,17 @@ class TrainConfig:
         if self.return_normalization not in RETURN_NORMALIZATIONS:
             raise ValueError(f"return_normalization must be one of {', '.join(RETURN_NORMALIZATIONS)}, "
                              f"got {self.return_normalization!r}")
+        for name in ("lr", "gamma", "entropy_coef", "value_coef", "entropy_coef_final", "return_floor",
+                     "max_grad_norm", "p1", "p2", "gate_error"):
+            value = getattr(self, name)
+            if value is not None and not math.isfinite(value):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
+        if self.max_grad_norm is not None and not self.max_grad_norm > 0:
+            raise ValueError(f"max_grad_norm must be > 0 or None, got {self.max_grad_norm}")
+        if self.entropy_coef_final is not None and self.entropy_coef_final < 0:
+            raise ValueError(f"entropy_coef_final must be >= 0, got {self.entropy_coef_final}")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
         for name in ("entropy_coef", "value_coef"):

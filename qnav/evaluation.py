@@ -78,8 +78,8 @@ def evaluate_run(run_dir, *, scenes: str = "test", deterministic: bool = False, 
         chosen = [chosen[int(i * step)] for i in range(limit)]
     outcomes = run_episodes(agent, env, chosen, deterministic=deterministic, seed=seed, progress=progress)
     dt = 1.0 / env.config["policy_frequency"]
-    result = {"run": str(Path(run_dir).name), "scenes": scenes, "deterministic": deterministic,
-              "metrics": driving_metrics(outcomes, dt), "episodes": outcomes}
+    result = {"run": str(Path(run_dir).name), "scenes": scenes, "deterministic": deterministic, "limit": limit,
+              "seed": seed, "metrics": driving_metrics(outcomes, dt), "episodes": outcomes}
     suffix = "_deterministic" if deterministic else ""
     atomic_write_bytes(Path(run_dir) / f"eval_{scenes}{suffix}.json", (json.dumps(result, indent=2) + "\n").encode())
     return result

@@ -48,8 +48,26 @@ class Preset:
 
 # -- one run -------------------------------------------------------------------------------
 
-def run_is_finished(run_dir: Path) -> bool:
-    return (Path(run_dir) / "final.pt").exists() and (Path(run_dir) / "eval_test.json").exists()
+def run_is_finished(run_dir: Path, config: dict | None = None, eval_limit: int | None = None) -> bool:
+    """True if the run was trained to the end and evaluated as the study asks. A run directory
+    that holds a different configuration raises ``ValueError`` rather than being reused."""
+    run_dir = Path(run_dir)
+    if config is not None and RunDir(run_dir).exists():
+        from .trainer import check_same_run
+        check_same_run(TrainConfig.from_dict(RunDir(run_dir).read_config()), TrainConfig.from_dict(config))
+        if RunDir(run_dir).read_config()["episodes"] != config["episodes"]:
+            return False
+    if not (run_dir / "final.pt").exists():
+        return False
+    return _eval_matches(run_dir, eval_limit)
+
+
+def _eval_matches(run_dir: Path, eval_limit: int | None) -> bool:
+    path = Path(run_dir) / "eval_test.json"
+    if not path.exists():
+        return False
+    saved = json.loads(path.read_text())
+    return saved.get("limit") == eval_limit and saved.get("seed") == 0 and not saved.get("deterministic")
 
 
 def execute_run(run_dir: str, config: dict, eval_limit: int | None) -> str:
@@ -62,8 +80,8 @@ def execute_run(run_dir: str, config: dict, eval_limit: int | None) -> str:
     run_dir = Path(run_dir)
     if not (run_dir / "final.pt").exists():
         train(TrainConfig.from_dict(config), run_dir, resume=RunDir(run_dir).exists(), progress=False)
-    if not (run_dir / "eval_test.json").exists():
-        evaluate_run(run_dir, scenes="test", limit=eval_limit)
+    if not _eval_matches(run_dir, eval_limit):
+        evaluate_run(run_dir, scenes="test", limit=eval_limit, seed=0)
     return str(run_dir)
 
 
@@ -197,7 +215,7 @@ def run_study(variants: list[Variant], preset: Preset, out_dir, *, executor: str
                                     "checkpoint_every": preset.checkpoint_every,
                                     "env": {**preset.env, **variant.config.get("env", {})}}).validate()
             run_dir = run_dir_for(out_dir, variant, seed)
-            if not run_is_finished(run_dir):
+            if not run_is_finished(run_dir, config.to_dict(), preset.eval_limit):
                 jobs.append((str(run_dir), config.to_dict(), preset.eval_limit))
     execute(jobs, executor=executor, workers=workers, address=address, progress=progress)
     return collect(variants, preset, out_dir)
@@ -299,8 +317,11 @@ def compare(result: StudyResult, a: str, b: str, key: str = "auc") -> str:
     n = min(rows[a]["seeds"], rows[b]["seeds"])
     se = math.sqrt((sa**2 + sb**2) / max(n, 1))
     diff = ma - mb
-    verdict = ("within the seed-to-seed noise" if se == 0 or abs(diff) < 2 * se
-               else ("clearly higher" if diff > 0 else "clearly lower"))
+    if n < 2:
+        verdict = "not comparable with one seed (no seed-to-seed spread to compare against)"
+    else:
+        verdict = ("within the seed-to-seed noise" if abs(diff) < 2 * se
+                   else ("clearly higher" if diff > 0 else "clearly lower"))
     return (f"{a}: {key} {ma:.3f} ± {sa:.3f}; {b}: {mb:.3f} ± {sb:.3f}; difference {diff:+.3f} "
             f"(2 standard errors = {2 * se:.3f}): {a} is {verdict}.")
 

@@ -191,8 +191,11 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     env = make_env(config)
     agent = make_agent(config, env)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.lr)
-    actions_gen = torch.Generator().manual_seed(config.seed)
-    scene_rng = np.random.default_rng(config.seed)
+    # Independent streams from one seed: weights (torch global, in make_agent), actions, scenes;
+    # the backend's shots and gate error draw from default_rng(seed) itself.
+    action_seed, scene_seed = np.random.SeedSequence([config.seed, 1]).generate_state(2)
+    actions_gen = torch.Generator().manual_seed(int(action_seed))
+    scene_rng = np.random.default_rng(int(scene_seed))
     moments = RunningMoments()
     grid = env.config["train_grid"]  # the env's training scenes (615 by default)
     scenes = scene_grid(grid["ped_speed"], grid["ped_distance"])
@@ -200,6 +203,10 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
 
     checkpoint = run.load_checkpoint() if resume else None
     if checkpoint is not None:
+        check_same_run(TrainConfig.from_dict(checkpoint["config"]), config)
+        if config.episodes < checkpoint["episode"]:
+            raise ValueError(f"episodes={config.episodes} is fewer than the {checkpoint['episode']} episodes "
+                             f"this run already has")
         agent.load_state_dict(checkpoint["agent"])
         optimizer.load_state_dict(checkpoint["optimizer"])
         actions_gen.set_state(checkpoint["actions_rng"])
@@ -209,9 +216,12 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
         start, wall = checkpoint["episode"], checkpoint["wall_seconds"]
     run.write_config(config.to_dict())
     run.start_metrics(keep_episodes=start)
+    if start < config.episodes and run.final_path.exists():
+        run.final_path.unlink()  # a run being extended: the old final agent is no longer final
 
     from torch.utils.tensorboard import SummaryWriter
-    writer = SummaryWriter(str(run.tensorboard), purge_step=start if start else None)
+    # purge_step drops events a killed run wrote after its last checkpoint (they are replayed)
+    writer = SummaryWriter(str(run.tensorboard), purge_step=start if resume else None)
     bar = _progress(progress, start, config.episodes)
     smoothed = None
     try:
@@ -240,13 +250,15 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                 writer.add_scalar(f"train/{key}", row[key], episode)
 
             done = episode + 1
-            if done % config.checkpoint_every == 0 or done == config.episodes:
+            snapshot = done % config.snapshot_every == 0
+            if done % config.checkpoint_every == 0 or done == config.episodes or snapshot:
+                writer.flush()  # the checkpoint must not cover scalars still in the writer's buffer
                 run.save_checkpoint({
                     "episode": done, "agent": agent.state_dict(), "optimizer": optimizer.state_dict(),
                     "actions_rng": actions_gen.get_state(), "scene_rng": scene_rng.bit_generator.state,
                     "backend": _rng_state(agent), "return_moments": moments.state_dict(),
                     "wall_seconds": wall, "config": config.to_dict(),
-                }, snapshot=done % config.snapshot_every == 0, final=done == config.episodes)
+                }, snapshot=snapshot, final=done == config.episodes)
             smoothed = row["return"] if smoothed is None else 0.95 * smoothed + 0.05 * row["return"]
             total_circuits, total_shots = _backend_counts(agent)
             bar.set_postfix_str(f"return {smoothed:+.3f}  circuits {total_circuits:,}  shots {total_shots:,}")
@@ -254,7 +266,21 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     finally:
         bar.close()
         writer.close()
+    if not run.final_path.exists():
+        # killed between the last checkpoint and final.pt: the checkpoint is the final agent
+        last = run.load_checkpoint()
+        if last is not None and last["episode"] == config.episodes:
+            run.save_checkpoint(last, final=True)
     return run.path
+
+
+def check_same_run(saved: TrainConfig, requested: TrainConfig) -> None:
+    """A run may only be continued with the settings it was started with (``episodes`` aside)."""
+    a, b = saved.to_dict(), requested.to_dict()
+    for key in a:
+        if key != "episodes" and a[key] != b.get(key):
+            raise ValueError(f"cannot resume: the run was started with {key}={a[key]!r}, not {b.get(key)!r}; "
+                             "start a new run directory for other settings")
 
 
 def _backend_counts(agent) -> tuple[int, int]:

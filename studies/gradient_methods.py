@@ -66,8 +66,9 @@ def gradient_variance(repeats: int, seed: int = 0, env: dict | None = None) -> l
         var = samples.var(0, ddof=1).mean()
         rows.append({"shots": shots, "repeats": repeats, "mean_variance": float(var),
                      "variance_x_shots": float(var * shots),
-                     "bias_over_se": float(np.abs(samples.mean(0) - exact).max()
-                                           / np.sqrt(samples.var(0, ddof=1).max() / repeats)),
+                     # per component: |mean - exact| in standard errors of that component's mean
+                     "bias_over_se": float(np.max(np.abs(samples.mean(0) - exact)
+                                                  / np.sqrt(samples.var(0, ddof=1) / repeats + 1e-300))),
                      "relative_error": float(np.linalg.norm(samples - exact, axis=1).mean() / np.linalg.norm(exact))})
     return rows
 
@@ -117,7 +118,8 @@ def gradient_methods(preset: Preset, out: Path, args) -> str:
         + ("The curves coincide: on an exact simulator the three methods are the same gradient, so the paper's "
            "slower parameter-shift curve cannot come from the method itself." if gap < 1e-3 else
            "The curves separate: the gradients agree to about 1e-6 per update (tests), but those differences "
-           "change sampled actions and trajectories diverge (chaotic amplification, not a slower method)."),
+           "can flip a sampled action, after which the trajectories differ (floating-point divergence, "
+           "not a slower method)."),
         "- " + compare(result, "parameter-shift", "backprop"),
     ] + [f"- Shot noise, {s} shots: " + compare(result, f"parameter-shift, {s} shots", "parameter-shift") for s in SHOTS] + [
         "", "## Gradient variance per shot count", "",

@@ -56,7 +56,8 @@ def noisy_training(preset: Preset, out: Path, args) -> str:
         f"- Quantum cost: parameter-shift ran {rows[names[2]]['circuits']:,} circuits over all seeds, "
         f"backprop {rows[names[1]]['circuits']:,}; the noisy variant took {rows[names[3]]['shots']:,} shots.",
         "", "On an exact simulator parameter-shift and backprop compute the same gradient (tests/test_train.py "
-        "checks the first update), so any gap between those two curves is seed noise, not the method.",
+        "checks the first update), so any gap between those two curves comes from floating-point differences "
+        "that eventually flip a sampled action, not from the method.",
     ]
     (out / "summary.md").write_text("\n".join(text) + "\n")
     return "\n".join(text[text.index("## What the numbers show"):])

@@ -62,17 +62,39 @@ def _depolarize(rho: np.ndarray, lam: float, wires: tuple[int, ...], n: int) -> 
     return (1 - lam) * rho + lam * full
 
 
+def gate_sequence(n: int, layers: int, sublayers: int):
+    """``(name, wires, angle column)`` in order, built from REFERENCE.md section 1 alone (not from
+    ``QIDEP.gates``), so a wrong gate order or entangler in qnav shows up as a mismatch."""
+    seq, col = [], 0
+    for _ in range(layers):
+        for _ in range(sublayers):
+            for j in range(n):
+                for name in ("RX", "RY", "RZ"):
+                    seq.append((name, (j,), col))
+                    col += 1
+            for name in ("RY", "RZ"):
+                for j in range(n):
+                    seq.append((name, (j,), col))
+                    col += 1
+            if n == 2:
+                seq.append(("CZ", (0, 1), None))
+            elif n > 2:
+                seq += [("CZ", (j, (j + 1) % n), None) for j in range(n)]
+    return seq
+
+
 def expvals(circuit, angles: np.ndarray, p1: float = 0.0, p2: float = 0.0) -> np.ndarray:
-    """``<Z_j>`` for one row of gate angles, with optional depolarizing after every gate."""
+    """``<Z_j>`` for one row of gate angles (columns as in :func:`angles`), with optional
+    depolarizing after every gate."""
     n = circuit.n_qubits
     rho = np.zeros((2**n, 2**n), dtype=complex)
     rho[0, 0] = 1
-    for g in circuit.gates:
-        u = rot(g.name, angles[g.angle]) if g.is_rotation else CZ
-        rho = _apply(rho, u, g.wires, n)
-        lam = p1 if len(g.wires) == 1 else p2
+    for name, wires, col in gate_sequence(n, circuit.n_layers, circuit.num_sublayers):
+        u = rot(name, angles[col]) if col is not None else CZ
+        rho = _apply(rho, u, wires, n)
+        lam = p1 if len(wires) == 1 else p2
         if lam:
-            rho = _depolarize(rho, lam, g.wires, n)
+            rho = _depolarize(rho, lam, wires, n)
     diag = np.real(np.diag(rho))
     out = []
     for j in range(n):

@@ -81,9 +81,19 @@ def test_backprop_and_parameter_shift_give_the_same_first_update():
     assert torch.equal(actions_b, actions_s)
     for name in grads_b:
         assert torch.allclose(grads_b[name], grads_s[name], atol=1e-9, rtol=1e-7), name
-    # the critic's gradient reaches the encoder and LSTM (they would differ from zero without it too,
-    # through the actor, so compare against a run whose critic gradient is cut)
-    assert grads_b["critic.weights"].abs().max() > 0 and grads_b["lstm.weight_hh"].abs().max() > 0
+    assert grads_b["critic.weights"].abs().max() > 0
+
+
+def test_critic_gradient_reaches_encoder_and_lstm():
+    # The LSTM also gets gradient through the actor, so compare with the critic's share cut off.
+    config = TrainConfig(model="navq", diff_method="parameter-shift", seed=3, env={"max_steps": 30})
+    env = make_env(config)
+    agent = make_agent(config, env)
+    episode = collect_episode(env, agent, (1.5, 20.0), torch.Generator().manual_seed(0), seed=0)
+    _, h = agent.unroll(episode.grids, episode.scalars)
+    agent.critic(h).sum().backward()
+    assert agent.lstm.weight_hh.grad.abs().max() > 0 and agent.encoder.head[0].weight.grad.abs().max() > 0
+    assert all(p.grad is None for p in agent.actor.parameters())
 
 
 def test_eval_metrics_from_known_outcomes():
@@ -140,9 +150,14 @@ def _strip_wall(rows):
     return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rows]
 
 
-def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path):
+@pytest.mark.parametrize("backend", [
+    [],
+    # shots and gate error draw from the backend's generator: its state must be restored too
+    ["--backend", "gate-error", "--shots", "100"],
+], ids=["exact", "gate-error-shots"])
+def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path, backend):
     flags = ["--model", "navq", "--diff-method", "parameter-shift", "--seed", "4", "--episodes", "14",
-             "--checkpoint-every", "3", "--no-progress", "--env", "max_steps=25"]
+             "--checkpoint-every", "3", "--no-progress", "--env", "max_steps=25", *backend]
     unbroken = tmp_path / "unbroken"
     assert _cli("train", *flags, "--out", str(unbroken)).wait(timeout=300) == 0
 
@@ -157,20 +172,36 @@ def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path):
         proc = _cli("train", *flags, "--out", str(broken), "--resume")
     assert proc.wait(timeout=300) == 0
     assert _strip_wall(_rows(broken)) == _strip_wall(_rows(unbroken))
+    assert _tensorboard_steps(broken) == _tensorboard_steps(unbroken) == list(range(14))
+
+
+def _tensorboard_steps(run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    acc = EventAccumulator(str(run / "tensorboard"))
+    acc.Reload()
+    return sorted(e.step for e in acc.Scalars("train/return"))
 
 
 def test_resume_drops_a_half_written_row(tmp_path):
-    run = _train(tmp_path, "partial", "--model", "nava2c", "--checkpoint-every", "2", episodes=3)
+    run = _train(tmp_path, "partial", "--model", "nava2c", "--checkpoint-every", "2", episodes=4)
     rows = _rows(run)
-    # pretend the process died while appending episode 3 after checkpointing episode 2
-    checkpoint = torch.load(run / "checkpoint.pt", weights_only=False)
-    with open(run / "metrics.csv", "a") as f:
-        f.write("3,0.1,0.5")
-    assert main(["train", "--out", str(run), "--resume", "--episodes", "5", "--no-progress"]) == 0
-    assert checkpoint["episode"] == 3
+    # Pretend the process died while appending episode 3, with the last checkpoint at episode 2:
+    # roll the checkpoint back and cut the last CSV row in half.
+    rundir = RunDir(run)
+    snapshot = torch.load(run / "checkpoint.pt", weights_only=False)
+    assert snapshot["episode"] == 4
+    text = (run / "metrics.csv").read_text().splitlines(keepends=True)
+    (run / "metrics.csv").write_text("".join(text[:-1]) + text[-1][: len(text[-1]) // 2])
+    assert [int(r["episode"]) for r in rundir.read_metrics()] == [0, 1, 2]  # the cut row is not a row
+    # a fresh run to episode 2 gives the checkpoint the killed run would have had
+    twin = _train(tmp_path, "twin", "--model", "nava2c", "--checkpoint-every", "2", episodes=2)
+    (run / "checkpoint.pt").write_bytes((twin / "checkpoint.pt").read_bytes())
+    (run / "final.pt").unlink()
+    assert main(["train", "--out", str(run), "--resume", "--no-progress"]) == 0
     after = _rows(run)
-    assert [int(r["episode"]) for r in after] == [0, 1, 2, 3, 4]
-    assert _strip_wall(after[:3]) == _strip_wall(rows)
+    assert [int(r["episode"]) for r in after] == [0, 1, 2, 3]
+    assert _strip_wall(after) == _strip_wall(rows)
+    assert torch.load(run / "final.pt", weights_only=False)["episode"] == 4
 
 
 # -- command-line errors ---------------------------------------------------------------------
@@ -186,6 +217,8 @@ def test_resume_drops_a_half_written_row(tmp_path):
     (["train", "--out", "X", "--resume"], ["--resume", "no run"]),
     (["train"], ["--out"]),
     (["eval", "nowhere"], ["not a qnav run directory"]),
+    (["train", "--out", "/proc/qnav-cannot-write"], ["cannot use --out"]),
+    (["train", "--lr", "nan", "--out", "X"], ["lr", "finite"]),
     (["fly"], ["invalid choice", "train"]),
 ])
 def test_invalid_flags_exit_2_with_one_line(tmp_path, args, words):
@@ -204,6 +237,7 @@ def test_existing_run_needs_resume(tmp_path):
     run = _train(tmp_path, "twice", "--model", "nava2c", episodes=1)
     assert main(["train", "--model", "nava2c", "--out", str(run)]) == 2
     assert main(["train", "--model", "navq", "--out", str(run), "--resume"]) == 2  # differs from the saved run
+    assert main(["train", "--out", str(run), "--resume", "--episodes", "1", "--no-progress"]) == 0  # nothing to add
 
 
 def test_help_on_every_command():

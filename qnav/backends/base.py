@@ -40,7 +40,8 @@ class Engine(ABC):
 
     def __init__(self, backend: str = "exact", depolarizing: Depolarizing | None = None, **options):
         if options:
-            raise TypeError(f"engine {self.name!r} takes no options {sorted(options)}")
+            raise ValueError(f"engine {self.name!r} takes no options {sorted(options)} (device= applies to "
+                             "backend 'device' on engine 'aer')")
         self.backend = backend
         self.depolarizing = depolarizing
         self.options: dict = {}
@@ -199,6 +200,8 @@ def make_backend(name: str, *, engine: str = "pennylane", shots: int | None = No
         raise ValueError(f"unknown backend {name!r}; valid: {', '.join(BACKENDS)}")
     engines = _engines()
     if engine not in engines:
+        if engine == "aer":
+            raise ValueError("engine 'aer' needs qiskit-aer, which is not installed (pip install qiskit-aer)")
         raise ValueError(f"unknown engine {engine!r}; valid: {', '.join(engines)}")
     engine_cls = engines[engine]
     if name not in engine_cls.backends:
@@ -212,7 +215,8 @@ def make_backend(name: str, *, engine: str = "pennylane", shots: int | None = No
     if name == "shots" and shots is None:
         raise ValueError("backend 'shots' needs shots=N (a positive integer)")
     if name == "exact" and shots is not None:
-        raise ValueError(f"backend 'exact' means shots=None; for {shots} shots use make_backend('shots', shots={shots})")
+        raise ValueError(f"backend 'exact' means no shots; for {shots} shots use backend 'shots' "
+                         f"(make_backend('shots', shots={shots}), or --backend shots --shots {shots})")
     if (p1 is not None or p2 is not None) and name != "depolarizing":
         raise ValueError(f"p1/p2 set the depolarizing strength and apply only to backend 'depolarizing', not {name!r}")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):

@@ -63,6 +63,8 @@ class PennyLaneEngine(Engine):
                             qml.QubitChannel(self._kraus[2], wires=g.wires)
                 if measure == "probs":
                     return qml.probs(wires=range(circuit.n_qubits))
+                if measure == "density":
+                    return qml.density_matrix(wires=range(circuit.n_qubits))
                 return [qml.expval(qml.Z(j)) for j in range(circuit.n_qubits)]
 
             # Keep the circuit alive with its QNode so id() stays unique.
@@ -78,7 +80,13 @@ class PennyLaneEngine(Engine):
         # One probability vector per row serves exact <Z_j> (probs @ signs, differentiable
         # for backprop) and shot sampling alike; on default.mixed it is also cheaper than
         # n separate expectation values.
-        probs = self._qnode(circuit, diff_method, "probs")(angles).reshape(-1, 2**circuit.n_qubits)
+        if self.depolarizing is not None:
+            # default.mixed returns its density matrices about twice as fast as it post-processes
+            # qml.probs over a broadcast batch; the diagonal is the same probabilities.
+            rho = self._qnode(circuit, diff_method, "density")(angles)
+            probs = torch.diagonal(rho, dim1=-2, dim2=-1).real.reshape(-1, 2**circuit.n_qubits)
+        else:
+            probs = self._qnode(circuit, diff_method, "probs")(angles).reshape(-1, 2**circuit.n_qubits)
         if shots is not None:
             return torch.from_numpy(sample_expvals(probs, circuit.n_qubits, shots, rng))
         return probs @ torch.from_numpy(z_signs(circuit.n_qubits)).to(probs.dtype)
