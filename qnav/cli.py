@@ -82,7 +82,8 @@ def _build_parser() -> argparse.ArgumentParser:
     t.add_argument("--gamma", type=float, default=None, help=f"discount (default {d.gamma})")
     t.add_argument("--checkpoint-every", type=_positive_int, default=None, help=f"default {d.checkpoint_every}")
     t.add_argument("--env", action="append", default=None, metavar="KEY=JSON",
-                   help="override an env config key, e.g. --env max_steps=300 (repeatable)")
+                   help=f"override an env config key, e.g. --env max_steps=300 (repeatable; "
+                        f"training defaults {d.env})")
     t.add_argument("--out", required=True, metavar="DIR", help="run directory")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -115,7 +116,7 @@ def _config_from_args(args) -> tuple[TrainConfig, dict]:
         if value is not None:
             given[f.name] = value
     if args.env:
-        env = {}
+        env = dict(TrainConfig().env)  # flags add to the training defaults
         for item in args.env:
             key, sep, raw = item.partition("=")
             if not sep or not key:

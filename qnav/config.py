@@ -7,6 +7,10 @@ import math
 from dataclasses import dataclass, field
 
 MODELS = ("navq", "nava2c")
+# The agent decides every 0.2 s (4 simulation steps of 0.05 s) for at most 125 decisions, i.e. the
+# paper's 500 simulation steps (25 s). Deciding every 0.05 s, the policy gradient of one-update-per-
+# episode A2C was too noisy to learn within 2500 episodes here (README, "Learning check").
+TRAINING_ENV = {"policy_frequency": 5, "max_steps": 125}
 RETURN_NORMALIZATIONS = ("running", "episode", "none")
 
 
@@ -31,21 +35,22 @@ class TrainConfig:
     # training (paper and authors' code)
     episodes: int = 2500
     seed: int = 0
-    lr: float = 5e-4
+    lr: float = 3e-3                    # paper: 5e-4 (see README, "Learning check")
     gamma: float = 0.99
     value_coef: float = 1.0
-    entropy_coef: float = 0.01          # entropy bonus at the first episode
+    entropy_coef: float = 0.001         # entropy bonus at the first episode
     entropy_coef_final: float | None = None  # linear schedule to this value at the last episode
     return_floor: float | None = -1.0   # authors' code clamps discounted returns at -1
     # "episode": zero mean / unit variance within each episode (authors' code); "running": with the
     # mean and variance of all returns seen so far, which keeps "this episode went better than the
     # last ones" in the advantage (see README, learning check)
-    return_normalization: str = "running"
+    return_normalization: str = "episode"
     max_grad_norm: float | None = None
     # bookkeeping
     checkpoint_every: int = 10          # episodes between resumable checkpoints
     snapshot_every: int = 500           # episodes between kept copies under checkpoints/
-    env: dict = field(default_factory=dict)  # overrides of the env's default_config()
+    # overrides of the env's default_config(); flags and studies add to these
+    env: dict = field(default_factory=lambda: dict(TRAINING_ENV))
 
     def validate(self) -> "TrainConfig":
         if self.model not in MODELS:

@@ -213,7 +213,7 @@ def run_study(variants: list[Variant], preset: Preset, out_dir, *, executor: str
         for seed in preset.seeds:
             config = TrainConfig(**{**variant.config, "episodes": preset.episodes, "seed": seed,
                                     "checkpoint_every": preset.checkpoint_every,
-                                    "env": {**preset.env, **variant.config.get("env", {})}}).validate()
+                                    "env": {**TrainConfig().env, **preset.env, **variant.config.get("env", {})}}).validate()
             run_dir = run_dir_for(out_dir, variant, seed)
             if not run_is_finished(run_dir, config.to_dict(), preset.eval_limit):
                 jobs.append((str(run_dir), config.to_dict(), preset.eval_limit))

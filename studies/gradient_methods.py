@@ -20,7 +20,7 @@ from qnav.study import Preset, Variant, compare, markdown_table, plot_curves, ru
 
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
-    "quick": Preset(episodes=400, seeds=(0, 1), window=40, eval_limit=60),
+    "quick": Preset(episodes=800, seeds=(0, 1), window=50, eval_limit=60),
     "paper": Preset(episodes=2500, seeds=(0, 1, 2, 3, 4, 5), window=100, eval_limit=None),
 }
 VARIANCE_REPEATS = {"smoke": 8, "quick": 200, "paper": 500}
@@ -44,7 +44,8 @@ def gradient_variance(repeats: int, seed: int = 0, env: dict | None = None) -> l
     from qnav.trainer import collect_episode, make_agent, make_env
 
     torch.set_num_threads(1)
-    config = TrainConfig(**{**REDUCED, "diff_method": "parameter-shift", "seed": seed, "env": env or {}})
+    config = TrainConfig(**{**REDUCED, "diff_method": "parameter-shift", "seed": seed,
+                            "env": {**TrainConfig().env, **(env or {})}})
     env_ = make_env(config)
     agent = make_agent(config, env_)
     episode = collect_episode(env_, agent, (1.2, 20.0), torch.Generator().manual_seed(seed), seed=seed)

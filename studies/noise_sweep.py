@@ -16,7 +16,7 @@ from qnav.study import Preset, Variant, compare, markdown_table, run_study, stud
 
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
-    "quick": Preset(episodes=300, seeds=(0, 1), window=30, eval_limit=40),
+    "quick": Preset(episodes=500, seeds=(0, 1), window=30, eval_limit=40),
     "paper": Preset(episodes=2500, seeds=(0, 1, 2, 3, 4, 5), window=100, eval_limit=None),
 }
 

@@ -124,7 +124,7 @@ def test_eval_on_a_run_with_known_outcomes(tmp_path):
     checkpoint["agent"][f"{last}.bias"][ACCELERATE] = 1e4
     torch.save(checkpoint, run / "final.pt")
     result = evaluate_run(run, scenes="test", limit=6)
-    env = make_env(TrainConfig(env={"max_steps": 40}))
+    env = make_env(TrainConfig.from_dict(checkpoint["config"]))
     for outcome in result["episodes"]:
         env.reset(options={"ped_speed": outcome["ped_speed"], "ped_distance": outcome["ped_distance"]})
         steps, done, ret, near = 0, False, 0.0, False

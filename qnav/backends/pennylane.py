@@ -50,17 +50,32 @@ class PennyLaneEngine(Engine):
             dep = self.depolarizing
 
             def body(angles):
+                # One-qubit depolarizing commutes with every one-qubit unitary and composes as
+                # (1 - lam1)(1 - lam2), so the channels of a run of one-qubit gates on a wire are
+                # applied as one channel before the next CZ on that wire (or at the end): exactly
+                # the same state, a third of the channel applications.
+                survival = [1.0] * circuit.n_qubits
+
+                def flush(wire):
+                    if survival[wire] < 1.0:
+                        # PennyLane's p is 3/4 of Qiskit's lam (REFERENCE.md section 2).
+                        qml.DepolarizingChannel(3 * (1 - survival[wire]) / 4, wires=wire)
+                        survival[wire] = 1.0
+
                 for g in circuit.gates:
                     if g.is_rotation:
                         getattr(qml, g.name)(angles[..., g.angle], wires=g.wires)
+                        if dep is not None:
+                            survival[g.wires[0]] *= 1 - dep.p1
                     else:
+                        if dep is not None:
+                            for wire in g.wires:
+                                flush(wire)
                         qml.CZ(wires=g.wires)
-                    if dep is not None:
-                        if len(g.wires) == 1:
-                            # PennyLane's p is 3/4 of Qiskit's lam (REFERENCE.md section 2).
-                            qml.DepolarizingChannel(3 * dep.p1 / 4, wires=g.wires[0])
-                        else:
+                        if dep is not None:
                             qml.QubitChannel(self._kraus[2], wires=g.wires)
+                for wire in range(circuit.n_qubits):
+                    flush(wire)
                 if measure == "probs":
                     return qml.probs(wires=range(circuit.n_qubits))
                 if measure == "density":

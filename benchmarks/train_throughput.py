@@ -1,0 +1,73 @@
+"""Training throughput: wall time per episode for NavA2C and Nav-Q, in the same run.
+
+Each model trains ``--episodes`` episodes from the same seed on scenario 1 (500-step cap);
+the table reports seconds per episode and per step, and Nav-Q's ratio to NavA2C
+(target: at most 1.5x). Nav-Q runs with parameter-shift on ``exact`` and on the paper's
+noisy setting (depolarizing + gate error + 1000 shots).
+
+    python benchmarks/train_throughput.py [--episodes 20] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import tempfile
+import warnings
+from pathlib import Path
+
+warnings.filterwarnings("ignore")
+
+from qnav.config import TrainConfig  # noqa: E402
+from qnav.trainer import train  # noqa: E402
+
+VARIANTS = [
+    ("NavA2C", dict(model="nava2c")),
+    ("Nav-Q parameter-shift, exact", dict(model="navq", diff_method="parameter-shift")),
+    ("Nav-Q backprop, exact", dict(model="navq", diff_method="backprop")),
+    ("Nav-Q parameter-shift, depolarizing + gate error + 1000 shots",
+     dict(model="navq", diff_method="parameter-shift", backend="depolarizing", gate_error=0.01, shots=1000)),
+]
+
+
+def measure(kwargs: dict, episodes: int, seed: int) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        # one warm-up episode (imports, QNode construction) is excluded from the timing
+        train(TrainConfig(episodes=episodes + 1, seed=seed, **kwargs), Path(tmp) / "run", progress=False)
+        with open(Path(tmp) / "run" / "metrics.csv") as f:
+            rows = list(csv.DictReader(f))
+    wall = float(rows[-1]["wall_seconds"]) - float(rows[0]["wall_seconds"])
+    steps = sum(int(r["steps"]) for r in rows[1:])
+    return {"episodes": episodes, "steps": steps, "seconds": wall, "s_per_episode": wall / episodes,
+            "ms_per_step": 1000 * wall / steps, "episodes_per_s": episodes / wall,
+            "circuits": sum(int(r["circuits"]) for r in rows[1:])}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    rows = []
+    for label, kwargs in VARIANTS:
+        rows.append({"variant": label, **measure(kwargs, args.episodes, args.seed)})
+    base = rows[0]["ms_per_step"]
+    for r in rows:
+        r["ratio_to_nava2c"] = r["ms_per_step"] / base
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return
+    print(f"training throughput, {args.episodes} episodes each from seed {args.seed} (same scenes, random init)")
+    head = f"{'variant':<62} {'ep/s':>6} {'s/ep':>6} {'ms/step':>8} {'vs NavA2C':>10}"
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        flag = "" if r["variant"] == "NavA2C" else ("  ok" if r["ratio_to_nava2c"] <= 1.5 else "  MISSED (target 1.5x)")
+        print(f"{r['variant']:<62} {r['episodes_per_s']:>6.2f} {r['s_per_episode']:>6.2f} {r['ms_per_step']:>8.2f} "
+              f"{r['ratio_to_nava2c']:>9.2f}x{flag}")
+
+
+if __name__ == "__main__":
+    main()
