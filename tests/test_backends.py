@@ -29,7 +29,7 @@ def test_invalid_method_combinations(kwargs, method, match):
     (dict(name="noisy"), "unknown backend 'noisy'; valid: exact, shots, depolarizing, gate-error, device"),
     (dict(name="exact", engine="cirq"), "unknown engine 'cirq'; valid: pennylane"),
     (dict(name="shots"), "needs shots=N"),
-    (dict(name="exact", shots=100), "shots=None"),
+    (dict(name="exact", shots=100), "means no shots.*--backend shots"),
     (dict(name="shots", shots=0), "positive integer"),
     (dict(name="shots", shots=10.5), "positive integer"),
     (dict(name="device"), "not available on engine 'pennylane'"),
