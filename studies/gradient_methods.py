@@ -20,7 +20,7 @@ from qnav.study import Preset, Variant, compare, markdown_table, plot_curves, ru
 
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
-    "quick": Preset(episodes=800, seeds=(0, 1), window=50, eval_limit=60),
+    "quick": Preset(episodes=400, seeds=(0, 1), window=40, eval_limit=30),
     "paper": Preset(episodes=2500, seeds=(0, 1, 2, 3, 4, 5), window=100, eval_limit=None),
 }
 VARIANCE_REPEATS = {"smoke": 8, "quick": 200, "paper": 500}
