@@ -16,6 +16,9 @@ import warnings
 from .config import MODELS, TrainConfig
 
 EXIT_USAGE = 2
+# Flags that only mean something for the quantum critic (Nav-Q).
+QUANTUM_FLAGS = ("backend", "engine", "diff_method", "shots", "p1", "p2", "gate_error", "gate_error_targets",
+                 "device", "qubits", "layers")
 
 
 class UsageError(Exception):
@@ -148,6 +151,11 @@ def _cmd_train(args) -> int:
         config = saved
     elif run.exists():
         raise UsageError(f"qnav train: {args.out} already holds a run; add --resume to continue it or choose another --out")
+    if config.model == "nava2c":
+        quantum = [k for k in QUANTUM_FLAGS if k in given]
+        if quantum:
+            flag = "--" + quantum[0].replace("_", "-")
+            raise UsageError(f"qnav train: {flag} configures the quantum critic and applies only to --model navq")
     try:
         config.validate()
         _check_backend(config)

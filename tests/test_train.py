@@ -213,6 +213,7 @@ def test_resume_drops_a_half_written_row(tmp_path):
     (["train", "--backend", "shots", "--out", "X"], ["shots=N"]),
     (["train", "--shots", "0", "--out", "X"], ["--shots", "positive integer"]),
     (["train", "--model", "nava2c", "--backend", "depolarizing", "--out", "X"], ["--model navq"]),
+    (["train", "--model", "nava2c", "--diff-method", "parameter-shift", "--out", "X"], ["--diff-method", "--model navq"]),
     (["train", "--backend", "device", "--out", "X"], ["device", "engine"]),
     (["train", "--out", "X", "--resume"], ["--resume", "no run"]),
     (["train"], ["--out"]),
