@@ -102,6 +102,10 @@ def _build_parser() -> argparse.ArgumentParser:
     e.add_argument("--limit", type=_positive_int, default=None, help="evaluate an even spread of N scenes")
     e.add_argument("--seed", type=_nonneg_int, default=0)
     e.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    e.add_argument("--record", metavar="PATH", default=None,
+                   help="also write one greedy episode to PATH (.gif) for the scene --record-scene")
+    e.add_argument("--record-scene", nargs=2, type=float, metavar=("PED_SPEED", "PED_DISTANCE"),
+                   default=(1.5, 30.0), help="scene of --record (default 1.5 m/s, 30 m)")
     e.add_argument("--no-progress", action="store_true")
 
     b = sub.add_parser("backends", help="the backend x engine x gradient-method matrix",
@@ -192,6 +196,14 @@ def _cmd_eval(args) -> int:
         raise UsageError(f"qnav eval: {args.run_dir} is not a qnav run directory (no config.json)")
     if run.load_checkpoint(final_first=True) is None:
         raise UsageError(f"qnav eval: {args.run_dir} has no checkpoint yet")
+    if args.record:
+        from .evaluation import record_run_episode
+        try:
+            rec = record_run_episode(args.run_dir, args.record, ped_speed=args.record_scene[0],
+                                     ped_distance=args.record_scene[1])
+        except ValueError as err:
+            raise UsageError(f"qnav eval: --record: {err}") from None
+        print(f"recorded {rec['steps']} steps to {args.record}", file=sys.stderr)
     result = evaluate_run(args.run_dir, scenes=args.scenes, deterministic=args.deterministic, limit=args.limit,
                           seed=args.seed, progress=not args.no_progress)
     if args.json:

@@ -85,6 +85,33 @@ def evaluate_run(run_dir, *, scenes: str = "test", deterministic: bool = False, 
     return result
 
 
+def agent_policy(agent, *, deterministic: bool = True, seed: int = 0):
+    """``policy(obs) -> action`` for one episode (it carries the LSTM state; make a new one per episode)."""
+    from .trainer import obs_tensors
+    state = agent.initial_state()
+    generator = torch.Generator().manual_seed(seed)
+
+    @torch.no_grad()
+    def policy(obs):
+        nonlocal state
+        logits, _, state = agent.step(*obs_tensors(obs), state)
+        if deterministic:
+            return int(logits.argmax())
+        return int(torch.multinomial(torch.softmax(logits[0], -1), 1, generator=generator))
+
+    return policy
+
+
+def record_run_episode(run_dir, path, *, ped_speed: float, ped_distance: float, deterministic: bool = True) -> dict:
+    """Write one episode of a run's trained agent to a GIF (or MP4)."""
+    from .envs import record_episode
+    from .trainer import load_agent, make_env
+    agent, config, _ = load_agent(run_dir)
+    env = make_env(config, render_mode="rgb_array")
+    return record_episode(env, agent_policy(agent, deterministic=deterministic), path,
+                          options={"ped_speed": ped_speed, "ped_distance": ped_distance})
+
+
 def format_metrics(metrics: dict) -> str:
     rows = [("episodes", f"{metrics['episodes']}"),
             ("time to goal", f"{metrics['time_to_goal_s']:.2f} s"),

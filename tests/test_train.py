@@ -252,3 +252,13 @@ def test_backends_table(capsys):
     assert main(["backends"]) == 0
     out = capsys.readouterr().out
     assert "parameter-shift" in out and "depolarizing" in out
+
+
+def test_eval_records_an_episode(tmp_path):
+    run = _train(tmp_path, "record", "--model", "nava2c", episodes=1)
+    gif = tmp_path / "episode.gif"
+    assert main(["eval", str(run), "--limit", "1", "--no-progress", "--record", str(gif)]) == 0
+    import imageio.v3 as iio
+    frames = iio.imread(gif, index=None)
+    assert frames.ndim == 4 and frames.shape[0] >= 2 and frames.shape[-1] == 3
+    assert main(["eval", str(run), "--limit", "1", "--no-progress", "--record", str(tmp_path / "x.avi")]) == 2
