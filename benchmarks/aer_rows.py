@@ -17,9 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -27,6 +25,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import qnav  # noqa: E402
+from common import critic_batch, median_time  # noqa: E402
 from qnav.gradients import shifted_batch  # noqa: E402
 
 warnings.filterwarnings("ignore")
@@ -44,42 +43,29 @@ SETTINGS = [
 ]
 
 
-def _median_time(fn, repeats):
-    fn()  # warm-up: circuit build, transpile, noise model
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
-def _batch(circuit, n_inputs, seed=0):
-    gen = torch.Generator().manual_seed(seed)
-    x = torch.randn(n_inputs, circuit.input_dim, generator=gen, requires_grad=True)
-    w = (torch.rand(circuit.weight_shape, generator=gen) * 6.28).requires_grad_()
-    return x, w
 
 
 def qnav_update(kwargs, circuit, n_inputs, repeats) -> tuple[float, qnav.Backend]:
     backend = qnav.make_backend(engine="aer", seed=0, **kwargs)
-    x, w = _batch(circuit, n_inputs)
+    x, w = critic_batch(circuit, n_inputs)
 
     def step():
         x.grad = w.grad = None
         backend.expvals(circuit, x, w, "parameter-shift").sum().backward()
 
-    return _median_time(step, repeats), backend
+    return median_time(step, repeats), backend
 
 
 def aer_floor(backend, circuit, n_inputs, repeats) -> float:
     """The update's one Aer call alone: same circuit, options and 10,500 bindings, built beforehand."""
     engine = backend.engine
-    x, w = _batch(circuit, n_inputs)
+    x, w = critic_batch(circuit, n_inputs)
     angles = circuit.angles(x, w).detach().double()
     rows = torch.cat([angles, shifted_batch(angles, torch.arange(circuit.num_angles)).flatten(0, 1)])
     qc, kwargs = engine.aer_call(circuit, rows.numpy(), backend.shots, seed=0)
-    return _median_time(lambda: engine.simulator.run(qc, **kwargs).result(), repeats)
+    return median_time(lambda: engine.simulator.run(qc, **kwargs).result(), repeats)
 
 
 def authors_step_seconds(circuit, n_measured=4, shots=1000) -> float:
@@ -104,13 +90,13 @@ def authors_step_seconds(circuit, n_measured=4, shots=1000) -> float:
                 qml.CZ(wires=g.wires)
         return [qml.expval(qml.Z(j)) for j in range(circuit.n_qubits)]
 
-    x, w = _batch(circuit, n_measured)
+    x, w = critic_batch(circuit, n_measured)
 
     def run():
         for i in range(n_measured):
             torch.stack(list(qnode(x[i], w))).sum().backward()
 
-    return _median_time(run, 1) / n_measured
+    return median_time(run, 1) / n_measured
 
 
 def aer_rows(n_inputs: int = 500, repeats: int = 3, baseline_inputs: int = 4) -> list[dict]:

@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -26,6 +24,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import qnav  # noqa: E402
+from common import critic_batch, median_time  # noqa: E402
 from qnav.noise import Depolarizing  # noqa: E402
 
 warnings.filterwarnings("ignore")
@@ -40,32 +39,19 @@ SETTINGS = [
 ]
 
 
-def _batch(circuit, n_inputs, seed=0):
-    gen = torch.Generator().manual_seed(seed)
-    x = torch.randn(n_inputs, circuit.input_dim, generator=gen, requires_grad=True)
-    w = (torch.rand(circuit.weight_shape, generator=gen) * 6.28).requires_grad_()
-    return x, w
 
 
-def _median_time(fn, repeats):
-    fn()  # warm-up: QNode construction, caches
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def qnav_update(backend_kwargs, method, circuit, n_inputs, repeats):
     backend = qnav.make_backend(**backend_kwargs, seed=0)
-    x, w = _batch(circuit, n_inputs)
+    x, w = critic_batch(circuit, n_inputs)
 
     def step():
         x.grad = w.grad = None
         backend.expvals(circuit, x, w, method).sum().backward()
 
-    seconds = _median_time(step, repeats)
+    seconds = median_time(step, repeats)
     backend.stats.reset()
     step()
     return seconds, backend.stats.circuits
@@ -97,7 +83,7 @@ def per_step_baseline(backend_kwargs, circuit, n_inputs, n_measured, repeats):
     dev = qml.device("default.mixed" if dep else "default.qubit", wires=circuit.n_qubits)
     qnode = qml.QNode(body, dev, interface="torch", diff_method="parameter-shift",
                       **({"shots": shots} if shots else {}))
-    x, w = _batch(circuit, n_measured)
+    x, w = critic_batch(circuit, n_measured)
 
     def run():
         for i in range(n_measured):
@@ -108,7 +94,7 @@ def per_step_baseline(backend_kwargs, circuit, n_inputs, n_measured, repeats):
                 angles = angles * (1 + eps * delta)
             torch.stack(qnode(angles)).sum().backward()
 
-    return _median_time(run, repeats) * n_inputs / n_measured
+    return median_time(run, repeats) * n_inputs / n_measured
 
 
 def main(argv=None):

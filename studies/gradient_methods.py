@@ -107,6 +107,14 @@ def gradient_methods(preset: Preset, out: Path, args) -> str:
 
     exact = [result.curves[n]["return"] for n in ("backprop", "adjoint", "parameter-shift")]
     gap = max(float(np.abs(c - exact[0]).max()) for c in exact[1:])
+    # first episode (per seed) where adjoint or parameter-shift returns differ from backprop's
+    diverge = []
+    for i, seed in enumerate(preset.seeds):
+        differs = np.zeros(preset.episodes, dtype=bool)
+        for c in exact[1:]:
+            differs |= np.abs(c[i] - exact[0][i]) > 1e-6
+        diverge.append((seed, int(np.argmax(differs)) if differs.any() else None))
+    diverge_text = ", ".join(f"seed {s}: {'never' if e is None else f'episode {e}'}" for s, e in diverge)
     lines = [
         "# Gradient methods: does parameter-shift learn slower than backprop?", "",
         f"Reduced Nav-Q (2 qubits, 1 layer, latent 6), scenario 1, {preset.episodes} episodes, seeds "
@@ -115,7 +123,8 @@ def gradient_methods(preset: Preset, out: Path, args) -> str:
         "![return](return_vs_episodes.png)", "", "![entropy](entropy_vs_episodes.png)", "",
         "## What the numbers show", "",
         f"- Exact simulation: the largest per-episode return difference between backprop, adjoint and "
-        f"parameter-shift over all seeds is {gap:.3g}. "
+        f"parameter-shift over all seeds is {gap:.3g}; the first episode whose return differs (by more than "
+        f"1e-6) from backprop's: {diverge_text}. "
         + ("The curves coincide: on an exact simulator the three methods are the same gradient, so the paper's "
            "slower parameter-shift curve cannot come from the method itself." if gap < 1e-3 else
            "The curves separate: the gradients agree to about 1e-6 per update (tests), but those differences "

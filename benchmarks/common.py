@@ -1,0 +1,28 @@
+"""Helpers shared by the benchmarks: median timing and the critic-update batch."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import torch
+
+
+def median_time(fn, repeats: int) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` calls, after one warm-up call
+    (QNode construction, transpiling, caches)."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def critic_batch(circuit, n_inputs: int, seed: int = 0):
+    """Inputs ``x [n_inputs, input_dim]`` and weights, both requiring gradients, as in a critic update."""
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.randn(n_inputs, circuit.input_dim, generator=gen, requires_grad=True)
+    w = (torch.rand(circuit.weight_shape, generator=gen) * 6.28).requires_grad_()
+    return x, w
