@@ -79,7 +79,7 @@ def test_interrupted_study_resumes_without_rerunning(tmp_path):
     stamp = (done / "final.pt").stat().st_mtime_ns
     # seed 1 was interrupted after its episode-2 checkpoint: two CSV rows, no final checkpoint
     cut = run_dir_for(tmp_path, variant, 1)
-    config = dict(model="nava2c", seed=1, checkpoint_every=2, env={"max_steps": 20})
+    config = dict(model="nava2c", seed=1, checkpoint_every=2, env={**TrainConfig().env, "max_steps": 20})
     train(TrainConfig(episodes=2, **config), cut, progress=False)
     (cut / "final.pt").unlink()
 
