@@ -9,7 +9,6 @@ and the parameter-shift rule (:mod:`qnav.gradients`) is written once on top of
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import importlib.util
 
-import numpy as np
 import pennylane as qml
 import torch
 
