@@ -92,6 +92,7 @@ class QIDEP:
             kind, i = g.source
             index.append(i if kind in ("input", "pad") else self.padded_dim + i)
         self._angle_index = torch.tensor(index, dtype=torch.long)
+        self._masks: dict[str, torch.Tensor] = {}
 
     # -- structure -----------------------------------------------------------------
     def _build_gates(self):
@@ -116,18 +117,21 @@ class QIDEP:
                     for j in range(n):
                         yield Gate("CZ", (j, (j + 1) % n), "entangler")
 
+    _ROLES = {
+        "ansatz": lambda g: g.role == "ansatz",
+        "encoding": lambda g: g.role == "encoding",
+        "input": lambda g: g.source[0] == "input",
+        "all": lambda g: True,
+    }
+
     def angle_mask(self, role: str) -> torch.Tensor:
-        """Boolean mask over angle columns: ``"ansatz"``, ``"encoding"``, ``"input"``
-        (encoding gates fed by a real input, not padding) or ``"all"``."""
-        roles = {
-            "ansatz": lambda g: g.role == "ansatz",
-            "encoding": lambda g: g.role == "encoding",
-            "input": lambda g: g.source[0] == "input",
-            "all": lambda g: True,
-        }
-        if role not in roles:
-            raise ValueError(f"role must be one of {sorted(roles)}, got {role!r}")
-        return torch.tensor([roles[role](g) for g in self.rotations], dtype=torch.bool)
+        """Boolean mask over angle columns (read-only, built once): ``"ansatz"``, ``"encoding"``,
+        ``"input"`` (encoding gates fed by a real input, not padding) or ``"all"``."""
+        if role not in self._ROLES:
+            raise ValueError(f"role must be one of {sorted(self._ROLES)}, got {role!r}")
+        if role not in self._masks:
+            self._masks[role] = torch.tensor([self._ROLES[role](g) for g in self.rotations], dtype=torch.bool)
+        return self._masks[role]
 
     # -- angles --------------------------------------------------------------------
     def scale_inputs(self, x: torch.Tensor) -> torch.Tensor:

@@ -190,7 +190,7 @@ def _cmd_eval(args) -> int:
     run = RunDir(args.run_dir)
     if not run.exists():
         raise UsageError(f"qnav eval: {args.run_dir} is not a qnav run directory (no config.json)")
-    if run.load_checkpoint(final_first=True) is None:
+    if not (run.final_path.exists() or run.checkpoint_path.exists()):
         raise UsageError(f"qnav eval: {args.run_dir} has no checkpoint yet")
     if args.record:
         from .evaluation import record_run_episode
