@@ -78,6 +78,8 @@ def _build_parser() -> argparse.ArgumentParser:
     t.add_argument("--entropy-coef-final", type=float, default=None, help="linear schedule end value")
     t.add_argument("--return-normalization", choices=("running", "episode", "none"), default=None,
                    help=f"how returns are normalised (default {d.return_normalization})")
+    t.add_argument("--gae-lambda", type=float, default=None,
+                   help="generalised advantage estimation with this lambda (default: Monte Carlo returns)")
     t.add_argument("--gamma", type=float, default=None, help=f"discount (default {d.gamma})")
     t.add_argument("--checkpoint-every", type=_positive_int, default=None, help=f"default {d.checkpoint_every}")
     t.add_argument("--env", action="append", default=None, metavar="KEY=JSON",

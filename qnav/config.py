@@ -45,6 +45,10 @@ class TrainConfig:
     # mean and variance of all returns seen so far, which keeps "this episode went better than the
     # last ones" in the advantage (see README, learning check)
     return_normalization: str = "episode"
+    # None: advantages from Monte Carlo returns (paper). A number in [0, 1]: generalised advantage
+    # estimation with this lambda; the critic's values bootstrap the returns, and rewards are only
+    # scaled (by the running std of returns, "running") because a shifted reward changes the task.
+    gae_lambda: float | None = None
     max_grad_norm: float | None = None
     # bookkeeping
     checkpoint_every: int = 10          # episodes between resumable checkpoints
@@ -66,7 +70,7 @@ class TrainConfig:
             raise ValueError(f"return_normalization must be one of {', '.join(RETURN_NORMALIZATIONS)}, "
                              f"got {self.return_normalization!r}")
         for name in ("lr", "gamma", "entropy_coef", "value_coef", "entropy_coef_final", "return_floor",
-                     "max_grad_norm", "p1", "p2", "gate_error"):
+                     "max_grad_norm", "p1", "p2", "gate_error", "gae_lambda"):
             value = getattr(self, name)
             if value is not None and not math.isfinite(value):
                 raise ValueError(f"{name} must be a finite number, got {value!r}")
@@ -74,6 +78,12 @@ class TrainConfig:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(f"max_grad_norm must be > 0 or None, got {self.max_grad_norm}")
+        if self.gae_lambda is not None:
+            if not 0 <= self.gae_lambda <= 1:
+                raise ValueError(f"gae_lambda must be in [0, 1] or None, got {self.gae_lambda}")
+            if self.return_normalization == "episode":
+                raise ValueError("gae_lambda needs return_normalization 'running' or 'none': per-episode "
+                                 "normalisation would shift the rewards the critic bootstraps")
         if self.entropy_coef_final is not None and self.entropy_coef_final < 0:
             raise ValueError(f"entropy_coef_final must be >= 0, got {self.entropy_coef_final}")
         if not 0 < self.gamma <= 1:

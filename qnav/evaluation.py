@@ -61,6 +61,44 @@ def run_episodes(agent, env, scenes, *, deterministic: bool, seed: int = 0, prog
     return outcomes
 
 
+def cruise_policy(target_kmh: float, max_speed_kmh: float, tolerance_kmh: float = 2.5):
+    """A scripted reference driver that ignores the pedestrian: ``policy(obs) -> action`` holding
+    ``target_kmh``, read from the observation's speed scalar (speed / ``max_speed_kmh``)."""
+    from .envs import ACCELERATE, DECELERATE, MAINTAIN
+    if not 0 <= target_kmh <= max_speed_kmh:
+        raise ValueError(f"target_kmh={target_kmh!r} must be in [0, max_speed_kmh={max_speed_kmh!r}]")
+
+    def policy(obs) -> int:
+        speed = float(obs["scalars"][1]) * max_speed_kmh
+        if speed < target_kmh - tolerance_kmh:
+            return ACCELERATE
+        return DECELERATE if speed > target_kmh + tolerance_kmh else MAINTAIN
+
+    return policy
+
+
+def run_policy_episodes(policy, env, scenes, *, seed: int = 0) -> list[dict]:
+    """Play each scene once with a stateless ``policy(obs) -> action``; outcomes as :func:`run_episodes`."""
+    outcomes = []
+    for i, scene in enumerate(scenes):
+        obs, _ = env.reset(seed=seed + i, options={"ped_speed": scene[0], "ped_distance": scene[1]})
+        steps, ret, near, done = 0, 0.0, False, False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy(obs))
+            steps, ret, near, done = steps + 1, ret + reward, near or bool(info["near_miss"]), terminated or truncated
+        outcomes.append({"ped_speed": scene[0], "ped_distance": scene[1], "steps": steps, "return": ret,
+                         "goal": bool(info["goal_reached"]), "collision": bool(info["collision"]), "near_miss": near})
+    return outcomes
+
+
+def spread(scenes: list, limit: int | None) -> list:
+    """``limit`` scenes spread evenly over the grid (all of them for ``None``)."""
+    if limit is None or limit >= len(scenes):
+        return list(scenes)
+    step = len(scenes) / limit
+    return [scenes[int(i * step)] for i in range(limit)]
+
+
 def evaluate_run(run_dir, *, scenes: str = "test", deterministic: bool = False, limit: int | None = None,
                  seed: int = 0, progress: bool = False) -> dict:
     """Evaluate a run's trained agent; writes ``eval_<scenes>.json`` into the run directory."""
@@ -71,11 +109,7 @@ def evaluate_run(run_dir, *, scenes: str = "test", deterministic: bool = False, 
     if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
         raise ValueError(f"limit must be a positive integer, got {limit!r}")
     agent, config, env = load_agent(run_dir)
-    chosen = grids[scenes]()
-    if limit is not None and limit < len(chosen):
-        # an even spread over the grid, not just its first rows
-        step = len(chosen) / limit
-        chosen = [chosen[int(i * step)] for i in range(limit)]
+    chosen = spread(grids[scenes](), limit)  # an even spread over the grid, not just its first rows
     outcomes = run_episodes(agent, env, chosen, deterministic=deterministic, seed=seed, progress=progress)
     dt = 1.0 / env.config["policy_frequency"]
     result = {"run": str(Path(run_dir).name), "scenes": scenes, "deterministic": deterministic, "limit": limit,

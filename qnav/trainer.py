@@ -142,6 +142,30 @@ def normalize_returns(returns: torch.Tensor, mode: str, moments: RunningMoments 
     return returns
 
 
+def gae(episode: Episode, values: torch.Tensor, config: TrainConfig, moments: RunningMoments,
+        returns: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised advantage estimation: ``(advantages, value targets)``.
+
+    Rewards are divided by the running std of the discounted returns (``"running"``), never
+    shifted. The last step bootstraps nothing, also when the episode ran out of time: a timeout
+    fails the task, and the observation does not show the time left, so bootstrapping from a
+    car standing still would let the critic's guess keep it standing (measured: 0 % goal).
+    """
+    scale = 1.0
+    if config.return_normalization == "running":
+        moments.update(returns)
+        scale = moments.std + 1e-8
+    rewards = episode.rewards.to(values.dtype) / scale
+    next_values = torch.cat([values[1:], values.new_zeros(1)])
+    deltas = rewards + config.gamma * next_values - values
+    advantages = torch.empty_like(deltas)
+    running = 0.0
+    for t in range(len(deltas) - 1, -1, -1):
+        running = float(deltas[t]) + config.gamma * config.gae_lambda * running
+        advantages[t] = running
+    return advantages, advantages + values
+
+
 def a2c_loss(agent: Agent, episode: Episode, config: TrainConfig, entropy_coef: float,
              moments: RunningMoments | None = None):
     """The A2C loss of one episode and its parts."""
@@ -154,9 +178,11 @@ def a2c_loss(agent: Agent, episode: Episode, config: TrainConfig, entropy_coef: 
     returns = discounted_returns(episode.rewards, config.gamma).to(values.dtype)
     if config.return_floor is not None:
         returns = returns.clamp(min=config.return_floor)
-    returns = normalize_returns(returns, config.return_normalization, moments or RunningMoments())
-
-    advantage = returns - values.detach()
+    if config.gae_lambda is None:
+        returns = normalize_returns(returns, config.return_normalization, moments or RunningMoments())
+        advantage = returns - values.detach()
+    else:
+        advantage, returns = gae(episode, values.detach(), config, moments or RunningMoments(), returns)
     policy_loss = -(log_probs * advantage).mean()
     value_loss = F.smooth_l1_loss(values, returns)
     loss = policy_loss + config.value_coef * value_loss - entropy_coef * entropy
@@ -309,5 +335,5 @@ def load_agent(run_dir) -> tuple[Agent, TrainConfig, PedestrianCrossingEnv]:
     return agent, config, env
 
 
-__all__ = ["Episode", "a2c_loss", "collect_episode", "discounted_returns", "load_agent", "make_agent",
+__all__ = ["Episode", "a2c_loss", "collect_episode", "discounted_returns", "gae", "load_agent", "make_agent",
            "make_critic", "make_env", "train"]

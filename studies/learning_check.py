@@ -8,6 +8,7 @@ and at most 10 % collide, and ``qnav eval`` on the test grid reports the same or
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -25,6 +26,42 @@ VARIANTS = [
     Variant("Nav-Q backprop", {"model": "navq", "diff_method": "backprop"}),
 ]
 LAST = 200
+REFERENCE_SPEEDS_KMH = (50,)
+
+
+def greedy_eval(run_dir: Path, limit: int | None) -> dict:
+    """``qnav eval --deterministic`` on the same test scenes, reusing a saved result."""
+    from qnav.evaluation import evaluate_run
+    path = run_dir / "eval_test_deterministic.json"
+    if path.exists():
+        saved = json.loads(path.read_text())
+        if saved.get("limit") == limit and saved.get("seed") == 0:
+            return saved["metrics"]
+    return evaluate_run(run_dir, scenes="test", deterministic=True, limit=limit, seed=0)["metrics"]
+
+
+def reference_rows(preset: Preset) -> list[str]:
+    """The scripted cruise drivers (they ignore the pedestrian) on the training grid (every scene,
+    the distribution training draws from) and on the same test scenes as the agents."""
+    from qnav.config import TrainConfig
+    from qnav.envs import test_scenes, train_scenes
+    from qnav.evaluation import cruise_policy, driving_metrics, run_policy_episodes, spread
+    from qnav.trainer import make_env
+
+    env = make_env(TrainConfig(env={**TrainConfig().env, **preset.env}))
+    dt = 1.0 / env.config["policy_frequency"]
+    train_limit = None if preset.eval_limit is None else max(preset.eval_limit, 10)
+    rows = []
+    for speed in REFERENCE_SPEEDS_KMH:
+        policy = cruise_policy(speed, env.config["max_speed_kmh"])
+        train = driving_metrics(run_policy_episodes(policy, env, spread(train_scenes(), train_limit)), dt)
+        test = driving_metrics(run_policy_episodes(policy, env, spread(test_scenes(), preset.eval_limit)), dt)
+        rows.append(f"| scripted: cruise {speed:g} km/h | - | {train['goal_rate_pct']:.1f} | "
+                    f"{train['crash_rate_pct']:.1f} | (reference) | {test['goal_rate_pct']:.1f} | "
+                    f"{test['crash_rate_pct']:.1f} | {test['near_miss_rate_pct']:.1f} | {test['time_to_goal_s']:.2f} | "
+                    f"- | - |")
+    env.close()
+    return rows
 
 
 def learning_check(preset: Preset, out: Path, args) -> str:
@@ -35,21 +72,36 @@ def learning_check(preset: Preset, out: Path, args) -> str:
                 f"Learning check: return, window {preset.window}")
     lines = ["# Learning check", "",
              f"Scenario 1, {preset.episodes} episodes, seed(s) {list(preset.seeds)}, training defaults of "
-             "`qnav train`. Criterion: over the last 200 training episodes >= 80 % goal and <= 10 % collisions.",
+             f"`qnav train`. Criterion: over the last {LAST} training episodes >= 80 % goal and <= 10 % collisions.",
              "", "| variant | seed | last-200 goal % | last-200 collision % | criterion | eval goal % | eval crash % | "
-             "eval near-miss % | eval TTG s |", "|---|---|---|---|---|---|---|---|---|"]
+             "eval near-miss % | eval TTG s | greedy eval goal % | greedy eval crash % |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    met = {}
     for variant in VARIANTS:
         for seed in preset.seeds:
             data = read_run(run_dir_for(out, variant, seed))
             goal = 100 * float(np.mean(data["goal"][-LAST:]))
             coll = 100 * float(np.mean(data["collision"][-LAST:]))
-            ok = "met" if goal >= 80 and coll <= 10 else "NOT met"
+            ok = goal >= 80 and coll <= 10
+            met.setdefault(variant.name, []).append(ok)
             e = data["eval"]
-            lines.append(f"| {variant.name} | {seed} | {goal:.1f} | {coll:.1f} | {ok} | {e['goal_rate_pct']:.1f} | "
-                         f"{e['crash_rate_pct']:.1f} | {e['near_miss_rate_pct']:.1f} | {e['time_to_goal_s']:.2f} |")
-    lines += ["", "![return](return_vs_episodes.png)"]
+            greedy = greedy_eval(run_dir_for(out, variant, seed), preset.eval_limit)
+            lines.append(f"| {variant.name} | {seed} | {goal:.1f} | {coll:.1f} | {'met' if ok else 'NOT met'} | "
+                         f"{e['goal_rate_pct']:.1f} | {e['crash_rate_pct']:.1f} | {e['near_miss_rate_pct']:.1f} | "
+                         f"{e['time_to_goal_s']:.2f} | {greedy['goal_rate_pct']:.1f} | {greedy['crash_rate_pct']:.1f} |")
+    table_end = len(lines)
+    lines += reference_rows(preset)
+    scenes = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
+    lines += ["", f"Criterion met: " + "; ".join(f"{name} {sum(oks)} of {len(oks)} seeds" for name, oks in met.items())
+              + ".", "",
+              f"Training columns: the last {LAST} training episodes (sampled actions, scenes drawn from the "
+              f"training grid); for the scripted rows, the training grid itself. Eval columns: `qnav eval` on "
+              f"{scenes} test scenes with sampled actions, and greedy (`--deterministic`: the most likely action). The test grid is harder by construction: faster "
+              "pedestrians (up to 2.85 m/s, training 2.0) that start farther away (up to 49.75 m, beyond the "
+              "40 m the grid shows ahead), and no scene where the pedestrian stays put; the scripted drivers "
+              "show how much of the gap that alone explains.", "", "![return](return_vs_episodes.png)"]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
-    return "\n".join(lines[4:4 + 2 + len(VARIANTS) * len(preset.seeds)])
+    return "\n".join(lines[4:table_end + len(REFERENCE_SPEEDS_KMH)])
 
 
 if __name__ == "__main__":

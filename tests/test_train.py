@@ -220,6 +220,7 @@ def test_resume_drops_a_half_written_row(tmp_path):
     (["eval", "nowhere"], ["not a qnav run directory"]),
     (["train", "--out", "/proc/qnav-cannot-write"], ["cannot use --out"]),
     (["train", "--lr", "nan", "--out", "X"], ["lr", "finite"]),
+    (["train", "--gae-lambda", "0.9", "--return-normalization", "episode", "--out", "X"], ["gae_lambda", "running"]),
     (["fly"], ["invalid choice", "train"]),
 ])
 def test_invalid_flags_exit_2_with_one_line(tmp_path, args, words):
@@ -262,3 +263,79 @@ def test_eval_records_an_episode(tmp_path):
     frames = iio.imread(gif, index=None)
     assert frames.ndim == 4 and frames.shape[0] >= 2 and frames.shape[-1] == 3
     assert main(["eval", str(run), "--limit", "1", "--no-progress", "--record", str(tmp_path / "x.avi")]) == 2
+
+
+# -- generalised advantage estimation --------------------------------------------------------
+
+def _episode(rewards, ended):
+    from qnav.trainer import Episode
+    return Episode(None, None, None, torch.tensor(rewards, dtype=torch.float64),
+                   {"goal_reached": ended, "collision": False}, False)
+
+
+def _gae_by_definition(rewards, values, gamma, lam, bootstrap):
+    """A_t = sum_l (gamma lam)^l delta_{t+l}, written as the double sum of the definition."""
+    v_next = list(values[1:]) + [bootstrap]
+    deltas = [r + gamma * vn - v for r, v, vn in zip(rewards, values, v_next)]
+    return [sum((gamma * lam) ** l * deltas[t + l] for l in range(len(deltas) - t)) for t in range(len(deltas))]
+
+
+@pytest.mark.parametrize("lam", [0.0, 0.7, 1.0])
+@pytest.mark.parametrize("ended", [True, False])
+def test_gae_matches_its_definition(lam, ended):
+    from qnav.trainer import RunningMoments, discounted_returns, gae
+    rewards, values = [0.1, -0.3, 0.0, 0.25, 0.2], [0.5, -0.1, 0.3, 0.05, -0.2]
+    config = TrainConfig(gae_lambda=lam, return_normalization="none", gamma=0.9)
+    episode = _episode(rewards, ended)
+    adv, target = gae(episode, torch.tensor(values, dtype=torch.float64), config, RunningMoments(),
+                      discounted_returns(episode.rewards, 0.9))
+    # the last step bootstraps nothing, also for a timeout (it fails the task)
+    expected = _gae_by_definition(rewards, values, 0.9, lam, 0.0)
+    assert adv.tolist() == pytest.approx(expected, abs=1e-12)
+    assert target.tolist() == pytest.approx([a + v for a, v in zip(expected, values)], abs=1e-12)
+    if lam == 1.0:  # lambda = 1 is the Monte Carlo return
+        assert target.tolist() == pytest.approx(discounted_returns(episode.rewards, 0.9).tolist(), abs=1e-12)
+
+
+def test_gae_running_scale_divides_rewards_by_the_return_std():
+    from qnav.trainer import RunningMoments, discounted_returns, gae
+    rewards, values = [0.02, 0.0, -0.04, 0.2], [0.1, 0.3, -0.2, 0.4]
+    episode = _episode(rewards, True)
+    returns = discounted_returns(episode.rewards, 0.99)
+    moments = RunningMoments()
+    adv, _ = gae(episode, torch.tensor(values, dtype=torch.float64),
+                 TrainConfig(gae_lambda=0.9, return_normalization="running"), moments, returns)
+    std = float(returns.std(unbiased=False))
+    assert moments.count == 4 and moments.std == pytest.approx(std)
+    expected = _gae_by_definition([r / std for r in rewards], values, 0.99, 0.9, 0.0)
+    assert adv.tolist() == pytest.approx(expected, rel=1e-6)
+
+
+@pytest.mark.parametrize("changes, words", [
+    ({"gae_lambda": 1.5}, ["gae_lambda", "[0, 1]"]),
+    ({"gae_lambda": 0.95, "return_normalization": "episode"}, ["gae_lambda", "running", "none"]),
+])
+def test_gae_config_errors(changes, words):
+    with pytest.raises(ValueError) as err:
+        TrainConfig(**changes).validate()
+    for word in words:
+        assert word in str(err.value)
+
+
+def test_cruise_reference_holds_its_speed_and_matches_a_hand_run():
+    from qnav.evaluation import cruise_policy, run_policy_episodes
+    env = make_env(TrainConfig())
+    policy = cruise_policy(30, env.config["max_speed_kmh"])
+    obs, _ = env.reset(options={"ped_speed": 1.0, "ped_distance": 0.0})  # the pedestrian never starts
+    speeds, done, steps = [], False, 0
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        speeds.append(info["speed_kmh"])
+        steps, done = steps + 1, terminated or truncated
+    assert info["goal_reached"]
+    settled = speeds[len(speeds) // 2:]  # the car starts at rest; judge the second half
+    assert 25 <= min(settled) and max(settled) <= 35, (min(settled), max(settled))
+    [outcome] = run_policy_episodes(policy, env, [(1.0, 0.0)])
+    assert (outcome["steps"], outcome["goal"], outcome["collision"]) == (steps, True, False)
+    with pytest.raises(ValueError, match="target_kmh"):
+        cruise_policy(80, env.config["max_speed_kmh"])
