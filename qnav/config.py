@@ -39,7 +39,9 @@ class TrainConfig:
     gamma: float = 0.99
     value_coef: float = 1.0
     entropy_coef: float = 0.001         # entropy bonus at the first episode
-    entropy_coef_final: float | None = None  # linear schedule to this value at the last episode
+    # linear schedule to this value at the last episode (None or = entropy_coef: constant). Decaying
+    # to 0 lets the sampled policy sharpen late in the run (README, "Learning check")
+    entropy_coef_final: float | None = 0.0
     return_floor: float | None = -1.0   # authors' code clamps discounted returns at -1
     # "episode": zero mean / unit variance within each episode (authors' code); "running": with the
     # mean and variance of all returns seen so far, which keeps "this episode went better than the

@@ -18,8 +18,8 @@ from qnav.study import Preset, Variant, plot_curves, read_run, run_dir_for, run_
 
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
-    "quick": Preset(episodes=2500, seeds=(0,), window=100, eval_limit=200),
-    "paper": Preset(episodes=2500, seeds=(0,), window=100, eval_limit=None),
+    "quick": Preset(episodes=2500, seeds=(0, 1, 2), window=100, eval_limit=200),
+    "paper": Preset(episodes=2500, seeds=(0, 1, 2), window=100, eval_limit=None),
 }
 VARIANTS = [
     Variant("NavA2C", {"model": "nava2c"}),

@@ -72,14 +72,17 @@ def test_interrupted_study_resumes_without_rerunning(tmp_path):
     from qnav.trainer import train
 
     preset = Preset(episodes=4, seeds=(0, 1), window=2, eval_limit=1, env={"max_steps": 20}, checkpoint_every=2)
-    variant = Variant("NavA2C", {"model": "nava2c"})
+    # A constant entropy bonus: the interruption is simulated by a shorter run, and a schedule over
+    # the run's length would differ between a 2- and a 4-episode run.
+    variant = Variant("NavA2C", {"model": "nava2c", "entropy_coef_final": None})
     first = Preset(**{**preset.__dict__, "seeds": (0,)})
     run_study([variant], first, tmp_path, progress=False, workers=1)
     done = run_dir_for(tmp_path, variant, 0)
     stamp = (done / "final.pt").stat().st_mtime_ns
     # seed 1 was interrupted after its episode-2 checkpoint: two CSV rows, no final checkpoint
     cut = run_dir_for(tmp_path, variant, 1)
-    config = dict(model="nava2c", seed=1, checkpoint_every=2, env={**TrainConfig().env, "max_steps": 20})
+    config = dict(model="nava2c", seed=1, checkpoint_every=2, entropy_coef_final=None,
+                  env={**TrainConfig().env, "max_steps": 20})
     train(TrainConfig(episodes=2, **config), cut, progress=False)
     (cut / "final.pt").unlink()
 

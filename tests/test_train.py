@@ -183,7 +183,9 @@ def _tensorboard_steps(run):
 
 
 def test_resume_drops_a_half_written_row(tmp_path):
-    run = _train(tmp_path, "partial", "--model", "nava2c", "--checkpoint-every", "2", episodes=4)
+    # a constant entropy bonus, so that a 2-episode twin has the same schedule as the 4-episode run
+    constant = ["--entropy-coef-final", "0.001"]
+    run = _train(tmp_path, "partial", "--model", "nava2c", "--checkpoint-every", "2", *constant, episodes=4)
     rows = _rows(run)
     # Pretend the process died while appending episode 3, with the last checkpoint at episode 2:
     # roll the checkpoint back and cut the last CSV row in half.
@@ -194,7 +196,7 @@ def test_resume_drops_a_half_written_row(tmp_path):
     (run / "metrics.csv").write_text("".join(text[:-1]) + text[-1][: len(text[-1]) // 2])
     assert [int(r["episode"]) for r in rundir.read_metrics()] == [0, 1, 2]  # the cut row is not a row
     # a fresh run to episode 2 gives the checkpoint the killed run would have had
-    twin = _train(tmp_path, "twin", "--model", "nava2c", "--checkpoint-every", "2", episodes=2)
+    twin = _train(tmp_path, "twin", "--model", "nava2c", "--checkpoint-every", "2", *constant, episodes=2)
     (run / "checkpoint.pt").write_bytes((twin / "checkpoint.pt").read_bytes())
     (run / "final.pt").unlink()
     assert main(["train", "--out", str(run), "--resume", "--no-progress"]) == 0
@@ -339,3 +341,10 @@ def test_cruise_reference_holds_its_speed_and_matches_a_hand_run():
     assert (outcome["steps"], outcome["goal"], outcome["collision"]) == (steps, True, False)
     with pytest.raises(ValueError, match="target_kmh"):
         cruise_policy(80, env.config["max_speed_kmh"])
+
+
+def test_entropy_schedule_is_linear_from_first_to_last_episode():
+    config = TrainConfig(episodes=11, entropy_coef=0.002, entropy_coef_final=0.0)
+    assert [config.entropy_coef_at(e) for e in (0, 5, 10)] == pytest.approx([0.002, 0.001, 0.0])
+    constant = TrainConfig(episodes=11, entropy_coef=0.002, entropy_coef_final=None)
+    assert constant.entropy_coef_at(10) == 0.002
