@@ -225,7 +225,8 @@ def collect(variants: list[Variant], preset: Preset, out_dir: Path) -> StudyResu
     curves, runs, table = {}, [], []
     for variant in variants:
         per_seed = [read_run(run_dir_for(out_dir, variant, s)) for s in preset.seeds]
-        curves[variant.name] = {key: np.stack([d[key] for d in per_seed]) for key in ("return", "entropy")}
+        curves[variant.name] = {key: np.stack([d[key] for d in per_seed]).astype(float)
+                                for key in ("return", "entropy", "goal", "collision")}
         rows = []
         for seed, data in zip(preset.seeds, per_seed):
             row = {"variant": variant.name, "seed": seed, **summarise_run(data, preset.window)}

@@ -70,6 +70,9 @@ def learning_check(preset: Preset, out: Path, args) -> str:
                        progress=not args.no_progress)
     plot_curves(result, "return", preset.window, out / "return_vs_episodes.png", "return (smoothed)",
                 f"Learning check: return, window {preset.window}")
+    for key, label in (("goal", "goal rate"), ("collision", "collision rate")):
+        plot_curves(result, key, preset.window, out / f"{key}_vs_episodes.png", f"{label} (smoothed)",
+                    f"Learning check: {label} of the training episodes, window {preset.window}")
     lines = ["# Learning check", "",
              f"Scenario 1, {preset.episodes} episodes, seed(s) {list(preset.seeds)}, training defaults of "
              f"`qnav train`. Criterion: over the last {LAST} training episodes >= 80 % goal and <= 10 % collisions.",
@@ -92,14 +95,16 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     table_end = len(lines)
     lines += reference_rows(preset)
     scenes = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
+    train_scenes = "all 615" if preset.eval_limit is None else f"an even spread of {max(preset.eval_limit, 10)}"
     lines += ["", f"Criterion met: " + "; ".join(f"{name} {sum(oks)} of {len(oks)} seeds" for name, oks in met.items())
               + ".", "",
               f"Training columns: the last {LAST} training episodes (sampled actions, scenes drawn from the "
-              f"training grid); for the scripted rows, the training grid itself. Eval columns: `qnav eval` on "
+              f"training grid); for the scripted rows, {train_scenes} training-grid scenes. Eval columns: `qnav eval` on "
               f"{scenes} test scenes with sampled actions, and greedy (`--deterministic`: the most likely action). The test grid is harder by construction: faster "
               "pedestrians (up to 2.85 m/s, training 2.0) that start farther away (up to 49.75 m, beyond the "
               "40 m the grid shows ahead), and no scene where the pedestrian stays put; the scripted drivers "
-              "show how much of the gap that alone explains.", "", "![return](return_vs_episodes.png)"]
+              "show how much of the gap that alone explains.", "", "![goal rate](goal_vs_episodes.png)",
+              "![collision rate](collision_vs_episodes.png)", "![return](return_vs_episodes.png)"]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     return "\n".join(lines[4:table_end + len(REFERENCE_SPEEDS_KMH)])
 

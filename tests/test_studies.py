@@ -33,7 +33,7 @@ def test_smoothing_and_auc_by_hand():
     ("noisy_training", ["return_vs_episodes.png", "entropy_vs_episodes.png"]),
     ("gradient_methods", ["return_vs_episodes.png", "entropy_vs_episodes.png", "gradient_variance.png"]),
     ("noise_sweep", ["noise_sweep.png"]),
-    ("learning_check", ["return_vs_episodes.png"]),
+    ("learning_check", ["return_vs_episodes.png", "goal_vs_episodes.png", "collision_vs_episodes.png"]),
 ])
 def test_smoke_preset_end_to_end(tmp_path, study, figures):
     module = _load(study)
