@@ -41,8 +41,9 @@ def greedy_eval(run_dir: Path, limit: int | None) -> dict:
 
 
 def reference_rows(preset: Preset) -> list[str]:
-    """The scripted cruise drivers (they ignore the pedestrian) on the training grid (every scene,
-    the distribution training draws from) and on the same test scenes as the agents."""
+    """The scripted cruise drivers (they ignore the pedestrian) on training-grid scenes (the
+    distribution training draws from; all of them, or an even spread as for the test grid) and on
+    the same test scenes as the agents."""
     from qnav.config import TrainConfig
     from qnav.envs import test_scenes, train_scenes
     from qnav.evaluation import cruise_policy, driving_metrics, run_policy_episodes, spread
