@@ -75,8 +75,9 @@ def _build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=_nonneg_int, default=None, help=f"default {d.seed}")
     t.add_argument("--lr", type=float, default=None, help=f"Adam learning rate (default {d.lr})")
     t.add_argument("--entropy-coef", type=float, default=None, help=f"default {d.entropy_coef}")
-    t.add_argument("--entropy-coef-final", type=float, default=None, help=f"entropy bonus at the last episode, linear schedule (default {d.entropy_coef_final}; "
-                   "equal to --entropy-coef for a constant bonus)")
+    t.add_argument("--entropy-coef-final", type=float, default=None,
+                   help=f"entropy bonus at the last episode, linear schedule (default {d.entropy_coef_final}; "
+                        "equal to --entropy-coef for a constant bonus)")
     t.add_argument("--return-normalization", choices=("running", "episode", "none"), default=None,
                    help=f"how returns are normalised (default {d.return_normalization})")
     t.add_argument("--value-coef", type=float, default=None, help=f"value-loss weight (default {d.value_coef})")

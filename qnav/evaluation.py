@@ -55,10 +55,14 @@ def run_episodes(agent, env, scenes, *, deterministic: bool, seed: int = 0, prog
     outcomes = []
     for i, scene in enumerate(tqdm(scenes, disable=not progress, unit="scene", desc="eval", dynamic_ncols=True)):
         ep = collect_episode(env, agent, scene, generator, seed=seed + i, deterministic=deterministic)
-        outcomes.append({"ped_speed": scene[0], "ped_distance": scene[1], "steps": len(ep.actions),
-                         "return": float(ep.rewards.sum()), "goal": bool(ep.info["goal_reached"]),
-                         "collision": bool(ep.info["collision"]), "near_miss": ep.near_miss})
+        outcomes.append(_outcome(scene, len(ep.actions), float(ep.rewards.sum()), ep.info, ep.near_miss))
     return outcomes
+
+
+def _outcome(scene, steps: int, ret: float, last_info: dict, near_miss: bool) -> dict:
+    return {"ped_speed": scene[0], "ped_distance": scene[1], "steps": steps, "return": ret,
+            "goal": bool(last_info["goal_reached"]), "collision": bool(last_info["collision"]),
+            "near_miss": bool(near_miss)}
 
 
 def cruise_policy(target_kmh: float, max_speed_kmh: float, tolerance_kmh: float = 2.5):
@@ -86,8 +90,7 @@ def run_policy_episodes(policy, env, scenes, *, seed: int = 0) -> list[dict]:
         while not done:
             obs, reward, terminated, truncated, info = env.step(policy(obs))
             steps, ret, near, done = steps + 1, ret + reward, near or bool(info["near_miss"]), terminated or truncated
-        outcomes.append({"ped_speed": scene[0], "ped_distance": scene[1], "steps": steps, "return": ret,
-                         "goal": bool(info["goal_reached"]), "collision": bool(info["collision"]), "near_miss": near})
+        outcomes.append(_outcome(scene, steps, ret, info, near))
     return outcomes
 
 

@@ -59,29 +59,39 @@ def run_is_finished(run_dir: Path, config: dict | None = None, eval_limit: int |
             return False
     if not (run_dir / "final.pt").exists():
         return False
-    return _eval_matches(run_dir, eval_limit)
+    return _saved_eval(run_dir, eval_limit) is not None
 
 
-def _eval_matches(run_dir: Path, eval_limit: int | None) -> bool:
-    path = Path(run_dir) / "eval_test.json"
+def _saved_eval(run_dir: Path, eval_limit: int | None, deterministic: bool = False) -> dict | None:
+    """The metrics of a saved test-grid evaluation made with these settings (seed 0), else None."""
+    path = Path(run_dir) / f"eval_test{'_deterministic' if deterministic else ''}.json"
     if not path.exists():
-        return False
+        return None
     saved = json.loads(path.read_text())
-    return saved.get("limit") == eval_limit and saved.get("seed") == 0 and not saved.get("deterministic")
+    if saved.get("limit") == eval_limit and saved.get("seed") == 0 and bool(saved.get("deterministic")) == deterministic:
+        return saved["metrics"]
+    return None
+
+
+def evaluate_on_test_grid(run_dir: Path, eval_limit: int | None, deterministic: bool = False) -> dict:
+    """``qnav eval`` metrics on the test grid (seed 0), reusing a saved evaluation with these settings."""
+    saved = _saved_eval(run_dir, eval_limit, deterministic)
+    if saved is not None:
+        return saved
+    from .evaluation import evaluate_run
+    return evaluate_run(run_dir, scenes="test", deterministic=deterministic, limit=eval_limit, seed=0)["metrics"]
 
 
 def execute_run(run_dir: str, config: dict, eval_limit: int | None) -> str:
     """Train (or resume) one run and evaluate it on the test grid. Safe to call again after a kill."""
     import torch
 
-    from .evaluation import evaluate_run
     from .trainer import train
     torch.set_num_threads(1)
     run_dir = Path(run_dir)
     if not (run_dir / "final.pt").exists():
         train(TrainConfig.from_dict(config), run_dir, resume=RunDir(run_dir).exists(), progress=False)
-    if not _eval_matches(run_dir, eval_limit):
-        evaluate_run(run_dir, scenes="test", limit=eval_limit, seed=0)
+    evaluate_on_test_grid(run_dir, eval_limit)
     return str(run_dir)
 
 
@@ -194,7 +204,7 @@ def mean_std(values) -> tuple[float, float]:
 class StudyResult:
     out_dir: Path
     variants: list[Variant]
-    curves: dict            # variant name -> {"return": [seeds x episodes], "entropy": ...}
+    curves: dict            # variant name -> {"return", "entropy", "goal", "collision": [seeds x episodes]}
     runs: list[dict]        # one summary row per run
     table: list[dict]       # one row per variant: mean and std over seeds
 

@@ -8,13 +8,12 @@ and at most 10 % collide, and ``qnav eval`` on the test grid reports the same or
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from qnav.study import Preset, Variant, plot_curves, read_run, run_dir_for, run_study, study_main
+from qnav.study import Preset, Variant, evaluate_on_test_grid, plot_curves, run_dir_for, run_study, study_main
 
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
@@ -27,17 +26,6 @@ VARIANTS = [
 ]
 LAST = 200
 REFERENCE_SPEEDS_KMH = (50,)
-
-
-def greedy_eval(run_dir: Path, limit: int | None) -> dict:
-    """``qnav eval --deterministic`` on the same test scenes, reusing a saved result."""
-    from qnav.evaluation import evaluate_run
-    path = run_dir / "eval_test_deterministic.json"
-    if path.exists():
-        saved = json.loads(path.read_text())
-        if saved.get("limit") == limit and saved.get("seed") == 0:
-            return saved["metrics"]
-    return evaluate_run(run_dir, scenes="test", deterministic=True, limit=limit, seed=0)["metrics"]
 
 
 def reference_rows(preset: Preset) -> list[str]:
@@ -82,14 +70,15 @@ def learning_check(preset: Preset, out: Path, args) -> str:
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     met = {}
     for variant in VARIANTS:
-        for seed in preset.seeds:
-            data = read_run(run_dir_for(out, variant, seed))
-            goal = 100 * float(np.mean(data["goal"][-LAST:]))
-            coll = 100 * float(np.mean(data["collision"][-LAST:]))
+        curves = result.curves[variant.name]
+        for i, seed in enumerate(preset.seeds):
+            goal = 100 * float(np.mean(curves["goal"][i][-LAST:]))
+            coll = 100 * float(np.mean(curves["collision"][i][-LAST:]))
             ok = goal >= 80 and coll <= 10
             met.setdefault(variant.name, []).append(ok)
-            e = data["eval"]
-            greedy = greedy_eval(run_dir_for(out, variant, seed), preset.eval_limit)
+            run_dir = run_dir_for(out, variant, seed)
+            e = evaluate_on_test_grid(run_dir, preset.eval_limit)
+            greedy = evaluate_on_test_grid(run_dir, preset.eval_limit, deterministic=True)
             lines.append(f"| {variant.name} | {seed} | {goal:.1f} | {coll:.1f} | {'met' if ok else 'NOT met'} | "
                          f"{e['goal_rate_pct']:.1f} | {e['crash_rate_pct']:.1f} | {e['near_miss_rate_pct']:.1f} | "
                          f"{e['time_to_goal_s']:.2f} | {greedy['goal_rate_pct']:.1f} | {greedy['crash_rate_pct']:.1f} |")
@@ -97,7 +86,7 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     lines += reference_rows(preset)
     scenes = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
     train_scenes = "all 615" if preset.eval_limit is None else f"an even spread of {max(preset.eval_limit, 10)}"
-    lines += ["", f"Criterion met: " + "; ".join(f"{name} {sum(oks)} of {len(oks)} seeds" for name, oks in met.items())
+    lines += ["", "Criterion met: " + "; ".join(f"{name} {sum(oks)} of {len(oks)} seeds" for name, oks in met.items())
               + ".", "",
               f"Training columns: the last {LAST} training episodes (sampled actions, scenes drawn from the "
               f"training grid); for the scripted rows, {train_scenes} training-grid scenes. Eval columns: `qnav eval` on "

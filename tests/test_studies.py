@@ -1,6 +1,7 @@
 """Study scripts: smoke presets end to end, AUC, plots, resume, and the Ray executor."""
 
 import importlib.util
+import json
 from pathlib import Path
 
 import numpy as np
@@ -115,3 +116,21 @@ def test_bad_study_arguments_exit_2(tmp_path, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--preset" in err[0] and "quick" in err[0]
+
+
+def test_test_grid_evaluation_is_reused_only_with_the_same_settings(tmp_path):
+    from qnav.config import TrainConfig
+    from qnav.study import evaluate_on_test_grid
+    from qnav.trainer import train
+    run = train(TrainConfig(model="nava2c", episodes=1, env={**TrainConfig().env, "max_steps": 10}),
+                tmp_path / "run", progress=False)
+    sampled = evaluate_on_test_grid(run, 2)
+    saved = run / "eval_test.json"
+    stamp = saved.stat().st_mtime_ns
+    # reused, not recomputed (json.dumps compares NaN time-to-goal as equal)
+    assert json.dumps(evaluate_on_test_grid(run, 2)) == json.dumps(sampled) and saved.stat().st_mtime_ns == stamp
+    greedy = evaluate_on_test_grid(run, 2, deterministic=True)  # its own file, not the sampled one
+    assert (run / "eval_test_deterministic.json").exists() and saved.stat().st_mtime_ns == stamp
+    assert greedy["episodes"] == 2
+    assert evaluate_on_test_grid(run, 3)["episodes"] == 3  # another limit: evaluated again
+    assert json.loads(saved.read_text())["limit"] == 3
