@@ -9,8 +9,11 @@ from dataclasses import dataclass, field
 MODELS = ("navq", "nava2c")
 # The agent decides every 0.2 s (4 simulation steps of 0.05 s) for at most 125 decisions, i.e. the
 # paper's 500 simulation steps (25 s). Deciding every 0.05 s, the policy gradient of one-update-per-
-# episode A2C was too noisy to learn within 2500 episodes here (README, "Learning check").
-TRAINING_ENV = {"policy_frequency": 5, "max_steps": 125}
+# episode A2C was too noisy to learn within 2500 episodes here. The car's top speed is the 50 km/h
+# limit (a speed limiter): with targets up to 60 km/h a sampled policy cannot hold exactly 50, so it
+# either pays the over-speeding penalty or hovers at 30-45 km/h, where it meets more pedestrians in
+# its lane (README, "Learning check").
+TRAINING_ENV = {"policy_frequency": 5, "max_steps": 125, "max_speed_kmh": 50.0}
 RETURN_NORMALIZATIONS = ("running", "episode", "none")
 
 
@@ -43,10 +46,11 @@ class TrainConfig:
     # to 0 lets the sampled policy sharpen late in the run (README, "Learning check")
     entropy_coef_final: float | None = 0.0
     return_floor: float | None = -1.0   # authors' code clamps discounted returns at -1
-    # "episode": zero mean / unit variance within each episode (authors' code); "running": with the
-    # mean and variance of all returns seen so far, which keeps "this episode went better than the
-    # last ones" in the advantage (see README, learning check)
-    return_normalization: str = "episode"
+    # "running": with the mean and variance of all returns seen so far, which keeps "this episode
+    # went better than the last ones" in the advantage; "episode": zero mean / unit variance within
+    # each episode (authors' code), which makes a timeout at standstill look like a reached goal
+    # (README, "Learning check")
+    return_normalization: str = "running"
     # None: advantages from Monte Carlo returns (paper). A number in [0, 1]: generalised advantage
     # estimation with this lambda; the critic's values bootstrap the returns, and rewards are only
     # scaled (by the running std of returns, "running") because a shifted reward changes the task.

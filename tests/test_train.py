@@ -313,6 +313,25 @@ def test_gae_running_scale_divides_rewards_by_the_return_std():
     assert adv.tolist() == pytest.approx(expected, rel=1e-6)
 
 
+def test_running_normalisation_uses_every_return_seen_so_far():
+    # the default: three episodes of different lengths, normalised with the pooled mean and std
+    from qnav.trainer import RunningMoments, normalize_returns
+    gen = torch.Generator().manual_seed(3)
+    episodes = [torch.randn(n, generator=gen, dtype=torch.float64) * s + m
+                for n, s, m in ((7, 0.1, 0.2), (1, 1.0, -0.5), (30, 0.02, 0.0))]
+    moments = RunningMoments()
+    for i, returns in enumerate(episodes):
+        out = normalize_returns(returns, "running", moments)
+        pooled = torch.cat(episodes[:i + 1])
+        mean, std = float(pooled.mean()), float(pooled.std(unbiased=False))
+        assert moments.count == len(pooled)
+        assert (moments.mean, moments.std) == pytest.approx((mean, std), rel=1e-12)
+        assert out.tolist() == pytest.approx(((returns - mean) / (std + 1e-8)).tolist(), rel=1e-9)
+    # unlike per-episode normalisation, a worse episode keeps a lower normalised return
+    assert float(normalize_returns(episodes[0] - 1.0, "running", moments).mean()) < -1.0
+    assert float(normalize_returns(episodes[0] - 1.0, "episode").mean()) == pytest.approx(0.0, abs=1e-12)
+
+
 @pytest.mark.parametrize("changes, words", [
     ({"gae_lambda": 1.5}, ["gae_lambda", "[0, 1]"]),
     ({"gae_lambda": 0.95, "return_normalization": "episode"}, ["gae_lambda", "running", "none"]),
