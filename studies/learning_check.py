@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from qnav.envs import train_scenes
 from qnav.study import Preset, Variant, evaluate_on_test_grid, plot_curves, run_dir_for, run_study, study_main
 
 PRESETS = {
@@ -25,32 +26,46 @@ VARIANTS = [
     Variant("Nav-Q backprop", {"model": "navq", "diff_method": "backprop"}),
 ]
 LAST = 200
+SCENE_WINDOW = 500  # episodes over which collisions are matched to the scripted driver's scenes
 REFERENCE_SPEEDS_KMH = (50,)
 
 
-def reference_rows(preset: Preset) -> list[str]:
-    """The scripted cruise drivers (they ignore the pedestrian) on training-grid scenes (the
-    distribution training draws from; all of them, or an even spread as for the test grid) and on
-    the same test scenes as the agents."""
+def reference_rows(preset: Preset) -> tuple[list[str], set]:
+    """The scripted cruise drivers (they ignore the pedestrian) on all training scenes (the
+    distribution training draws from) and on the same test scenes as the agents; also the training
+    scenes where the first of them collides."""
     from qnav.config import TrainConfig
-    from qnav.envs import test_scenes, train_scenes
+    from qnav.envs import test_scenes
     from qnav.evaluation import cruise_policy, driving_metrics, run_policy_episodes, spread
     from qnav.trainer import make_env
 
     env = make_env(TrainConfig(env={**TrainConfig().env, **preset.env}))
     dt = 1.0 / env.config["policy_frequency"]
-    train_limit = None if preset.eval_limit is None else max(preset.eval_limit, 10)
-    rows = []
+    rows, collided = [], None
     for speed in REFERENCE_SPEEDS_KMH:
         policy = cruise_policy(speed, env.config["max_speed_kmh"])
-        train = driving_metrics(run_policy_episodes(policy, env, spread(train_scenes(), train_limit)), dt)
+        train_outcomes = run_policy_episodes(policy, env, train_scenes())
+        if collided is None:
+            collided = {(o["ped_speed"], o["ped_distance"]) for o in train_outcomes if o["collision"]}
+        train = driving_metrics(train_outcomes, dt)
         test = driving_metrics(run_policy_episodes(policy, env, spread(test_scenes(), preset.eval_limit)), dt)
         rows.append(f"| scripted: cruise {speed:g} km/h | - | {train['goal_rate_pct']:.1f} | "
                     f"{train['crash_rate_pct']:.1f} | (reference) | {test['goal_rate_pct']:.1f} | "
                     f"{test['crash_rate_pct']:.1f} | {test['near_miss_rate_pct']:.1f} | {test['time_to_goal_s']:.2f} | "
                     f"- | - |")
     env.close()
-    return rows
+    return rows, collided
+
+
+def scripted_scene_counts(run_dir: Path, scenes: set, last: int) -> dict:
+    """Over a run's last ``last`` training episodes: collisions, those in ``scenes``, episodes
+    played in ``scenes`` and goals reached there."""
+    from qnav.rundir import RunDir
+    rows = RunDir(run_dir).read_metrics()[-last:]
+    inside = [r for r in rows if (float(r["ped_speed"]), float(r["ped_distance"])) in scenes]
+    return {"collisions": sum(int(r["collision"]) for r in rows),
+            "collisions_inside": sum(int(r["collision"]) for r in inside),
+            "inside": len(inside), "goals_inside": sum(int(r["goal"]) for r in inside)}
 
 
 def learning_check(preset: Preset, out: Path, args) -> str:
@@ -69,6 +84,8 @@ def learning_check(preset: Preset, out: Path, args) -> str:
              "eval near-miss % | eval TTG s | greedy eval goal % | greedy eval crash % |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     met = {}
+    references, scripted_collisions = reference_rows(preset)
+    counts = {"collisions": 0, "collisions_inside": 0, "inside": 0, "goals_inside": 0}
     for variant in VARIANTS:
         curves = result.curves[variant.name]
         for i, seed in enumerate(preset.seeds):
@@ -77,19 +94,25 @@ def learning_check(preset: Preset, out: Path, args) -> str:
             ok = goal >= 80 and coll <= 10
             met.setdefault(variant.name, []).append(ok)
             run_dir = run_dir_for(out, variant, seed)
+            for key, value in scripted_scene_counts(run_dir, scripted_collisions, SCENE_WINDOW).items():
+                counts[key] += value
             e = evaluate_on_test_grid(run_dir, preset.eval_limit)
             greedy = evaluate_on_test_grid(run_dir, preset.eval_limit, deterministic=True)
             lines.append(f"| {variant.name} | {seed} | {goal:.1f} | {coll:.1f} | {'met' if ok else 'NOT met'} | "
                          f"{e['goal_rate_pct']:.1f} | {e['crash_rate_pct']:.1f} | {e['near_miss_rate_pct']:.1f} | "
                          f"{e['time_to_goal_s']:.2f} | {greedy['goal_rate_pct']:.1f} | {greedy['crash_rate_pct']:.1f} |")
     table_end = len(lines)
-    lines += reference_rows(preset)
+    lines += references
     scenes = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
-    train_scenes = "all 615" if preset.eval_limit is None else f"an even spread of {max(preset.eval_limit, 10)}"
+    speed = REFERENCE_SPEEDS_KMH[0]
     lines += ["", "Criterion met: " + "; ".join(f"{name} {sum(oks)} of {len(oks)} seeds" for name, oks in met.items())
               + ".", "",
+              f"Over the last {SCENE_WINDOW} training episodes of every run: {counts['collisions_inside']} of "
+              f"{counts['collisions']} collisions happened in the {len(scripted_collisions)} training scenes where "
+              f"the scripted cruise at {speed:g} km/h collides too; the agents played those scenes "
+              f"{counts['inside']} times and reached the goal {counts['goals_inside']} times.", "",
               f"Training columns: the last {LAST} training episodes (sampled actions, scenes drawn from the "
-              f"training grid); for the scripted rows, {train_scenes} training-grid scenes. Eval columns: `qnav eval` on "
+              f"training grid); for the scripted rows, all {len(train_scenes())} training-grid scenes. Eval columns: `qnav eval` on "
               f"{scenes} test scenes with sampled actions, and greedy (`--deterministic`: the most likely action). The test grid is harder by construction: faster "
               "pedestrians (up to 2.85 m/s, training 2.0) that start farther away (up to 49.75 m, beyond the "
               "40 m the grid shows ahead), and no scene where the pedestrian stays put; the scripted drivers "
