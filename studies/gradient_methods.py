@@ -39,6 +39,8 @@ def gradient_variance(repeats: int, seed: int = 0, env: dict | None = None) -> l
     """Variance of the parameter-shift gradient of the critic (w.r.t. its circuit weights and its
     inputs h) over ``repeats`` shot seeds, on one episode's hidden states of a freshly initialised
     agent; compared with the exact gradient. Shot noise predicts variance proportional to 1/shots."""
+    from scipy import stats  # installed with PennyLane
+
     from qnav import QuantumCritic, make_backend
     from qnav.config import TrainConfig
     from qnav.trainer import collect_episode, make_agent, make_env
@@ -65,11 +67,15 @@ def gradient_variance(repeats: int, seed: int = 0, env: dict | None = None) -> l
     for shots in SHOTS:
         samples = np.stack([grads(make_backend("shots", shots=shots, seed=1000 * shots + r)) for r in range(repeats)])
         var = samples.var(0, ddof=1).mean()
+        # per component: (mean - exact) in standard errors of that component's mean, t-distributed
+        # with repeats - 1 degrees of freedom if the estimator is unbiased
+        z = (samples.mean(0) - exact) / np.sqrt(samples.var(0, ddof=1) / repeats + 1e-300)
         rows.append({"shots": shots, "repeats": repeats, "mean_variance": float(var),
-                     "variance_x_shots": float(var * shots),
-                     # per component: |mean - exact| in standard errors of that component's mean
-                     "bias_over_se": float(np.max(np.abs(samples.mean(0) - exact)
-                                                  / np.sqrt(samples.var(0, ddof=1) / repeats + 1e-300))),
+                     "variance_x_shots": float(var * shots), "components": int(z.size),
+                     "beyond_3se": int((np.abs(z) > 3).sum()),
+                     "expected_beyond_3se": float(z.size * 2 * stats.t.sf(3, repeats - 1)),
+                     # Kolmogorov-Smirnov test of all components against that t distribution
+                     "unbiased_p": float(stats.kstest(z, stats.t(repeats - 1).cdf).pvalue),
                      "relative_error": float(np.linalg.norm(samples - exact, axis=1).mean() / np.linalg.norm(exact))})
     return rows
 
@@ -133,13 +139,19 @@ def gradient_methods(preset: Preset, out: Path, args) -> str:
         "- " + compare(result, "parameter-shift", "backprop"),
     ] + [f"- Shot noise, {s} shots: " + compare(result, f"parameter-shift, {s} shots", "parameter-shift") for s in SHOTS] + [
         "", "## Gradient variance per shot count", "",
-        "| shots | repeats | mean variance | variance x shots | max bias / SE | mean relative error |",
-        "|---|---|---|---|---|---|",
+        "| shots | repeats | mean variance | variance x shots | components beyond 3 SE (expected) | "
+        "unbiased: KS p-value | mean relative error |",
+        "|---|---|---|---|---|---|---|",
     ] + [f"| {r['shots']} | {r['repeats']} | {r['mean_variance']:.3e} | {r['variance_x_shots']:.3e} | "
-         f"{r['bias_over_se']:.2f} | {r['relative_error']:.3f} |" for r in variance] + [
+         f"{r['beyond_3se']} of {r['components']} ({r['expected_beyond_3se']:.1f}) | {r['unbiased_p']:.2f} | "
+         f"{r['relative_error']:.3f} |" for r in variance] + [
         "", "![variance](gradient_variance.png)", "",
         "Variance x shots stays constant when shot noise is the only error source (variance proportional to "
-        "1/shots); the bias column is the largest |mean - exact| in standard errors (unbiased: below about 4).",
+        "1/shots). Bias: each gradient component's mean over the repeats minus the exact gradient, in standard "
+        "errors, follows a t distribution with repeats - 1 degrees of freedom if the estimator is unbiased; "
+        "the table counts components beyond 3 standard errors against the count that distribution expects, "
+        "and gives the Kolmogorov-Smirnov p-value of all components against it (a small p-value, say below "
+        "0.01, would point to a bias).",
     ]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     return "\n".join(lines[lines.index("## What the numbers show"):])
