@@ -134,3 +134,19 @@ def test_test_grid_evaluation_is_reused_only_with_the_same_settings(tmp_path):
     assert greedy["episodes"] == 2
     assert evaluate_on_test_grid(run, 3)["episodes"] == 3  # another limit: evaluated again
     assert json.loads(saved.read_text())["limit"] == 3
+
+
+def test_learning_check_counts_collisions_in_the_scripted_drivers_scenes(tmp_path):
+    from qnav.rundir import METRICS, RunDir
+    module = _load("learning_check")
+    run = RunDir(tmp_path / "run")
+    run.write_config({})
+    run.start_metrics(keep_episodes=0)
+    # (scene, goal, collision): the first row falls outside the window of the last 5 episodes
+    played = [((2.0, 40.0), 0, 1), ((2.0, 40.0), 0, 1), ((1.0, 10.0), 0, 1), ((2.0, 40.0), 1, 0),
+              ((1.0, 20.0), 1, 0), ((1.9, 35.0), 0, 1)]
+    for i, ((speed, distance), goal, collision) in enumerate(played):
+        run.append_metrics({**dict.fromkeys(METRICS, 0), "episode": i, "ped_speed": speed,
+                            "ped_distance": distance, "goal": goal, "collision": collision})
+    counts = module.scripted_scene_counts(run.path, {(2.0, 40.0), (1.9, 35.0)}, last=5)
+    assert counts == {"collisions": 3, "collisions_inside": 2, "inside": 3, "goals_inside": 1}
