@@ -1,9 +1,13 @@
 """Training throughput: wall time per episode for NavA2C and Nav-Q, in the same run.
 
-Each model trains ``--episodes`` episodes from the same seed on scenario 1 (500-step cap);
-the table reports seconds per episode and per step, and Nav-Q's ratio to NavA2C
-(target: at most 1.5x). Nav-Q runs with parameter-shift on ``exact`` and on the paper's
-noisy setting (depolarizing + gate error + 1000 shots).
+Each model trains ``--episodes`` episodes from the same seed with the training defaults
+(decisions every 0.2 s, 125 per episode). So that every variant times the same work, the goal is
+moved out of reach (2 km) and the pedestrian never starts: every episode runs all 125 decisions
+(a random-init Nav-Q that stands still and a NavA2C that reaches the goal in 60 would otherwise be
+compared on episodes of different lengths). The grid and the critic cost the same per decision as
+on the real scenes. The table reports seconds per episode and per decision, and Nav-Q's
+per-episode ratio to NavA2C (target: at most 1.5x). Nav-Q runs with parameter-shift on ``exact``
+and on the paper's noisy setting (depolarizing + gate error + 1000 shots), and with backprop.
 
     python benchmarks/train_throughput.py [--episodes 20] [--json]
 """
@@ -19,8 +23,12 @@ from pathlib import Path
 
 warnings.filterwarnings("ignore")
 
-from qnav.config import TrainConfig  # noqa: E402
+from qnav.config import TRAINING_ENV, TrainConfig  # noqa: E402
 from qnav.trainer import train  # noqa: E402
+
+# every episode lasts max_steps decisions: no goal within reach, one scene whose pedestrian never
+# starts (grid entries: start, stop, step)
+FULL_LENGTH_ENV = {**TRAINING_ENV, "goal_distance": 2000.0, "train_grid": {"ped_speed": [1.0, 1.0, 0.1], "ped_distance": [0.0, 0.0, 1.0]}}
 
 VARIANTS = [
     ("NavA2C", dict(model="nava2c")),
@@ -34,7 +42,8 @@ VARIANTS = [
 def measure(kwargs: dict, episodes: int, seed: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         # one warm-up episode (imports, QNode construction) is excluded from the timing
-        train(TrainConfig(episodes=episodes + 1, seed=seed, **kwargs), Path(tmp) / "run", progress=False)
+        train(TrainConfig(episodes=episodes + 1, seed=seed, env=dict(FULL_LENGTH_ENV), **kwargs), Path(tmp) / "run",
+              progress=False)
         with open(Path(tmp) / "run" / "metrics.csv") as f:
             rows = list(csv.DictReader(f))
     wall = float(rows[-1]["wall_seconds"]) - float(rows[0]["wall_seconds"])
@@ -53,14 +62,15 @@ def main(argv=None):
     rows = []
     for label, kwargs in VARIANTS:
         rows.append({"variant": label, **measure(kwargs, args.episodes, args.seed)})
-    base = rows[0]["ms_per_step"]
+    base = rows[0]["s_per_episode"]
     for r in rows:
-        r["ratio_to_nava2c"] = r["ms_per_step"] / base
+        r["ratio_to_nava2c"] = r["s_per_episode"] / base
     if args.json:
         print(json.dumps(rows, indent=2))
         return
-    print(f"training throughput, {args.episodes} episodes each from seed {args.seed} (same scenes, random init)")
-    head = f"{'variant':<62} {'ep/s':>6} {'s/ep':>6} {'ms/step':>8} {'vs NavA2C':>10}"
+    print(f"training throughput, {args.episodes} episodes each from seed {args.seed} (random init), "
+          f"{FULL_LENGTH_ENV['max_steps']} decisions per episode")
+    head = f"{'variant':<62} {'ep/s':>6} {'s/ep':>6} {'ms/dec':>8} {'vs NavA2C':>10}"
     print(head)
     print("-" * len(head))
     for r in rows:
