@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-from qnav.envs import train_scenes
 from qnav.study import Preset, Variant, evaluate_on_test_grid, plot_curves, run_dir_for, run_study, study_main
 
 PRESETS = {
@@ -30,10 +29,10 @@ SCENE_WINDOW = 500  # episodes over which collisions are matched to the scripted
 REFERENCE_SPEEDS_KMH = (50,)
 
 
-def reference_rows(preset: Preset) -> tuple[list[str], set]:
+def reference_rows(preset: Preset) -> tuple[list[str], set, int]:
     """The scripted cruise drivers (they ignore the pedestrian) on all training scenes (the
     distribution training draws from) and on the same test scenes as the agents; also the training
-    scenes where the first of them collides."""
+    scenes where the first of them collides, and how many training scenes there are."""
     from qnav.config import TrainConfig
     from qnav.envs import test_scenes
     from qnav.evaluation import cruise_policy, driving_metrics, run_policy_episodes, spread
@@ -44,7 +43,7 @@ def reference_rows(preset: Preset) -> tuple[list[str], set]:
     rows, collided = [], None
     for speed in REFERENCE_SPEEDS_KMH:
         policy = cruise_policy(speed, env.config["max_speed_kmh"])
-        train_outcomes = run_policy_episodes(policy, env, train_scenes())
+        train_outcomes = run_policy_episodes(policy, env, env.train_scenes())
         if collided is None:
             collided = {(o["ped_speed"], o["ped_distance"]) for o in train_outcomes if o["collision"]}
         train = driving_metrics(train_outcomes, dt)
@@ -53,8 +52,9 @@ def reference_rows(preset: Preset) -> tuple[list[str], set]:
                     f"{train['crash_rate_pct']:.1f} | (reference) | {test['goal_rate_pct']:.1f} | "
                     f"{test['crash_rate_pct']:.1f} | {test['near_miss_rate_pct']:.1f} | {test['time_to_goal_s']:.2f} | "
                     f"- | - |")
+    n_train = len(env.train_scenes())
     env.close()
-    return rows, collided
+    return rows, collided, n_train
 
 
 def scripted_scene_counts(run_dir: Path, scenes: set, last: int) -> dict:
@@ -84,7 +84,7 @@ def learning_check(preset: Preset, out: Path, args) -> str:
              "eval near-miss % | eval TTG s | greedy eval goal % | greedy eval crash % |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     met = {}
-    references, scripted_collisions = reference_rows(preset)
+    references, scripted_collisions, n_train = reference_rows(preset)
     counts = {"collisions": 0, "collisions_inside": 0, "inside": 0, "goals_inside": 0}
     for variant in VARIANTS:
         curves = result.curves[variant.name]
@@ -112,7 +112,7 @@ def learning_check(preset: Preset, out: Path, args) -> str:
               f"the scripted cruise at {speed:g} km/h collides too; the agents played those scenes "
               f"{counts['inside']} times and reached the goal {counts['goals_inside']} times.", "",
               f"Training columns: the last {LAST} training episodes (sampled actions, scenes drawn from the "
-              f"training grid); for the scripted rows, all {len(train_scenes())} training-grid scenes. Eval columns: `qnav eval` on "
+              f"training grid); for the scripted rows, all {n_train} training-grid scenes. Eval columns: `qnav eval` on "
               f"{scenes} test scenes with sampled actions, and greedy (`--deterministic`: the most likely action). The test grid is harder by construction: faster "
               "pedestrians (up to 2.85 m/s, training 2.0) that start farther away (up to 49.75 m, beyond the "
               "40 m the grid shows ahead), and no scene where the pedestrian stays put; the scripted drivers "
