@@ -158,11 +158,8 @@ def gae(episode: Episode, values: torch.Tensor, config: TrainConfig, moments: Ru
     rewards = episode.rewards.to(values.dtype) / scale
     next_values = torch.cat([values[1:], values.new_zeros(1)])
     deltas = rewards + config.gamma * next_values - values
-    advantages = torch.empty_like(deltas)
-    running = 0.0
-    for t in range(len(deltas) - 1, -1, -1):
-        running = float(deltas[t]) + config.gamma * config.gae_lambda * running
-        advantages[t] = running
+    # the advantage is the (gamma * lambda)-discounted sum of the TD errors that follow
+    advantages = discounted_returns(deltas, config.gamma * config.gae_lambda)
     return advantages, advantages + values
 
 
