@@ -28,7 +28,8 @@ from qnav.trainer import train  # noqa: E402
 
 # every episode lasts max_steps decisions: no goal within reach, one scene whose pedestrian never
 # starts (grid entries: start, stop, step)
-FULL_LENGTH_ENV = {**TRAINING_ENV, "goal_distance": 2000.0, "train_grid": {"ped_speed": [1.0, 1.0, 0.1], "ped_distance": [0.0, 0.0, 1.0]}}
+FULL_LENGTH_ENV = {**TRAINING_ENV, "goal_distance": 2000.0,
+                   "train_grid": {"ped_speed": [1.0, 1.0, 0.1], "ped_distance": [0.0, 0.0, 1.0]}}
 
 VARIANTS = [
     ("NavA2C", dict(model="nava2c")),

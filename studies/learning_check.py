@@ -26,13 +26,13 @@ VARIANTS = [
 ]
 LAST = 200
 SCENE_WINDOW = 500  # episodes over which collisions are matched to the scripted driver's scenes
-REFERENCE_SPEEDS_KMH = (50,)
+REFERENCE_SPEED_KMH = 50
 
 
-def reference_rows(preset: Preset) -> tuple[list[str], set, int]:
-    """The scripted cruise drivers (they ignore the pedestrian) on all training scenes (the
-    distribution training draws from) and on the same test scenes as the agents; also the training
-    scenes where the first of them collides, and how many training scenes there are."""
+def reference_row(preset: Preset) -> tuple[str, set, int]:
+    """The scripted cruise driver (it ignores the pedestrian) on all training scenes (the
+    distribution training draws from) and on the same test scenes as the agents: its table row,
+    the training scenes where it collides, and how many training scenes there are."""
     from qnav.config import TrainConfig
     from qnav.envs import test_scenes
     from qnav.evaluation import cruise_policy, driving_metrics, run_policy_episodes, spread
@@ -40,21 +40,16 @@ def reference_rows(preset: Preset) -> tuple[list[str], set, int]:
 
     env = make_env(TrainConfig(env={**TrainConfig().env, **preset.env}))
     dt = 1.0 / env.config["policy_frequency"]
-    rows, collided = [], None
-    for speed in REFERENCE_SPEEDS_KMH:
-        policy = cruise_policy(speed, env.config["max_speed_kmh"])
-        train_outcomes = run_policy_episodes(policy, env, env.train_scenes())
-        if collided is None:
-            collided = {(o["ped_speed"], o["ped_distance"]) for o in train_outcomes if o["collision"]}
-        train = driving_metrics(train_outcomes, dt)
-        test = driving_metrics(run_policy_episodes(policy, env, spread(test_scenes(), preset.eval_limit)), dt)
-        rows.append(f"| scripted: cruise {speed:g} km/h | - | {train['goal_rate_pct']:.1f} | "
-                    f"{train['crash_rate_pct']:.1f} | (reference) | {test['goal_rate_pct']:.1f} | "
-                    f"{test['crash_rate_pct']:.1f} | {test['near_miss_rate_pct']:.1f} | {test['time_to_goal_s']:.2f} | "
-                    f"- | - |")
-    n_train = len(env.train_scenes())
+    policy = cruise_policy(REFERENCE_SPEED_KMH, env.config["max_speed_kmh"])
+    train_outcomes = run_policy_episodes(policy, env, env.train_scenes())
+    collided = {(o["ped_speed"], o["ped_distance"]) for o in train_outcomes if o["collision"]}
+    train = driving_metrics(train_outcomes, dt)
+    test = driving_metrics(run_policy_episodes(policy, env, spread(test_scenes(), preset.eval_limit)), dt)
     env.close()
-    return rows, collided, n_train
+    row = (f"| scripted: cruise {REFERENCE_SPEED_KMH:g} km/h | - | {train['goal_rate_pct']:.1f} | "
+           f"{train['crash_rate_pct']:.1f} | (reference) | {test['goal_rate_pct']:.1f} | "
+           f"{test['crash_rate_pct']:.1f} | {test['near_miss_rate_pct']:.1f} | {test['time_to_goal_s']:.2f} | - | - |")
+    return row, collided, train["episodes"]
 
 
 def scripted_scene_counts(run_dir: Path, scenes: set, last: int) -> dict:
@@ -84,7 +79,7 @@ def learning_check(preset: Preset, out: Path, args) -> str:
              "eval near-miss % | eval TTG s | greedy eval goal % | greedy eval crash % |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     met = {}
-    references, scripted_collisions, n_train = reference_rows(preset)
+    reference, scripted_collisions, n_train = reference_row(preset)
     counts = {"collisions": 0, "collisions_inside": 0, "inside": 0, "goals_inside": 0}
     for variant in VARIANTS:
         curves = result.curves[variant.name]
@@ -101,25 +96,24 @@ def learning_check(preset: Preset, out: Path, args) -> str:
             lines.append(f"| {variant.name} | {seed} | {goal:.1f} | {coll:.1f} | {'met' if ok else 'NOT met'} | "
                          f"{e['goal_rate_pct']:.1f} | {e['crash_rate_pct']:.1f} | {e['near_miss_rate_pct']:.1f} | "
                          f"{e['time_to_goal_s']:.2f} | {greedy['goal_rate_pct']:.1f} | {greedy['crash_rate_pct']:.1f} |")
+    lines.append(reference)
     table_end = len(lines)
-    lines += references
     scenes = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
-    speed = REFERENCE_SPEEDS_KMH[0]
     lines += ["", "Criterion met: " + "; ".join(f"{name} {sum(oks)} of {len(oks)} seeds" for name, oks in met.items())
               + ".", "",
               f"Over the last {SCENE_WINDOW} training episodes of every run: {counts['collisions_inside']} of "
               f"{counts['collisions']} collisions happened in the {len(scripted_collisions)} training scenes where "
-              f"the scripted cruise at {speed:g} km/h collides too; the agents played those scenes "
+              f"the scripted cruise at {REFERENCE_SPEED_KMH:g} km/h collides too; the agents played those scenes "
               f"{counts['inside']} times and reached the goal {counts['goals_inside']} times.", "",
               f"Training columns: the last {LAST} training episodes (sampled actions, scenes drawn from the "
-              f"training grid); for the scripted rows, all {n_train} training-grid scenes. Eval columns: `qnav eval` on "
+              f"training grid); for the scripted row, all {n_train} training-grid scenes. Eval columns: `qnav eval` on "
               f"{scenes} test scenes with sampled actions, and greedy (`--deterministic`: the most likely action). The test grid is harder by construction: faster "
               "pedestrians (up to 2.85 m/s, training 2.0) that start farther away (up to 49.75 m, beyond the "
-              "40 m the grid shows ahead), and no scene where the pedestrian stays put; the scripted drivers "
-              "show how much of the gap that alone explains.", "", "![goal rate](goal_vs_episodes.png)",
+              "40 m the grid shows ahead), and no scene where the pedestrian stays put; the scripted driver "
+              "shows how much of the gap that alone explains.", "", "![goal rate](goal_vs_episodes.png)",
               "![collision rate](collision_vs_episodes.png)", "![return](return_vs_episodes.png)"]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
-    return "\n".join(lines[4:table_end + len(REFERENCE_SPEEDS_KMH)])
+    return "\n".join(lines[4:table_end])
 
 
 if __name__ == "__main__":
