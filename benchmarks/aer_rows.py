@@ -24,8 +24,9 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-import qnav  # noqa: E402
 from common import critic_batch, median_time  # noqa: E402
+
+import qnav  # noqa: E402
 from qnav.gradients import shifted_batch  # noqa: E402
 
 warnings.filterwarnings("ignore")
@@ -41,10 +42,6 @@ SETTINGS = [
     ("device FakeManilaV2+shots=1000", dict(name="device", device="FakeManilaV2", shots=1000)),
     ("depolarizing+shots=1000, sampling=aer", dict(name="depolarizing", shots=1000, sampling="aer")),
 ]
-
-
-
-
 
 
 def qnav_update(kwargs, circuit, n_inputs, repeats) -> tuple[float, qnav.Backend]:
@@ -109,12 +106,19 @@ def aer_rows(n_inputs: int = 500, repeats: int = 3, baseline_inputs: int = 4) ->
     for label, kwargs in SETTINGS:
         seconds, backend = qnav_update(kwargs, circuit, n_inputs, repeats)
         floor = aer_floor(backend, circuit, n_inputs, repeats)
-        rows.append({
-            "engine": "aer", "backend": label, "diff_method": "parameter-shift", "seconds": seconds,
-            "baseline": BASELINE, "baseline_seconds": baseline,
-            "speedup": baseline / seconds if baseline else None,
-            "floor_seconds": floor, "over_floor": seconds / floor,
-        })
+        rows.append(
+            {
+                "engine": "aer",
+                "backend": label,
+                "diff_method": "parameter-shift",
+                "seconds": seconds,
+                "baseline": BASELINE,
+                "baseline_seconds": baseline,
+                "speedup": baseline / seconds if baseline else None,
+                "floor_seconds": floor,
+                "over_floor": seconds / floor,
+            }
+        )
     return rows
 
 
@@ -134,12 +138,16 @@ def main(argv=None):
     if args.json:
         print(json.dumps(rows, indent=2))
         return
-    print(f"Aer critic update: {args.inputs} inputs, 2 qubits, 1 layer, parameter-shift over 10 angles; "
-          f"median of {args.repeats}")
+    print(
+        f"Aer critic update: {args.inputs} inputs, 2 qubits, 1 layer, parameter-shift over 10 angles; "
+        f"median of {args.repeats}"
+    )
     print(f"{'backend':<40} {'qnav s':>7} {'floor s':>8} {'x floor':>8} {'baseline s':>10} {'speed-up':>9}")
     for r in rows:
-        print(f"{r['backend']:<40} {r['seconds']:>7.2f} {_fmt(r['floor_seconds'], '>8.2f')} "
-              f"{_fmt(r['over_floor'], '>8.2f')} {_fmt(r['baseline_seconds'], '>10.1f')} {_fmt(r['speedup'], '>9.0f')}")
+        print(
+            f"{r['backend']:<40} {r['seconds']:>7.2f} {_fmt(r['floor_seconds'], '>8.2f')} "
+            f"{_fmt(r['over_floor'], '>8.2f')} {_fmt(r['baseline_seconds'], '>10.1f')} {_fmt(r['speedup'], '>9.0f')}"
+        )
     print(f"baseline: {BASELINE} (1000 shots, noise model on u1/u2/u3 + cx as in the authors' code)")
 
 

@@ -23,8 +23,9 @@ import pennylane as qml
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import qnav  # noqa: E402
 from common import critic_batch, median_time  # noqa: E402
+
+import qnav  # noqa: E402
 from qnav.noise import Depolarizing  # noqa: E402
 
 warnings.filterwarnings("ignore")
@@ -37,10 +38,6 @@ SETTINGS = [
     ("gate-error", dict(name="gate-error"), 0.5, None),
     ("depolarizing+gate-error+shots=1000", dict(name="depolarizing", gate_error=0.01, shots=1000), 0.5, 50),
 ]
-
-
-
-
 
 
 def qnav_update(backend_kwargs, method, circuit, n_inputs, repeats):
@@ -81,13 +78,14 @@ def per_step_baseline(backend_kwargs, circuit, n_inputs, n_measured, repeats):
         return [qml.expval(qml.Z(j)) for j in range(circuit.n_qubits)]
 
     dev = qml.device("default.mixed" if dep else "default.qubit", wires=circuit.n_qubits)
-    qnode = qml.QNode(body, dev, interface="torch", diff_method="parameter-shift",
-                      **({"shots": shots} if shots else {}))
+    qnode = qml.QNode(
+        body, dev, interface="torch", diff_method="parameter-shift", **({"shots": shots} if shots else {})
+    )
     x, w = critic_batch(circuit, n_measured)
 
     def run():
         for i in range(n_measured):
-            angles = circuit.angles(x[i:i + 1], w)[0]
+            angles = circuit.angles(x[i : i + 1], w)[0]
             if eps:
                 # as the authors did: the over-rotation is drawn per step for the trainable gates
                 delta = torch.from_numpy(rng.random(angles.shape[0]) * ansatz).to(angles.dtype)
@@ -115,12 +113,20 @@ def main(argv=None):
         for method in backend.diff_methods:
             seconds, circuits = qnav_update(kwargs, method, circuit, args.inputs, args.repeats)
             target = target_s if method == "parameter-shift" else None
-            rows.append({
-                "engine": "pennylane", "backend": label, "diff_method": method, "seconds": seconds,
-                "circuits": circuits, "baseline": "per-step QNode, parameter-shift", "baseline_seconds": baseline,
-                "speedup": baseline / seconds, "target_seconds": target,
-                "target_speedup": target_x if method == "parameter-shift" else None,
-            })
+            rows.append(
+                {
+                    "engine": "pennylane",
+                    "backend": label,
+                    "diff_method": method,
+                    "seconds": seconds,
+                    "circuits": circuits,
+                    "baseline": "per-step QNode, parameter-shift",
+                    "baseline_seconds": baseline,
+                    "speedup": baseline / seconds,
+                    "target_seconds": target,
+                    "target_speedup": target_x if method == "parameter-shift" else None,
+                }
+            )
     if not args.no_aer:
         try:
             from aer_rows import aer_rows
@@ -145,9 +151,11 @@ def main(argv=None):
             goals.append(f">={r['target_speedup']}x {'ok' if r['speedup'] >= r['target_speedup'] else 'MISSED'}")
         if r.get("over_floor") is not None:
             goals.append(f"{r['over_floor']:.2f}x Aer floor")
-        print(f"{r['engine']:<9} {r['backend']:<36} {r['diff_method']:<16} {r['seconds']:>8.3f} "
-              f"{base if base is None else format(base, '10.2f'):>10} "
-              f"{'' if base is None else format(r['speedup'], '8.0f') + 'x':>9}  {', '.join(goals)}")
+        print(
+            f"{r['engine']:<9} {r['backend']:<36} {r['diff_method']:<16} {r['seconds']:>8.3f} "
+            f"{base if base is None else format(base, '10.2f'):>10} "
+            f"{'' if base is None else format(r['speedup'], '8.0f') + 'x':>9}  {', '.join(goals)}"
+        )
 
 
 if __name__ == "__main__":

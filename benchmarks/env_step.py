@@ -86,8 +86,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{'env':<30} {'steps/s':>10} {'us/step':>10} {'sim s/step':>11}")
         for env_id, r in results.items():
             print(
-                f"{env_id:<30} {r['steps_per_s']:>10.0f} {r['us_per_step']:>10.1f} "
-                f"{r['simulated_s_per_step']:>11.2f}"
+                f"{env_id:<30} {r['steps_per_s']:>10.0f} {r['us_per_step']:>10.1f} {r['simulated_s_per_step']:>11.2f}"
             )
         print(f"ratio (PedestrianCrossing / highway-fast, steps/s): {report['ratio_steps_per_s']:.1f}x")
     return report

@@ -28,30 +28,44 @@ from qnav.trainer import train  # noqa: E402
 
 # every episode lasts max_steps decisions: no goal within reach, one scene whose pedestrian never
 # starts (grid entries: start, stop, step)
-FULL_LENGTH_ENV = {**TRAINING_ENV, "goal_distance": 2000.0,
-                   "train_grid": {"ped_speed": [1.0, 1.0, 0.1], "ped_distance": [0.0, 0.0, 1.0]}}
+FULL_LENGTH_ENV = {
+    **TRAINING_ENV,
+    "goal_distance": 2000.0,
+    "train_grid": {"ped_speed": [1.0, 1.0, 0.1], "ped_distance": [0.0, 0.0, 1.0]},
+}
 
 VARIANTS = [
     ("NavA2C", dict(model="nava2c")),
     ("Nav-Q parameter-shift, exact", dict(model="navq", diff_method="parameter-shift")),
     ("Nav-Q backprop, exact", dict(model="navq", diff_method="backprop")),
-    ("Nav-Q parameter-shift, depolarizing + gate error + 1000 shots",
-     dict(model="navq", diff_method="parameter-shift", backend="depolarizing", gate_error=0.01, shots=1000)),
+    (
+        "Nav-Q parameter-shift, depolarizing + gate error + 1000 shots",
+        dict(model="navq", diff_method="parameter-shift", backend="depolarizing", gate_error=0.01, shots=1000),
+    ),
 ]
 
 
 def measure(kwargs: dict, episodes: int, seed: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         # one warm-up episode (imports, QNode construction) is excluded from the timing
-        train(TrainConfig(episodes=episodes + 1, seed=seed, env=dict(FULL_LENGTH_ENV), **kwargs), Path(tmp) / "run",
-              progress=False)
+        train(
+            TrainConfig(episodes=episodes + 1, seed=seed, env=dict(FULL_LENGTH_ENV), **kwargs),
+            Path(tmp) / "run",
+            progress=False,
+        )
         with open(Path(tmp) / "run" / "metrics.csv") as f:
             rows = list(csv.DictReader(f))
     wall = float(rows[-1]["wall_seconds"]) - float(rows[0]["wall_seconds"])
     steps = sum(int(r["steps"]) for r in rows[1:])
-    return {"episodes": episodes, "steps": steps, "seconds": wall, "s_per_episode": wall / episodes,
-            "ms_per_step": 1000 * wall / steps, "episodes_per_s": episodes / wall,
-            "circuits": sum(int(r["circuits"]) for r in rows[1:])}
+    return {
+        "episodes": episodes,
+        "steps": steps,
+        "seconds": wall,
+        "s_per_episode": wall / episodes,
+        "ms_per_step": 1000 * wall / steps,
+        "episodes_per_s": episodes / wall,
+        "circuits": sum(int(r["circuits"]) for r in rows[1:]),
+    }
 
 
 def main(argv=None):
@@ -69,15 +83,19 @@ def main(argv=None):
     if args.json:
         print(json.dumps(rows, indent=2))
         return
-    print(f"training throughput, {args.episodes} episodes each from seed {args.seed} (random init), "
-          f"{FULL_LENGTH_ENV['max_steps']} decisions per episode")
+    print(
+        f"training throughput, {args.episodes} episodes each from seed {args.seed} (random init), "
+        f"{FULL_LENGTH_ENV['max_steps']} decisions per episode"
+    )
     head = f"{'variant':<62} {'ep/s':>6} {'s/ep':>6} {'ms/dec':>8} {'vs NavA2C':>10}"
     print(head)
     print("-" * len(head))
     for r in rows:
         flag = "" if r["variant"] == "NavA2C" else ("  ok" if r["ratio_to_nava2c"] <= 1.5 else "  MISSED (target 1.5x)")
-        print(f"{r['variant']:<62} {r['episodes_per_s']:>6.2f} {r['s_per_episode']:>6.2f} {r['ms_per_step']:>8.2f} "
-              f"{r['ratio_to_nava2c']:>9.2f}x{flag}")
+        print(
+            f"{r['variant']:<62} {r['episodes_per_s']:>6.2f} {r['s_per_episode']:>6.2f} {r['ms_per_step']:>8.2f} "
+            f"{r['ratio_to_nava2c']:>9.2f}x{flag}"
+        )
 
 
 if __name__ == "__main__":

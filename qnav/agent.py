@@ -24,9 +24,12 @@ class FeatureEncoder(nn.Module):
         super().__init__()
         c, h, w = grid_shape
         self.conv = nn.Sequential(
-            nn.Conv2d(c, 16, kernel_size=5, stride=2, padding=2), nn.ReLU(),
-            nn.Conv2d(16, 32, kernel_size=3, stride=2, padding=1), nn.ReLU(),
-            nn.Conv2d(32, 32, kernel_size=3, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(c, 16, kernel_size=5, stride=2, padding=2),
+            nn.ReLU(),
+            nn.Conv2d(16, 32, kernel_size=3, stride=2, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(32, 32, kernel_size=3, stride=2, padding=1),
+            nn.ReLU(),
             nn.Flatten(),
         )
         with torch.no_grad():
@@ -42,8 +45,9 @@ class Actor(nn.Module):
 
     def __init__(self, latent_dim: int, width: int = 64):
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(latent_dim, width), nn.LayerNorm(width), nn.ReLU(),
-                                 nn.Linear(width, NUM_ACTIONS))
+        self.net = nn.Sequential(
+            nn.Linear(latent_dim, width), nn.LayerNorm(width), nn.ReLU(), nn.Linear(width, NUM_ACTIONS)
+        )
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
         return self.net(h)
@@ -77,7 +81,7 @@ class Agent(nn.Module):
         state = self.initial_state(1)
         hs = []
         for t in range(features.shape[0]):
-            state = self.lstm(features[t:t + 1], state)
+            state = self.lstm(features[t : t + 1], state)
             hs.append(state[0])
         h = torch.cat(hs)
         return self.actor(h), h

@@ -162,8 +162,10 @@ class QIDEP:
         return x, w
 
     def __repr__(self) -> str:
-        return (f"QIDEP(n_qubits={self.n_qubits}, n_layers={self.n_layers}, input_dim={self.input_dim}, "
-                f"input_scaling={self.input_scaling!r})")
+        return (
+            f"QIDEP(n_qubits={self.n_qubits}, n_layers={self.n_layers}, input_dim={self.input_dim}, "
+            f"input_scaling={self.input_scaling!r})"
+        )
 
     def draw(self) -> str:
         """One line per gate: a readable listing of the circuit."""

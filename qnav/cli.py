@@ -17,8 +17,19 @@ from .config import MODELS, TrainConfig
 
 EXIT_USAGE = 2
 # Flags that only mean something for the quantum critic (Nav-Q).
-QUANTUM_FLAGS = ("backend", "engine", "diff_method", "shots", "p1", "p2", "gate_error", "gate_error_targets",
-                 "device", "qubits", "layers")
+QUANTUM_FLAGS = (
+    "backend",
+    "engine",
+    "diff_method",
+    "shots",
+    "p1",
+    "p2",
+    "gate_error",
+    "gate_error_targets",
+    "device",
+    "qubits",
+    "layers",
+)
 
 
 class UsageError(Exception):
@@ -39,6 +50,7 @@ def _int_at_least(minimum: int, what: str):
         if value is None or value < minimum:
             raise argparse.ArgumentTypeError(f"expected a {what} integer, got {text!r}")
         return value
+
     return parse
 
 
@@ -48,15 +60,19 @@ _nonneg_int = _int_at_least(0, "non-negative")
 
 def _build_parser() -> argparse.ArgumentParser:
     from .backends import BACKENDS, DIFF_METHODS
+
     parser = _Parser(prog="qnav", description="Noise and hardware realism for quantum-supported RL (Nav-Q).")
     sub = parser.add_subparsers(dest="command", metavar="{train,eval,backends}", parser_class=_Parser)
     sub.required = True
 
     d = TrainConfig()
-    t = sub.add_parser("train", help="train Nav-Q or NavA2C on scenario 1",
-                       description="Train Nav-Q (quantum critic) or NavA2C (classical critic) on the "
-                                   "pedestrian-crossing scenario. Backend flags compose like make_backend: "
-                                   "--backend depolarizing --gate-error 0.01 --shots 1000.")
+    t = sub.add_parser(
+        "train",
+        help="train Nav-Q or NavA2C on scenario 1",
+        description="Train Nav-Q (quantum critic) or NavA2C (classical critic) on the "
+        "pedestrian-crossing scenario. Backend flags compose like make_backend: "
+        "--backend depolarizing --gate-error 0.01 --shots 1000.",
+    )
     # Every flag defaults to None so that --resume can tell which ones were given.
     t.add_argument("--model", choices=MODELS, default=None, help=f"default {d.model}")
     t.add_argument("--backend", choices=BACKENDS, default=None, help=f"quantum backend (default {d.backend})")
@@ -75,42 +91,78 @@ def _build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=_nonneg_int, default=None, help=f"default {d.seed}")
     t.add_argument("--lr", type=float, default=None, help=f"Adam learning rate (default {d.lr})")
     t.add_argument("--entropy-coef", type=float, default=None, help=f"default {d.entropy_coef}")
-    t.add_argument("--entropy-coef-final", type=float, default=None,
-                   help=f"entropy bonus at the last episode, linear schedule (default {d.entropy_coef_final}; "
-                        "equal to --entropy-coef for a constant bonus)")
-    t.add_argument("--return-normalization", choices=("running", "episode", "none"), default=None,
-                   help=f"how returns are normalised (default {d.return_normalization})")
+    t.add_argument(
+        "--entropy-coef-final",
+        type=float,
+        default=None,
+        help=f"entropy bonus at the last episode, linear schedule (default {d.entropy_coef_final}; "
+        "equal to --entropy-coef for a constant bonus)",
+    )
+    t.add_argument(
+        "--return-normalization",
+        choices=("running", "episode", "none"),
+        default=None,
+        help=f"how returns are normalised (default {d.return_normalization})",
+    )
     t.add_argument("--value-coef", type=float, default=None, help=f"value-loss weight (default {d.value_coef})")
-    t.add_argument("--gae-lambda", type=float, default=None,
-                   help="generalised advantage estimation with this lambda (default: Monte Carlo returns)")
+    t.add_argument(
+        "--gae-lambda",
+        type=float,
+        default=None,
+        help="generalised advantage estimation with this lambda (default: Monte Carlo returns)",
+    )
     t.add_argument("--gamma", type=float, default=None, help=f"discount (default {d.gamma})")
     t.add_argument("--checkpoint-every", type=_positive_int, default=None, help=f"default {d.checkpoint_every}")
-    t.add_argument("--env", action="append", default=None, metavar="KEY=JSON",
-                   help=f"override an env config key, e.g. --env max_steps=300 (repeatable; "
-                        f"training defaults {d.env})")
+    t.add_argument(
+        "--env",
+        action="append",
+        default=None,
+        metavar="KEY=JSON",
+        help=f"override an env config key, e.g. --env max_steps=300 (repeatable; training defaults {d.env})",
+    )
     t.add_argument("--out", required=True, metavar="DIR", help="run directory")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
-    t.add_argument("--threads", type=_positive_int, default=1,
-                   help="torch threads (default 1: fastest per run; run seeds in parallel instead)")
+    t.add_argument(
+        "--threads",
+        type=_positive_int,
+        default=1,
+        help="torch threads (default 1: fastest per run; run seeds in parallel instead)",
+    )
 
-    e = sub.add_parser("eval", help="driving-policy metrics of a trained run",
-                       description="Play every scene of a grid with a run's trained actor and report time to "
-                                   "goal, crash rate, near-miss rate, safety index and mean return.")
+    e = sub.add_parser(
+        "eval",
+        help="driving-policy metrics of a trained run",
+        description="Play every scene of a grid with a run's trained actor and report time to "
+        "goal, crash rate, near-miss rate, safety index and mean return.",
+    )
     e.add_argument("run_dir", metavar="RUN_DIR")
     e.add_argument("--scenes", choices=("test", "train"), default="test", help="scene grid (default test)")
     e.add_argument("--deterministic", action="store_true", help="greedy actions instead of sampling")
     e.add_argument("--limit", type=_positive_int, default=None, help="evaluate an even spread of N scenes")
     e.add_argument("--seed", type=_nonneg_int, default=0)
     e.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    e.add_argument("--record", metavar="PATH", default=None,
-                   help="also write one greedy episode to PATH (.gif) for the scene --record-scene")
-    e.add_argument("--record-scene", nargs=2, type=float, metavar=("PED_SPEED", "PED_DISTANCE"),
-                   default=(1.5, 30.0), help="scene of --record (default 1.5 m/s, 30 m)")
+    e.add_argument(
+        "--record",
+        metavar="PATH",
+        default=None,
+        help="also write one greedy episode to PATH (.gif) for the scene --record-scene",
+    )
+    e.add_argument(
+        "--record-scene",
+        nargs=2,
+        type=float,
+        metavar=("PED_SPEED", "PED_DISTANCE"),
+        default=(1.5, 30.0),
+        help="scene of --record (default 1.5 m/s, 30 m)",
+    )
     e.add_argument("--no-progress", action="store_true")
 
-    b = sub.add_parser("backends", help="the backend x engine x gradient-method matrix",
-                       description="Which gradient methods each backend supports on each engine.")
+    b = sub.add_parser(
+        "backends",
+        help="the backend x engine x gradient-method matrix",
+        description="Which gradient methods each backend supports on each engine.",
+    )
     b.add_argument("--json", action="store_true")
     return parser
 
@@ -140,22 +192,29 @@ def _config_from_args(args) -> tuple[TrainConfig, dict]:
 def _cmd_train(args) -> int:
     from .rundir import RunDir
     from .trainer import train
+
     config, given = _config_from_args(args)
     run = RunDir(args.out)
     if args.resume:
         if not run.exists():
-            raise UsageError(f"qnav train: --resume: {args.out} holds no run (no config.json); drop --resume to start one")
+            raise UsageError(
+                f"qnav train: --resume: {args.out} holds no run (no config.json); drop --resume to start one"
+            )
         saved = TrainConfig.from_dict(run.read_config())
         conflicts = [k for k, v in given.items() if k != "episodes" and getattr(saved, k) != v]
         if conflicts:
             k = conflicts[0]
-            raise UsageError(f"qnav train: --resume: the run was started with {k}={getattr(saved, k)!r}, not "
-                             f"{given[k]!r}; drop the flag (only --episodes may change on resume)")
+            raise UsageError(
+                f"qnav train: --resume: the run was started with {k}={getattr(saved, k)!r}, not "
+                f"{given[k]!r}; drop the flag (only --episodes may change on resume)"
+            )
         if "episodes" in given:
             saved.episodes = given["episodes"]
         config = saved
     elif run.exists():
-        raise UsageError(f"qnav train: {args.out} already holds a run; add --resume to continue it or choose another --out")
+        raise UsageError(
+            f"qnav train: {args.out} already holds a run; add --resume to continue it or choose another --out"
+        )
     if config.model == "nava2c":
         quantum = [k for k in QUANTUM_FLAGS if k in given]
         if quantum:
@@ -167,8 +226,10 @@ def _cmd_train(args) -> int:
         if args.resume:
             checkpoint = run.load_checkpoint()
             if checkpoint is not None and config.episodes < checkpoint["episode"]:
-                raise UsageError(f"qnav train: --episodes {config.episodes} is fewer than the {checkpoint['episode']} "
-                                 "episodes this run already has")
+                raise UsageError(
+                    f"qnav train: --episodes {config.episodes} is fewer than the {checkpoint['episode']} "
+                    "episodes this run already has"
+                )
         run.path.mkdir(parents=True, exist_ok=True)
     except (ValueError, TypeError) as err:
         raise UsageError(f"qnav: error: {err}") from None
@@ -183,6 +244,7 @@ def _cmd_train(args) -> int:
 def _check_backend(config: TrainConfig) -> None:
     """Build the critic once so that invalid backend combinations fail before any file is written."""
     from .trainer import make_critic
+
     make_critic(config)
 
 
@@ -191,6 +253,7 @@ def _cmd_eval(args) -> int:
 
     from .evaluation import evaluate_run, format_metrics
     from .rundir import RunDir
+
     torch.set_num_threads(1)
     run = RunDir(args.run_dir)
     if not run.exists():
@@ -199,14 +262,22 @@ def _cmd_eval(args) -> int:
         raise UsageError(f"qnav eval: {args.run_dir} has no checkpoint yet")
     if args.record:
         from .evaluation import record_run_episode
+
         try:
-            rec = record_run_episode(args.run_dir, args.record, ped_speed=args.record_scene[0],
-                                     ped_distance=args.record_scene[1])
+            rec = record_run_episode(
+                args.run_dir, args.record, ped_speed=args.record_scene[0], ped_distance=args.record_scene[1]
+            )
         except ValueError as err:
             raise UsageError(f"qnav eval: --record: {err}") from None
         print(f"recorded {rec['steps']} steps to {args.record}", file=sys.stderr)
-    result = evaluate_run(args.run_dir, scenes=args.scenes, deterministic=args.deterministic, limit=args.limit,
-                          seed=args.seed, progress=not args.no_progress)
+    result = evaluate_run(
+        args.run_dir,
+        scenes=args.scenes,
+        deterministic=args.deterministic,
+        limit=args.limit,
+        seed=args.seed,
+        progress=not args.no_progress,
+    )
     if args.json:
         print(json.dumps(result["metrics"], indent=2))
     else:
@@ -218,6 +289,7 @@ def _cmd_eval(args) -> int:
 
 def _cmd_backends(args) -> int:
     from .backends import DIFF_METHODS, capabilities
+
     rows = capabilities()
     if args.json:
         print(json.dumps(rows, indent=2))

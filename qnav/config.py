@@ -20,11 +20,11 @@ RETURN_NORMALIZATIONS = ("running", "episode", "none")
 @dataclass
 class TrainConfig:
     # model
-    model: str = "navq"                 # navq (quantum critic) or nava2c (classical critic)
+    model: str = "navq"  # navq (quantum critic) or nava2c (classical critic)
     qubits: int = 2
     layers: int = 1
-    latent_dim: int = 6                 # LSTM hidden size = critic input size
-    feature_dim: int = 32               # CNN feature size
+    latent_dim: int = 6  # LSTM hidden size = critic input size
+    feature_dim: int = 32  # CNN feature size
     # quantum backend (navq only)
     backend: str = "exact"
     engine: str = "pennylane"
@@ -38,14 +38,14 @@ class TrainConfig:
     # training (paper and authors' code)
     episodes: int = 2500
     seed: int = 0
-    lr: float = 3e-3                    # paper: 5e-4 (see README, "Learning check")
+    lr: float = 3e-3  # paper: 5e-4 (see README, "Learning check")
     gamma: float = 0.99
     value_coef: float = 1.0
-    entropy_coef: float = 0.001         # entropy bonus at the first episode
+    entropy_coef: float = 0.001  # entropy bonus at the first episode
     # linear schedule to this value at the last episode (None or = entropy_coef: constant). Decaying
     # to 0 lets the sampled policy sharpen late in the run (README, "Learning check")
     entropy_coef_final: float | None = 0.0
-    return_floor: float | None = -1.0   # authors' code clamps discounted returns at -1
+    return_floor: float | None = -1.0  # authors' code clamps discounted returns at -1
     # "running": with the mean and variance of all returns seen so far, which keeps "this episode
     # went better than the last ones" in the advantage; "episode": zero mean / unit variance within
     # each episode (authors' code), which makes a timeout at standstill look like a reached goal
@@ -57,26 +57,38 @@ class TrainConfig:
     gae_lambda: float | None = None
     max_grad_norm: float | None = None
     # bookkeeping
-    checkpoint_every: int = 10          # episodes between resumable checkpoints
-    snapshot_every: int = 500           # episodes between kept copies under checkpoints/
+    checkpoint_every: int = 10  # episodes between resumable checkpoints
+    snapshot_every: int = 500  # episodes between kept copies under checkpoints/
     # overrides of the env's default_config(); flags and studies add to these
     env: dict = field(default_factory=lambda: dict(TRAINING_ENV))
 
-    def validate(self) -> "TrainConfig":
+    def validate(self) -> TrainConfig:
         if self.model not in MODELS:
             raise ValueError(f"model must be one of {', '.join(MODELS)}, got {self.model!r}")
-        for name in ("qubits", "layers", "latent_dim", "feature_dim", "episodes", "checkpoint_every",
-                     "snapshot_every"):
+        for name in ("qubits", "layers", "latent_dim", "feature_dim", "episodes", "checkpoint_every", "snapshot_every"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         if self.return_normalization not in RETURN_NORMALIZATIONS:
-            raise ValueError(f"return_normalization must be one of {', '.join(RETURN_NORMALIZATIONS)}, "
-                             f"got {self.return_normalization!r}")
-        for name in ("lr", "gamma", "entropy_coef", "value_coef", "entropy_coef_final", "return_floor",
-                     "max_grad_norm", "p1", "p2", "gate_error", "gae_lambda"):
+            raise ValueError(
+                f"return_normalization must be one of {', '.join(RETURN_NORMALIZATIONS)}, "
+                f"got {self.return_normalization!r}"
+            )
+        for name in (
+            "lr",
+            "gamma",
+            "entropy_coef",
+            "value_coef",
+            "entropy_coef_final",
+            "return_floor",
+            "max_grad_norm",
+            "p1",
+            "p2",
+            "gate_error",
+            "gae_lambda",
+        ):
             value = getattr(self, name)
             if value is not None and not math.isfinite(value):
                 raise ValueError(f"{name} must be a finite number, got {value!r}")
@@ -88,8 +100,10 @@ class TrainConfig:
             if not 0 <= self.gae_lambda <= 1:
                 raise ValueError(f"gae_lambda must be in [0, 1] or None, got {self.gae_lambda}")
             if self.return_normalization == "episode":
-                raise ValueError("gae_lambda needs return_normalization 'running' or 'none': per-episode "
-                                 "normalisation would shift the rewards the critic bootstraps")
+                raise ValueError(
+                    "gae_lambda needs return_normalization 'running' or 'none': per-episode "
+                    "normalisation would shift the rewards the critic bootstraps"
+                )
         if self.entropy_coef_final is not None and self.entropy_coef_final < 0:
             raise ValueError(f"entropy_coef_final must be >= 0, got {self.entropy_coef_final}")
         if not 0 < self.gamma <= 1:
@@ -98,10 +112,16 @@ class TrainConfig:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.model == "nava2c":
-            quantum = {k: getattr(self, k) for k in ("shots", "p1", "p2", "gate_error", "device") if getattr(self, k) is not None}
+            quantum = {
+                k: getattr(self, k)
+                for k in ("shots", "p1", "p2", "gate_error", "device")
+                if getattr(self, k) is not None
+            }
             if self.backend != "exact" or quantum:
-                raise ValueError("--backend/--shots/--p1/--p2/--gate-error/--device configure the quantum critic "
-                                 "and apply only to --model navq")
+                raise ValueError(
+                    "--backend/--shots/--p1/--p2/--gate-error/--device configure the quantum critic "
+                    "and apply only to --model navq"
+                )
         return self
 
     def entropy_coef_at(self, episode: int) -> float:
@@ -114,7 +134,7 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "TrainConfig":
+    def from_dict(cls, data: dict) -> TrainConfig:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - names)
         if unknown:

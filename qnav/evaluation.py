@@ -29,7 +29,8 @@ def driving_metrics(outcomes: list[dict], dt: float, scenario: str = "scenario-1
     for o in outcomes:
         by_scenario.setdefault(o.get("scenario", scenario), []).append(o)
     safe = sum(
-        1 for eps in by_scenario.values()
+        1
+        for eps in by_scenario.values()
         if sum(e["collision"] for e in eps) / len(eps) < SAFETY_THRESHOLD
         and sum(e["near_miss"] for e in eps) / len(eps) < SAFETY_THRESHOLD
     )
@@ -51,6 +52,7 @@ def run_episodes(agent, env, scenes, *, deterministic: bool, seed: int = 0, prog
     from tqdm import tqdm
 
     from .trainer import collect_episode
+
     generator = torch.Generator().manual_seed(seed)
     outcomes = []
     for i, scene in enumerate(tqdm(scenes, disable=not progress, unit="scene", desc="eval", dynamic_ncols=True)):
@@ -60,15 +62,22 @@ def run_episodes(agent, env, scenes, *, deterministic: bool, seed: int = 0, prog
 
 
 def _outcome(scene, steps: int, ret: float, last_info: dict, near_miss: bool) -> dict:
-    return {"ped_speed": scene[0], "ped_distance": scene[1], "steps": steps, "return": ret,
-            "goal": bool(last_info["goal_reached"]), "collision": bool(last_info["collision"]),
-            "near_miss": bool(near_miss)}
+    return {
+        "ped_speed": scene[0],
+        "ped_distance": scene[1],
+        "steps": steps,
+        "return": ret,
+        "goal": bool(last_info["goal_reached"]),
+        "collision": bool(last_info["collision"]),
+        "near_miss": bool(near_miss),
+    }
 
 
 def cruise_policy(target_kmh: float, max_speed_kmh: float, tolerance_kmh: float = 2.5):
     """A scripted reference driver that ignores the pedestrian: ``policy(obs) -> action`` holding
     ``target_kmh``, read from the observation's speed scalar (speed / ``max_speed_kmh``)."""
     from .envs import ACCELERATE, DECELERATE, MAINTAIN
+
     if not 0 <= target_kmh <= max_speed_kmh:
         raise ValueError(f"target_kmh={target_kmh!r} must be in [0, max_speed_kmh={max_speed_kmh!r}]")
 
@@ -102,10 +111,18 @@ def spread(scenes: list, limit: int | None) -> list:
     return [scenes[int(i * step)] for i in range(limit)]
 
 
-def evaluate_run(run_dir, *, scenes: str = "test", deterministic: bool = False, limit: int | None = None,
-                 seed: int = 0, progress: bool = False) -> dict:
+def evaluate_run(
+    run_dir,
+    *,
+    scenes: str = "test",
+    deterministic: bool = False,
+    limit: int | None = None,
+    seed: int = 0,
+    progress: bool = False,
+) -> dict:
     """Evaluate a run's trained agent; writes ``eval_<scenes>.json`` into the run directory."""
     from .trainer import load_agent
+
     grids = {"test": test_scenes, "train": train_scenes}
     if scenes not in grids:
         raise ValueError(f"scenes must be one of {', '.join(grids)}, got {scenes!r}")
@@ -115,8 +132,15 @@ def evaluate_run(run_dir, *, scenes: str = "test", deterministic: bool = False, 
     chosen = spread(grids[scenes](), limit)  # an even spread over the grid, not just its first rows
     outcomes = run_episodes(agent, env, chosen, deterministic=deterministic, seed=seed, progress=progress)
     dt = 1.0 / env.config["policy_frequency"]
-    result = {"run": str(Path(run_dir).name), "scenes": scenes, "deterministic": deterministic, "limit": limit,
-              "seed": seed, "metrics": driving_metrics(outcomes, dt), "episodes": outcomes}
+    result = {
+        "run": str(Path(run_dir).name),
+        "scenes": scenes,
+        "deterministic": deterministic,
+        "limit": limit,
+        "seed": seed,
+        "metrics": driving_metrics(outcomes, dt),
+        "episodes": outcomes,
+    }
     suffix = "_deterministic" if deterministic else ""
     atomic_write_bytes(Path(run_dir) / f"eval_{scenes}{suffix}.json", (json.dumps(result, indent=2) + "\n").encode())
     return result
@@ -125,6 +149,7 @@ def evaluate_run(run_dir, *, scenes: str = "test", deterministic: bool = False, 
 def agent_policy(agent, *, deterministic: bool = True, seed: int = 0):
     """``policy(obs) -> action`` for one episode (it carries the LSTM state; make a new one per episode)."""
     from .trainer import obs_tensors
+
     state = agent.initial_state()
     generator = torch.Generator().manual_seed(seed)
 
@@ -143,19 +168,26 @@ def record_run_episode(run_dir, path, *, ped_speed: float, ped_distance: float, 
     """Write one episode of a run's trained agent to a GIF (or MP4)."""
     from .envs import record_episode
     from .trainer import load_agent, make_env
+
     agent, config, _ = load_agent(run_dir)
     env = make_env(config, render_mode="rgb_array")
-    return record_episode(env, agent_policy(agent, deterministic=deterministic), path,
-                          options={"ped_speed": ped_speed, "ped_distance": ped_distance})
+    return record_episode(
+        env,
+        agent_policy(agent, deterministic=deterministic),
+        path,
+        options={"ped_speed": ped_speed, "ped_distance": ped_distance},
+    )
 
 
 def format_metrics(metrics: dict) -> str:
-    rows = [("episodes", f"{metrics['episodes']}"),
-            ("time to goal", f"{metrics['time_to_goal_s']:.2f} s"),
-            ("goal rate", f"{metrics['goal_rate_pct']:.2f} %"),
-            ("crash rate", f"{metrics['crash_rate_pct']:.2f} %"),
-            ("near-miss rate", f"{metrics['near_miss_rate_pct']:.2f} %"),
-            ("safety index", f"{metrics['safety_index']} of {metrics['scenarios']} scenario(s)"),
-            ("mean return", f"{metrics['mean_return']:+.4f}")]
+    rows = [
+        ("episodes", f"{metrics['episodes']}"),
+        ("time to goal", f"{metrics['time_to_goal_s']:.2f} s"),
+        ("goal rate", f"{metrics['goal_rate_pct']:.2f} %"),
+        ("crash rate", f"{metrics['crash_rate_pct']:.2f} %"),
+        ("near-miss rate", f"{metrics['near_miss_rate_pct']:.2f} %"),
+        ("safety index", f"{metrics['safety_index']} of {metrics['scenarios']} scenario(s)"),
+        ("mean return", f"{metrics['mean_return']:+.4f}"),
+    ]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)

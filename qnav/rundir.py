@@ -17,8 +17,22 @@ from pathlib import Path
 
 import torch
 
-METRICS = ("episode", "return", "entropy", "policy_loss", "value_loss", "steps", "goal", "collision",
-           "near_miss", "ped_speed", "ped_distance", "circuits", "shots", "wall_seconds")
+METRICS = (
+    "episode",
+    "return",
+    "entropy",
+    "policy_loss",
+    "value_loss",
+    "steps",
+    "goal",
+    "collision",
+    "near_miss",
+    "ped_speed",
+    "ped_distance",
+    "circuits",
+    "shots",
+    "wall_seconds",
+)
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -62,8 +76,10 @@ class RunDir:
         """(Re)write the CSV with the header and the first ``keep_episodes`` complete rows."""
         rows = self.read_metrics()[:keep_episodes] if self.metrics_path.exists() else []
         if len(rows) < keep_episodes:
-            raise RuntimeError(f"{self.metrics_path} holds {len(rows)} episodes but the checkpoint has "
-                               f"{keep_episodes}; the run directory is inconsistent")
+            raise RuntimeError(
+                f"{self.metrics_path} holds {len(rows)} episodes but the checkpoint has "
+                f"{keep_episodes}; the run directory is inconsistent"
+            )
         out = io.StringIO()
         writer = csv.DictWriter(out, fieldnames=METRICS, lineterminator="\n")
         writer.writeheader()

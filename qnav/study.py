@@ -40,13 +40,14 @@ class Variant:
 class Preset:
     episodes: int
     seeds: tuple[int, ...]
-    window: int                      # smoothing window of the curves, episodes
-    eval_limit: int | None = None    # test scenes evaluated per run (None: all 1242)
+    window: int  # smoothing window of the curves, episodes
+    eval_limit: int | None = None  # test scenes evaluated per run (None: all 1242)
     env: dict = field(default_factory=dict)
     checkpoint_every: int = 10
 
 
 # -- one run -------------------------------------------------------------------------------
+
 
 def run_is_finished(run_dir: Path, config: dict | None = None, eval_limit: int | None = None) -> bool:
     """True if the run was trained to the end and evaluated as the study asks. A run directory
@@ -54,6 +55,7 @@ def run_is_finished(run_dir: Path, config: dict | None = None, eval_limit: int |
     run_dir = Path(run_dir)
     if config is not None and RunDir(run_dir).exists():
         from .trainer import check_same_run
+
         check_same_run(TrainConfig.from_dict(RunDir(run_dir).read_config()), TrainConfig.from_dict(config))
         if RunDir(run_dir).read_config()["episodes"] != config["episodes"]:
             return False
@@ -68,7 +70,11 @@ def _saved_eval(run_dir: Path, eval_limit: int | None, deterministic: bool = Fal
     if not path.exists():
         return None
     saved = json.loads(path.read_text())
-    if saved.get("limit") == eval_limit and saved.get("seed") == 0 and bool(saved.get("deterministic")) == deterministic:
+    if (
+        saved.get("limit") == eval_limit
+        and saved.get("seed") == 0
+        and bool(saved.get("deterministic")) == deterministic
+    ):
         return saved["metrics"]
     return None
 
@@ -79,6 +85,7 @@ def evaluate_on_test_grid(run_dir: Path, eval_limit: int | None, deterministic: 
     if saved is not None:
         return saved
     from .evaluation import evaluate_run
+
     return evaluate_run(run_dir, scenes="test", deterministic=deterministic, limit=eval_limit, seed=0)["metrics"]
 
 
@@ -87,6 +94,7 @@ def execute_run(run_dir: str, config: dict, eval_limit: int | None) -> str:
     import torch
 
     from .trainer import train
+
     torch.set_num_threads(1)
     run_dir = Path(run_dir)
     if not (run_dir / "final.pt").exists():
@@ -99,10 +107,16 @@ def _run_star(args):
     return execute_run(*args)
 
 
-def execute(jobs: list[tuple], executor: str = "local", workers: int | None = None,
-            address: str | None = None, progress: bool = True) -> None:
+def execute(
+    jobs: list[tuple],
+    executor: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    progress: bool = True,
+) -> None:
     """Run ``execute_run`` jobs in parallel on local processes or a Ray cluster."""
     from tqdm import tqdm
+
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
     if not jobs:
@@ -116,8 +130,13 @@ def execute(jobs: list[tuple], executor: str = "local", workers: int | None = No
                 raise ValueError("--executor ray needs Ray: pip install 'qnav[ray]'") from None
             started = not ray.is_initialized()
             if started:
-                ray.init(address=address, num_cpus=None if address else (workers or os.cpu_count()),
-                         include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+                ray.init(
+                    address=address,
+                    num_cpus=None if address else (workers or os.cpu_count()),
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    ignore_reinit_error=True,
+                )
             remote = ray.remote(num_cpus=1)(execute_run)
             pending = [remote.remote(*job) for job in jobs]
             while pending:
@@ -134,7 +153,10 @@ def execute(jobs: list[tuple], executor: str = "local", workers: int | None = No
                     bar.update(1)
             else:
                 import multiprocessing as mp
-                with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
+
+                with ProcessPoolExecutor(
+                    max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn")
+                ) as pool:
                     for future in as_completed([pool.submit(_run_star, job) for job in jobs]):
                         future.result()
                         bar.update(1)
@@ -143,6 +165,7 @@ def execute(jobs: list[tuple], executor: str = "local", workers: int | None = No
 
 
 # -- curves and metrics ------------------------------------------------------------------------
+
 
 def smooth(values, window: int) -> np.ndarray:
     """Trailing moving average: point ``i`` is the mean of the last ``window`` values up to ``i``
@@ -165,8 +188,10 @@ def auc(values, window: int) -> float:
 
 def read_run(run_dir: Path) -> dict:
     rows = RunDir(run_dir).read_metrics()
-    data = {key: np.array([float(r[key]) for r in rows]) for key in ("return", "entropy", "circuits", "shots",
-                                                                     "goal", "collision", "wall_seconds")}
+    data = {
+        key: np.array([float(r[key]) for r in rows])
+        for key in ("return", "entropy", "circuits", "shots", "goal", "collision", "wall_seconds")
+    }
     eval_path = Path(run_dir) / "eval_test.json"
     data["eval"] = json.loads(eval_path.read_text())["metrics"] if eval_path.exists() else {}
     return data
@@ -200,30 +225,45 @@ def mean_std(values) -> tuple[float, float]:
 
 # -- the study --------------------------------------------------------------------------------
 
+
 @dataclass
 class StudyResult:
     out_dir: Path
     variants: list[Variant]
-    curves: dict            # variant name -> {"return", "entropy", "goal", "collision": [seeds x episodes]}
-    runs: list[dict]        # one summary row per run
-    table: list[dict]       # one row per variant: mean and std over seeds
+    curves: dict  # variant name -> {"return", "entropy", "goal", "collision": [seeds x episodes]}
+    runs: list[dict]  # one summary row per run
+    table: list[dict]  # one row per variant: mean and std over seeds
 
 
 def run_dir_for(out_dir: Path, variant: Variant, seed: int) -> Path:
     return Path(out_dir) / "runs" / variant.slug / f"seed{seed}"
 
 
-def run_study(variants: list[Variant], preset: Preset, out_dir, *, executor: str = "local",
-              workers: int | None = None, address: str | None = None, progress: bool = True) -> StudyResult:
+def run_study(
+    variants: list[Variant],
+    preset: Preset,
+    out_dir,
+    *,
+    executor: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    progress: bool = True,
+) -> StudyResult:
     """Train every variant x seed (skipping finished runs, resuming interrupted ones), then aggregate."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = []
     for variant in variants:
         for seed in preset.seeds:
-            config = TrainConfig(**{**variant.config, "episodes": preset.episodes, "seed": seed,
-                                    "checkpoint_every": preset.checkpoint_every,
-                                    "env": {**TrainConfig().env, **preset.env, **variant.config.get("env", {})}}).validate()
+            config = TrainConfig(
+                **{
+                    **variant.config,
+                    "episodes": preset.episodes,
+                    "seed": seed,
+                    "checkpoint_every": preset.checkpoint_every,
+                    "env": {**TrainConfig().env, **preset.env, **variant.config.get("env", {})},
+                }
+            ).validate()
             run_dir = run_dir_for(out_dir, variant, seed)
             if not run_is_finished(run_dir, config.to_dict(), preset.eval_limit):
                 jobs.append((str(run_dir), config.to_dict(), preset.eval_limit))
@@ -235,10 +275,12 @@ def collect(variants: list[Variant], preset: Preset, out_dir: Path) -> StudyResu
     curves, runs, table = {}, [], []
     for variant in variants:
         per_seed = [read_run(run_dir_for(out_dir, variant, s)) for s in preset.seeds]
-        curves[variant.name] = {key: np.stack([d[key] for d in per_seed]).astype(float)
-                                for key in ("return", "entropy", "goal", "collision")}
+        curves[variant.name] = {
+            key: np.stack([d[key] for d in per_seed]).astype(float)
+            for key in ("return", "entropy", "goal", "collision")
+        }
         rows = []
-        for seed, data in zip(preset.seeds, per_seed):
+        for seed, data in zip(preset.seeds, per_seed, strict=True):
             row = {"variant": variant.name, "seed": seed, **summarise_run(data, preset.window)}
             rows.append(row)
             runs.append(row)
@@ -260,6 +302,7 @@ def write_csv(path: Path, rows: list[dict]) -> None:
     if not rows:
         return
     import io
+
     out = io.StringIO()
     writer = csv.DictWriter(out, fieldnames=list(rows[0]), lineterminator="\n")
     writer.writeheader()
@@ -269,11 +312,14 @@ def write_csv(path: Path, rows: list[dict]) -> None:
 
 # -- figures ------------------------------------------------------------------------------------
 
+
 def plot_curves(result: StudyResult, key: str, window: int, path: Path, ylabel: str, title: str):
     """Smoothed curves, as in the paper: mean line, standard-deviation band, min/max dotted."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(7, 4.2))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, variant in enumerate(result.variants):
@@ -303,19 +349,23 @@ def fmt(mean: float, std: float, digits: int = 3) -> str:
 
 
 def markdown_table(result: StudyResult) -> str:
-    head = ("| variant | seeds | AUC (smoothed return) | final return | late entropy | late goal % | "
-            "late collision % | eval crash % | eval near-miss % | eval TTG s | circuits | shots |")
+    head = (
+        "| variant | seeds | AUC (smoothed return) | final return | late entropy | late goal % | "
+        "late collision % | eval crash % | eval near-miss % | eval TTG s | circuits | shots |"
+    )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in result.table:
         lines.append(
             f"| {r['variant']} | {r['seeds']} | {fmt(r['auc_mean'], r['auc_std'], 2)} | "
-            f"{fmt(r['final_return_mean'], r['final_return_std'])} | {fmt(r['late_entropy_mean'], r['late_entropy_std'])} | "
+            f"{fmt(r['final_return_mean'], r['final_return_std'])} | "
+            f"{fmt(r['late_entropy_mean'], r['late_entropy_std'])} | "
             f"{fmt(r['late_goal_pct_mean'], r['late_goal_pct_std'], 1)} | "
             f"{fmt(r['late_collision_pct_mean'], r['late_collision_pct_std'], 1)} | "
             f"{fmt(r['eval_crash_rate_pct_mean'], r['eval_crash_rate_pct_std'], 1)} | "
             f"{fmt(r['eval_near_miss_rate_pct_mean'], r['eval_near_miss_rate_pct_std'], 1)} | "
             f"{fmt(r['eval_time_to_goal_s_mean'], r['eval_time_to_goal_s_std'], 2)} | "
-            f"{r['circuits']:,} | {r['shots']:,} |")
+            f"{r['circuits']:,} | {r['shots']:,} |"
+        )
     return "\n".join(lines)
 
 
@@ -331,18 +381,31 @@ def compare(result: StudyResult, a: str, b: str, key: str = "auc") -> str:
     if n < 2:
         verdict = "not comparable with one seed (no seed-to-seed spread to compare against)"
     else:
-        verdict = ("within the seed-to-seed noise" if abs(diff) < 2 * se
-                   else ("clearly higher" if diff > 0 else "clearly lower"))
-    return (f"{a}: {key} {ma:.3f} ± {sa:.3f}; {b}: {mb:.3f} ± {sb:.3f}; difference {diff:+.3f} "
-            f"(2 standard errors = {2 * se:.3f}): {a} is {verdict}.")
+        verdict = (
+            "within the seed-to-seed noise"
+            if abs(diff) < 2 * se
+            else ("clearly higher" if diff > 0 else "clearly lower")
+        )
+    return (
+        f"{a}: {key} {ma:.3f} ± {sa:.3f}; {b}: {mb:.3f} ± {sb:.3f}; difference {diff:+.3f} "
+        f"(2 standard errors = {2 * se:.3f}): {a} is {verdict}."
+    )
 
 
 def add_study_arguments(parser, presets: dict) -> None:
-    parser.add_argument("--preset", choices=list(presets), default="quick",
-                        help="smoke: seconds to minutes (tests); quick: about an hour here; paper: full size")
+    parser.add_argument(
+        "--preset",
+        choices=list(presets),
+        default="quick",
+        help="smoke: seconds to minutes (tests); quick: about an hour here; paper: full size",
+    )
     parser.add_argument("--out", default=None, help="results folder (default studies/results/<study>-<preset>)")
-    parser.add_argument("--executor", choices=EXECUTORS, default="local",
-                        help="local: parallel processes on this machine; ray: a Ray cluster")
+    parser.add_argument(
+        "--executor",
+        choices=EXECUTORS,
+        default="local",
+        help="local: parallel processes on this machine; ray: a Ray cluster",
+    )
     parser.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     parser.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPU count)")
     parser.add_argument("--no-progress", action="store_true")
@@ -353,6 +416,7 @@ def study_main(name: str, presets: dict, body, results_root, argv=None) -> int:
     import argparse
     import sys
     import warnings
+
     warnings.filterwarnings("ignore")
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 

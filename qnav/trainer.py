@@ -31,8 +31,8 @@ from .envs import PedestrianCrossingEnv
 from .envs.scenes import scene_grid
 from .rundir import RunDir
 
-
 # -- building blocks ---------------------------------------------------------------------
+
 
 def make_env(config: TrainConfig, render_mode: str | None = None) -> PedestrianCrossingEnv:
     return PedestrianCrossingEnv(config=dict(config.env), render_mode=render_mode)
@@ -42,9 +42,17 @@ def make_critic(config: TrainConfig):
     if config.model == "nava2c":
         return ClassicalCritic(config.latent_dim)
     options = {"device": config.device} if config.device is not None else {}
-    backend = make_backend(config.backend, engine=config.engine, shots=config.shots, p1=config.p1, p2=config.p2,
-                           gate_error=config.gate_error, gate_error_targets=config.gate_error_targets,
-                           seed=config.seed, **options)
+    backend = make_backend(
+        config.backend,
+        engine=config.engine,
+        shots=config.shots,
+        p1=config.p1,
+        p2=config.p2,
+        gate_error=config.gate_error,
+        gate_error_targets=config.gate_error_targets,
+        seed=config.seed,
+        **options,
+    )
     circuit = QIDEP(config.qubits, config.layers, config.latent_dim)
     return QuantumCritic(circuit, backend, config.diff_method)
 
@@ -52,8 +60,9 @@ def make_critic(config: TrainConfig):
 def make_agent(config: TrainConfig, env: PedestrianCrossingEnv) -> Agent:
     torch.manual_seed(config.seed)
     spaces = env.observation_space
-    return Agent(spaces["grid"].shape, spaces["scalars"].shape[0], config.latent_dim, make_critic(config),
-                 config.feature_dim)
+    return Agent(
+        spaces["grid"].shape, spaces["scalars"].shape[0], config.latent_dim, make_critic(config), config.feature_dim
+    )
 
 
 def obs_tensors(obs) -> tuple[torch.Tensor, torch.Tensor]:
@@ -62,17 +71,18 @@ def obs_tensors(obs) -> tuple[torch.Tensor, torch.Tensor]:
 
 @dataclass
 class Episode:
-    grids: torch.Tensor      # [T, C, H, W]
-    scalars: torch.Tensor    # [T, S]
-    actions: torch.Tensor    # [T]
-    rewards: torch.Tensor    # [T]
-    info: dict               # the last step's info
-    near_miss: bool          # a near miss at any step
+    grids: torch.Tensor  # [T, C, H, W]
+    scalars: torch.Tensor  # [T, S]
+    actions: torch.Tensor  # [T]
+    rewards: torch.Tensor  # [T]
+    info: dict  # the last step's info
+    near_miss: bool  # a near miss at any step
 
 
 @torch.no_grad()
-def collect_episode(env, agent: Agent, scene, generator: torch.Generator, seed: int,
-                    deterministic: bool = False) -> Episode:
+def collect_episode(
+    env, agent: Agent, scene, generator: torch.Generator, seed: int, deterministic: bool = False
+) -> Episode:
     """Run one episode with the actor, step by step."""
     obs, info = env.reset(seed=seed, options={"ped_speed": scene[0], "ped_distance": scene[1]})
     state = agent.initial_state()
@@ -92,8 +102,14 @@ def collect_episode(env, agent: Agent, scene, generator: torch.Generator, seed: 
         rewards.append(reward)
         near_miss |= bool(info["near_miss"])
         done = terminated or truncated
-    return Episode(torch.cat(grids), torch.cat(scalars), torch.tensor(actions),
-                   torch.tensor(rewards, dtype=torch.float32), info, near_miss)
+    return Episode(
+        torch.cat(grids),
+        torch.cat(scalars),
+        torch.tensor(actions),
+        torch.tensor(rewards, dtype=torch.float32),
+        info,
+        near_miss,
+    )
 
 
 def discounted_returns(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -142,8 +158,9 @@ def normalize_returns(returns: torch.Tensor, mode: str, moments: RunningMoments 
     return returns
 
 
-def gae(episode: Episode, values: torch.Tensor, config: TrainConfig, moments: RunningMoments,
-        returns: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def gae(
+    episode: Episode, values: torch.Tensor, config: TrainConfig, moments: RunningMoments, returns: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Generalised advantage estimation: ``(advantages, value targets)``.
 
     Rewards are divided by the running std of the discounted returns (``"running"``), never
@@ -163,8 +180,9 @@ def gae(episode: Episode, values: torch.Tensor, config: TrainConfig, moments: Ru
     return advantages, advantages + values
 
 
-def a2c_loss(agent: Agent, episode: Episode, config: TrainConfig, entropy_coef: float,
-             moments: RunningMoments | None = None):
+def a2c_loss(
+    agent: Agent, episode: Episode, config: TrainConfig, entropy_coef: float, moments: RunningMoments | None = None
+):
     """The A2C loss of one episode and its parts."""
     logits, h = agent.unroll(episode.grids, episode.scalars)
     values = agent.critic(h).squeeze(1)  # the whole episode in one critic (backend) call
@@ -187,6 +205,7 @@ def a2c_loss(agent: Agent, episode: Episode, config: TrainConfig, entropy_coef: 
 
 
 # -- the run -----------------------------------------------------------------------------
+
 
 def _rng_state(agent) -> dict | None:
     backend = getattr(agent.critic, "backend", None)
@@ -228,8 +247,9 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     if checkpoint is not None:
         check_same_run(TrainConfig.from_dict(checkpoint["config"]), config)
         if config.episodes < checkpoint["episode"]:
-            raise ValueError(f"episodes={config.episodes} is fewer than the {checkpoint['episode']} episodes "
-                             f"this run already has")
+            raise ValueError(
+                f"episodes={config.episodes} is fewer than the {checkpoint['episode']} episodes this run already has"
+            )
         agent.load_state_dict(checkpoint["agent"])
         optimizer.load_state_dict(checkpoint["optimizer"])
         actions_gen.set_state(checkpoint["actions_rng"])
@@ -243,6 +263,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
         run.final_path.unlink()  # a run being extended: the old final agent is no longer final
 
     from torch.utils.tensorboard import SummaryWriter
+
     # purge_step drops events a killed run wrote after its last checkpoint (they are replayed)
     writer = SummaryWriter(str(run.tensorboard), purge_step=start if resume else None)
     bar = _progress(progress, start, config.episodes)
@@ -259,15 +280,24 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
             if config.max_grad_norm is not None:
                 torch.nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
             optimizer.step()
-            circuits, shots = (a - b for a, b in zip(_backend_counts(agent), stats_before))
+            circuits, shots = (a - b for a, b in zip(_backend_counts(agent), stats_before, strict=True))
             wall += time.perf_counter() - t0
 
             info = rollout.info
-            row = {"episode": episode, "return": float(rollout.rewards.sum()), **parts,
-                   "steps": len(rollout.actions), "goal": int(info["goal_reached"]),
-                   "collision": int(info["collision"]), "near_miss": int(rollout.near_miss),
-                   "ped_speed": scene[0], "ped_distance": scene[1], "circuits": circuits, "shots": shots,
-                   "wall_seconds": round(wall, 4)}
+            row = {
+                "episode": episode,
+                "return": float(rollout.rewards.sum()),
+                **parts,
+                "steps": len(rollout.actions),
+                "goal": int(info["goal_reached"]),
+                "collision": int(info["collision"]),
+                "near_miss": int(rollout.near_miss),
+                "ped_speed": scene[0],
+                "ped_distance": scene[1],
+                "circuits": circuits,
+                "shots": shots,
+                "wall_seconds": round(wall, 4),
+            }
             run.append_metrics(row)
             for key in ("return", "entropy", "policy_loss", "value_loss", "steps", "goal", "collision"):
                 writer.add_scalar(f"train/{key}", row[key], episode)
@@ -276,12 +306,21 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
             snapshot = done % config.snapshot_every == 0
             if done % config.checkpoint_every == 0 or done == config.episodes or snapshot:
                 writer.flush()  # the checkpoint must not cover scalars still in the writer's buffer
-                run.save_checkpoint({
-                    "episode": done, "agent": agent.state_dict(), "optimizer": optimizer.state_dict(),
-                    "actions_rng": actions_gen.get_state(), "scene_rng": scene_rng.bit_generator.state,
-                    "backend": _rng_state(agent), "return_moments": moments.state_dict(),
-                    "wall_seconds": wall, "config": config.to_dict(),
-                }, snapshot=snapshot, final=done == config.episodes)
+                run.save_checkpoint(
+                    {
+                        "episode": done,
+                        "agent": agent.state_dict(),
+                        "optimizer": optimizer.state_dict(),
+                        "actions_rng": actions_gen.get_state(),
+                        "scene_rng": scene_rng.bit_generator.state,
+                        "backend": _rng_state(agent),
+                        "return_moments": moments.state_dict(),
+                        "wall_seconds": wall,
+                        "config": config.to_dict(),
+                    },
+                    snapshot=snapshot,
+                    final=done == config.episodes,
+                )
             smoothed = row["return"] if smoothed is None else 0.95 * smoothed + 0.05 * row["return"]
             total_circuits, total_shots = _backend_counts(agent)
             bar.set_postfix_str(f"return {smoothed:+.3f}  circuits {total_circuits:,}  shots {total_shots:,}")
@@ -302,8 +341,10 @@ def check_same_run(saved: TrainConfig, requested: TrainConfig) -> None:
     a, b = saved.to_dict(), requested.to_dict()
     for key in a:
         if key != "episodes" and a[key] != b.get(key):
-            raise ValueError(f"cannot resume: the run was started with {key}={a[key]!r}, not {b.get(key)!r}; "
-                             "start a new run directory for other settings")
+            raise ValueError(
+                f"cannot resume: the run was started with {key}={a[key]!r}, not {b.get(key)!r}; "
+                "start a new run directory for other settings"
+            )
 
 
 def _backend_counts(agent) -> tuple[int, int]:
@@ -313,6 +354,7 @@ def _backend_counts(agent) -> tuple[int, int]:
 
 def _progress(enabled: bool, start: int, total: int):
     from tqdm import tqdm
+
     return tqdm(total=total, initial=start, disable=not enabled, unit="ep", dynamic_ncols=True, desc="train")
 
 
@@ -332,5 +374,15 @@ def load_agent(run_dir) -> tuple[Agent, TrainConfig, PedestrianCrossingEnv]:
     return agent, config, env
 
 
-__all__ = ["Episode", "a2c_loss", "collect_episode", "discounted_returns", "gae", "load_agent", "make_agent",
-           "make_critic", "make_env", "train"]
+__all__ = [
+    "Episode",
+    "a2c_loss",
+    "collect_episode",
+    "discounted_returns",
+    "gae",
+    "load_agent",
+    "make_agent",
+    "make_critic",
+    "make_env",
+    "train",
+]

@@ -31,8 +31,12 @@ VARIANTS = [
     Variant("backprop", {**REDUCED, "diff_method": "backprop"}),
     Variant("adjoint", {**REDUCED, "diff_method": "adjoint"}),
     Variant("parameter-shift", {**REDUCED, "diff_method": "parameter-shift"}),
-] + [Variant(f"parameter-shift, {s} shots", {**REDUCED, "diff_method": "parameter-shift", "backend": "shots", "shots": s})
-     for s in SHOTS]
+] + [
+    Variant(
+        f"parameter-shift, {s} shots", {**REDUCED, "diff_method": "parameter-shift", "backend": "shots", "shots": s}
+    )
+    for s in SHOTS
+]
 
 
 def gradient_variance(repeats: int, seed: int = 0, env: dict | None = None) -> list[dict]:
@@ -46,8 +50,9 @@ def gradient_variance(repeats: int, seed: int = 0, env: dict | None = None) -> l
     from qnav.trainer import collect_episode, make_agent, make_env
 
     torch.set_num_threads(1)
-    config = TrainConfig(**{**REDUCED, "diff_method": "parameter-shift", "seed": seed,
-                            "env": {**TrainConfig().env, **(env or {})}})
+    config = TrainConfig(
+        **{**REDUCED, "diff_method": "parameter-shift", "seed": seed, "env": {**TrainConfig().env, **(env or {})}}
+    )
     env_ = make_env(config)
     agent = make_agent(config, env_)
     episode = collect_episode(env_, agent, (1.2, 20.0), torch.Generator().manual_seed(seed), seed=seed)
@@ -70,20 +75,29 @@ def gradient_variance(repeats: int, seed: int = 0, env: dict | None = None) -> l
         # per component: (mean - exact) in standard errors of that component's mean, t-distributed
         # with repeats - 1 degrees of freedom if the estimator is unbiased
         z = (samples.mean(0) - exact) / np.sqrt(samples.var(0, ddof=1) / repeats + 1e-300)
-        rows.append({"shots": shots, "repeats": repeats, "mean_variance": float(var),
-                     "variance_x_shots": float(var * shots), "components": int(z.size),
-                     "beyond_3se": int((np.abs(z) > 3).sum()),
-                     "expected_beyond_3se": float(z.size * 2 * stats.t.sf(3, repeats - 1)),
-                     # Kolmogorov-Smirnov test of all components against that t distribution
-                     "unbiased_p": float(stats.kstest(z, stats.t(repeats - 1).cdf).pvalue),
-                     "relative_error": float(np.linalg.norm(samples - exact, axis=1).mean() / np.linalg.norm(exact))})
+        rows.append(
+            {
+                "shots": shots,
+                "repeats": repeats,
+                "mean_variance": float(var),
+                "variance_x_shots": float(var * shots),
+                "components": int(z.size),
+                "beyond_3se": int((np.abs(z) > 3).sum()),
+                "expected_beyond_3se": float(z.size * 2 * stats.t.sf(3, repeats - 1)),
+                # Kolmogorov-Smirnov test of all components against that t distribution
+                "unbiased_p": float(stats.kstest(z, stats.t(repeats - 1).cdf).pvalue),
+                "relative_error": float(np.linalg.norm(samples - exact, axis=1).mean() / np.linalg.norm(exact)),
+            }
+        )
     return rows
 
 
 def plot_variance(rows, path):
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(5, 3.6))
     shots = np.array([r["shots"] for r in rows])
     var = np.array([r["mean_variance"] for r in rows])
@@ -101,12 +115,31 @@ def plot_variance(rows, path):
 
 def gradient_methods(preset: Preset, out: Path, args) -> str:
     """Backprop vs adjoint vs parameter-shift on exact simulation, then parameter-shift with shots."""
-    result = run_study(VARIANTS, preset, out, executor=args.executor, workers=args.workers, address=args.address,
-                       progress=not args.no_progress)
-    plot_curves(result, "return", preset.window, out / "return_vs_episodes.png", "return (smoothed)",
-                f"Gradient methods: return, {len(preset.seeds)} seeds, window {preset.window}")
-    plot_curves(result, "entropy", preset.window, out / "entropy_vs_episodes.png", "policy entropy (smoothed)",
-                f"Gradient methods: entropy, {len(preset.seeds)} seeds, window {preset.window}")
+    result = run_study(
+        VARIANTS,
+        preset,
+        out,
+        executor=args.executor,
+        workers=args.workers,
+        address=args.address,
+        progress=not args.no_progress,
+    )
+    plot_curves(
+        result,
+        "return",
+        preset.window,
+        out / "return_vs_episodes.png",
+        "return (smoothed)",
+        f"Gradient methods: return, {len(preset.seeds)} seeds, window {preset.window}",
+    )
+    plot_curves(
+        result,
+        "entropy",
+        preset.window,
+        out / "entropy_vs_episodes.png",
+        "policy entropy (smoothed)",
+        f"Gradient methods: entropy, {len(preset.seeds)} seeds, window {preset.window}",
+    )
     variance = gradient_variance(VARIANCE_REPEATS[args.preset], env=preset.env)
     write_csv(out / "gradient_variance.csv", variance)
     plot_variance(variance, out / "gradient_variance.png")
@@ -121,40 +154,66 @@ def gradient_methods(preset: Preset, out: Path, args) -> str:
             differs |= np.abs(c[i] - exact[0][i]) > 1e-6
         diverge.append((seed, int(np.argmax(differs)) if differs.any() else None))
     diverge_text = ", ".join(f"seed {s}: {'never' if e is None else f'episode {e}'}" for s, e in diverge)
-    lines = [
-        "# Gradient methods: does parameter-shift learn slower than backprop?", "",
-        f"Reduced Nav-Q (2 qubits, 1 layer, latent 6), scenario 1, {preset.episodes} episodes, seeds "
-        f"{list(preset.seeds)} (the same seeds for every method), smoothing window {preset.window}.", "",
-        markdown_table(result), "",
-        "![return](return_vs_episodes.png)", "", "![entropy](entropy_vs_episodes.png)", "",
-        "## What the numbers show", "",
-        f"- Exact simulation: the largest per-episode return difference between backprop, adjoint and "
-        f"parameter-shift over all seeds is {gap:.3g}; the first episode whose return differs (by more than "
-        f"1e-6) from backprop's: {diverge_text}. "
-        + ("The curves coincide: on an exact simulator the three methods are the same gradient, so the paper's "
-           "slower parameter-shift curve cannot come from the method itself." if gap < 1e-3 else
-           "The curves separate: the gradients agree to about 1e-6 per update (tests), but those differences "
-           "can flip a sampled action, after which the trajectories differ (floating-point divergence, "
-           "not a slower method)."),
-        "- " + compare(result, "parameter-shift", "backprop"),
-    ] + [f"- Shot noise, {s} shots: " + compare(result, f"parameter-shift, {s} shots", "parameter-shift") for s in SHOTS] + [
-        "", "## Gradient variance per shot count", "",
-        "| shots | repeats | mean variance | variance x shots | components beyond 3 SE (expected) | "
-        "unbiased: KS p-value | mean relative error |",
-        "|---|---|---|---|---|---|---|",
-    ] + [f"| {r['shots']} | {r['repeats']} | {r['mean_variance']:.3e} | {r['variance_x_shots']:.3e} | "
-         f"{r['beyond_3se']} of {r['components']} ({r['expected_beyond_3se']:.1f}) | {r['unbiased_p']:.2f} | "
-         f"{r['relative_error']:.3f} |" for r in variance] + [
-        "", "![variance](gradient_variance.png)", "",
-        "Variance x shots stays constant when shot noise is the only error source (variance proportional to "
-        "1/shots). Bias: each gradient component's mean over the repeats minus the exact gradient, in standard "
-        "errors, follows a t distribution with repeats - 1 degrees of freedom if the estimator is unbiased; "
-        "the table counts components beyond 3 standard errors against the count that distribution expects, "
-        "and gives the Kolmogorov-Smirnov p-value of all components against it (a small p-value, say below "
-        "0.01, would point to a bias).",
-    ]
+    lines = (
+        [
+            "# Gradient methods: does parameter-shift learn slower than backprop?",
+            "",
+            f"Reduced Nav-Q (2 qubits, 1 layer, latent 6), scenario 1, {preset.episodes} episodes, seeds "
+            f"{list(preset.seeds)} (the same seeds for every method), smoothing window {preset.window}.",
+            "",
+            markdown_table(result),
+            "",
+            "![return](return_vs_episodes.png)",
+            "",
+            "![entropy](entropy_vs_episodes.png)",
+            "",
+            "## What the numbers show",
+            "",
+            f"- Exact simulation: the largest per-episode return difference between backprop, adjoint and "
+            f"parameter-shift over all seeds is {gap:.3g}; the first episode whose return differs (by more than "
+            f"1e-6) from backprop's: {diverge_text}. "
+            + (
+                "The curves coincide: on an exact simulator the three methods are the same gradient, so the paper's "
+                "slower parameter-shift curve cannot come from the method itself."
+                if gap < 1e-3
+                else "The curves separate: the gradients agree to about 1e-6 per update (tests), but those differences "
+                "can flip a sampled action, after which the trajectories differ (floating-point divergence, "
+                "not a slower method)."
+            ),
+            "- " + compare(result, "parameter-shift", "backprop"),
+        ]
+        + [
+            f"- Shot noise, {s} shots: " + compare(result, f"parameter-shift, {s} shots", "parameter-shift")
+            for s in SHOTS
+        ]
+        + [
+            "",
+            "## Gradient variance per shot count",
+            "",
+            "| shots | repeats | mean variance | variance x shots | components beyond 3 SE (expected) | "
+            "unbiased: KS p-value | mean relative error |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        + [
+            f"| {r['shots']} | {r['repeats']} | {r['mean_variance']:.3e} | {r['variance_x_shots']:.3e} | "
+            f"{r['beyond_3se']} of {r['components']} ({r['expected_beyond_3se']:.1f}) | {r['unbiased_p']:.2f} | "
+            f"{r['relative_error']:.3f} |"
+            for r in variance
+        ]
+        + [
+            "",
+            "![variance](gradient_variance.png)",
+            "",
+            "Variance x shots stays constant when shot noise is the only error source (variance proportional to "
+            "1/shots). Bias: each gradient component's mean over the repeats minus the exact gradient, in standard "
+            "errors, follows a t distribution with repeats - 1 degrees of freedom if the estimator is unbiased; "
+            "the table counts components beyond 3 standard errors against the count that distribution expects, "
+            "and gives the Kolmogorov-Smirnov p-value of all components against it (a small p-value, say below "
+            "0.01, would point to a bias).",
+        ]
+    )
     (out / "summary.md").write_text("\n".join(lines) + "\n")
-    return "\n".join(lines[lines.index("## What the numbers show"):])
+    return "\n".join(lines[lines.index("## What the numbers show") :])
 
 
 if __name__ == "__main__":

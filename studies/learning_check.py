@@ -46,9 +46,11 @@ def reference_row(preset: Preset) -> tuple[str, set, int]:
     train = driving_metrics(train_outcomes, dt)
     test = driving_metrics(run_policy_episodes(policy, env, spread(test_scenes(), preset.eval_limit)), dt)
     env.close()
-    row = (f"| scripted: cruise {REFERENCE_SPEED_KMH:g} km/h | - | {train['goal_rate_pct']:.1f} | "
-           f"{train['crash_rate_pct']:.1f} | (reference) | {test['goal_rate_pct']:.1f} | "
-           f"{test['crash_rate_pct']:.1f} | {test['near_miss_rate_pct']:.1f} | {test['time_to_goal_s']:.2f} | - | - |")
+    row = (
+        f"| scripted: cruise {REFERENCE_SPEED_KMH:g} km/h | - | {train['goal_rate_pct']:.1f} | "
+        f"{train['crash_rate_pct']:.1f} | (reference) | {test['goal_rate_pct']:.1f} | "
+        f"{test['crash_rate_pct']:.1f} | {test['near_miss_rate_pct']:.1f} | {test['time_to_goal_s']:.2f} | - | - |"
+    )
     return row, collided, train["episodes"]
 
 
@@ -56,28 +58,55 @@ def scripted_scene_counts(run_dir: Path, scenes: set, last: int) -> dict:
     """Over a run's last ``last`` training episodes: collisions, those in ``scenes``, episodes
     played in ``scenes`` and goals reached there."""
     from qnav.rundir import RunDir
+
     rows = RunDir(run_dir).read_metrics()[-last:]
     inside = [r for r in rows if (float(r["ped_speed"]), float(r["ped_distance"])) in scenes]
-    return {"collisions": sum(int(r["collision"]) for r in rows),
-            "collisions_inside": sum(int(r["collision"]) for r in inside),
-            "inside": len(inside), "goals_inside": sum(int(r["goal"]) for r in inside)}
+    return {
+        "collisions": sum(int(r["collision"]) for r in rows),
+        "collisions_inside": sum(int(r["collision"]) for r in inside),
+        "inside": len(inside),
+        "goals_inside": sum(int(r["goal"]) for r in inside),
+    }
 
 
 def learning_check(preset: Preset, out: Path, args) -> str:
     """Train NavA2C and Nav-Q (backprop) and check the learning criterion."""
-    result = run_study(VARIANTS, preset, out, executor=args.executor, workers=args.workers, address=args.address,
-                       progress=not args.no_progress)
-    plot_curves(result, "return", preset.window, out / "return_vs_episodes.png", "return (smoothed)",
-                f"Learning check: return, window {preset.window}")
+    result = run_study(
+        VARIANTS,
+        preset,
+        out,
+        executor=args.executor,
+        workers=args.workers,
+        address=args.address,
+        progress=not args.no_progress,
+    )
+    plot_curves(
+        result,
+        "return",
+        preset.window,
+        out / "return_vs_episodes.png",
+        "return (smoothed)",
+        f"Learning check: return, window {preset.window}",
+    )
     for key, label in (("goal", "goal rate"), ("collision", "collision rate")):
-        plot_curves(result, key, preset.window, out / f"{key}_vs_episodes.png", f"{label} (smoothed)",
-                    f"Learning check: {label} of the training episodes, window {preset.window}")
-    lines = ["# Learning check", "",
-             f"Scenario 1, {preset.episodes} episodes, seed(s) {list(preset.seeds)}, training defaults of "
-             f"`qnav train`. Criterion: over the last {LAST} training episodes >= 80 % goal and <= 10 % collisions.",
-             "", "| variant | seed | last-200 goal % | last-200 collision % | criterion | eval goal % | eval crash % | "
-             "eval near-miss % | eval TTG s | greedy eval goal % | greedy eval crash % |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+        plot_curves(
+            result,
+            key,
+            preset.window,
+            out / f"{key}_vs_episodes.png",
+            f"{label} (smoothed)",
+            f"Learning check: {label} of the training episodes, window {preset.window}",
+        )
+    lines = [
+        "# Learning check",
+        "",
+        f"Scenario 1, {preset.episodes} episodes, seed(s) {list(preset.seeds)}, training defaults of "
+        f"`qnav train`. Criterion: over the last {LAST} training episodes >= 80 % goal and <= 10 % collisions.",
+        "",
+        "| variant | seed | last-200 goal % | last-200 collision % | criterion | eval goal % | eval crash % | "
+        "eval near-miss % | eval TTG s | greedy eval goal % | greedy eval crash % |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     met = {}
     reference, scripted_collisions, n_train = reference_row(preset)
     counts = {"collisions": 0, "collisions_inside": 0, "inside": 0, "goals_inside": 0}
@@ -93,25 +122,35 @@ def learning_check(preset: Preset, out: Path, args) -> str:
                 counts[key] += value
             e = evaluate_on_test_grid(run_dir, preset.eval_limit)
             greedy = evaluate_on_test_grid(run_dir, preset.eval_limit, deterministic=True)
-            lines.append(f"| {variant.name} | {seed} | {goal:.1f} | {coll:.1f} | {'met' if ok else 'NOT met'} | "
-                         f"{e['goal_rate_pct']:.1f} | {e['crash_rate_pct']:.1f} | {e['near_miss_rate_pct']:.1f} | "
-                         f"{e['time_to_goal_s']:.2f} | {greedy['goal_rate_pct']:.1f} | {greedy['crash_rate_pct']:.1f} |")
+            lines.append(
+                f"| {variant.name} | {seed} | {goal:.1f} | {coll:.1f} | {'met' if ok else 'NOT met'} | "
+                f"{e['goal_rate_pct']:.1f} | {e['crash_rate_pct']:.1f} | {e['near_miss_rate_pct']:.1f} | "
+                f"{e['time_to_goal_s']:.2f} | {greedy['goal_rate_pct']:.1f} | {greedy['crash_rate_pct']:.1f} |"
+            )
     lines.append(reference)
     table_end = len(lines)
     scenes = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
-    lines += ["", "Criterion met: " + "; ".join(f"{name} {sum(oks)} of {len(oks)} seeds" for name, oks in met.items())
-              + ".", "",
-              f"Over the last {SCENE_WINDOW} training episodes of every run: {counts['collisions_inside']} of "
-              f"{counts['collisions']} collisions happened in the {len(scripted_collisions)} training scenes where "
-              f"the scripted cruise at {REFERENCE_SPEED_KMH:g} km/h collides too; the agents played those scenes "
-              f"{counts['inside']} times and reached the goal {counts['goals_inside']} times.", "",
-              f"Training columns: the last {LAST} training episodes (sampled actions, scenes drawn from the "
-              f"training grid); for the scripted row, all {n_train} training-grid scenes. Eval columns: `qnav eval` on "
-              f"{scenes} test scenes with sampled actions, and greedy (`--deterministic`: the most likely action). The test grid is harder by construction: faster "
-              "pedestrians (up to 2.85 m/s, training 2.0) that start farther away (up to 49.75 m, beyond the "
-              "40 m the grid shows ahead), and no scene where the pedestrian stays put; the scripted driver "
-              "shows how much of the gap that alone explains.", "", "![goal rate](goal_vs_episodes.png)",
-              "![collision rate](collision_vs_episodes.png)", "![return](return_vs_episodes.png)"]
+    lines += [
+        "",
+        "Criterion met: " + "; ".join(f"{name} {sum(oks)} of {len(oks)} seeds" for name, oks in met.items()) + ".",
+        "",
+        f"Over the last {SCENE_WINDOW} training episodes of every run: {counts['collisions_inside']} of "
+        f"{counts['collisions']} collisions happened in the {len(scripted_collisions)} training scenes where "
+        f"the scripted cruise at {REFERENCE_SPEED_KMH:g} km/h collides too; the agents played those scenes "
+        f"{counts['inside']} times and reached the goal {counts['goals_inside']} times.",
+        "",
+        f"Training columns: the last {LAST} training episodes (sampled actions, scenes drawn from the "
+        f"training grid); for the scripted row, all {n_train} training-grid scenes. Eval columns: `qnav eval` on "
+        f"{scenes} test scenes with sampled actions, and greedy (`--deterministic`: the most likely action). "
+        "The test grid is harder by construction: faster "
+        "pedestrians (up to 2.85 m/s, training 2.0) that start farther away (up to 49.75 m, beyond the "
+        "40 m the grid shows ahead), and no scene where the pedestrian stays put; the scripted driver "
+        "shows how much of the gap that alone explains.",
+        "",
+        "![goal rate](goal_vs_episodes.png)",
+        "![collision rate](collision_vs_episodes.png)",
+        "![return](return_vs_episodes.png)",
+    ]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     return "\n".join(lines[4:table_end])
 

@@ -24,30 +24,65 @@ VARIANTS = [
     Variant("NavA2C", {"model": "nava2c", "latent_dim": 6}),
     Variant("Nav-Q backprop", {"model": "navq", "diff_method": "backprop", **REDUCED}),
     Variant("Nav-Q parameter-shift", {"model": "navq", "diff_method": "parameter-shift", **REDUCED}),
-    Variant("Nav-Q parameter-shift + noise", {"model": "navq", "diff_method": "parameter-shift", "backend": "depolarizing",
-                                               "gate_error": 0.01, "shots": 1000, **REDUCED}),
+    Variant(
+        "Nav-Q parameter-shift + noise",
+        {
+            "model": "navq",
+            "diff_method": "parameter-shift",
+            "backend": "depolarizing",
+            "gate_error": 0.01,
+            "shots": 1000,
+            **REDUCED,
+        },
+    ),
 ]
 
 
 def noisy_training(preset: Preset, out: Path, args) -> str:
     """Reproduce the paper's noisy-training experiment: return and entropy curves, AUC, driving metrics."""
-    result = run_study(VARIANTS, preset, out, executor=args.executor, workers=args.workers, address=args.address,
-                       progress=not args.no_progress)
-    plot_curves(result, "return", preset.window, out / "return_vs_episodes.png", "return (smoothed)",
-                f"Return vs episodes, {len(preset.seeds)} seeds, window {preset.window}")
-    plot_curves(result, "entropy", preset.window, out / "entropy_vs_episodes.png", "policy entropy (smoothed)",
-                f"Entropy vs episodes, {len(preset.seeds)} seeds, window {preset.window}")
+    result = run_study(
+        VARIANTS,
+        preset,
+        out,
+        executor=args.executor,
+        workers=args.workers,
+        address=args.address,
+        progress=not args.no_progress,
+    )
+    plot_curves(
+        result,
+        "return",
+        preset.window,
+        out / "return_vs_episodes.png",
+        "return (smoothed)",
+        f"Return vs episodes, {len(preset.seeds)} seeds, window {preset.window}",
+    )
+    plot_curves(
+        result,
+        "entropy",
+        preset.window,
+        out / "entropy_vs_episodes.png",
+        "policy entropy (smoothed)",
+        f"Entropy vs episodes, {len(preset.seeds)} seeds, window {preset.window}",
+    )
     names = [v.name for v in VARIANTS]
     rows = {r["variant"]: r for r in result.table}
     text = [
-        "# Noisy training (the paper's parameter-shift and noise experiment)", "",
+        "# Noisy training (the paper's parameter-shift and noise experiment)",
+        "",
         f"Reduced Nav-Q (2 qubits, 1 layer, latent 6), scenario 1, {preset.episodes} episodes, "
         f"seeds {list(preset.seeds)}, curves smoothed over {preset.window} episodes. Noise: depolarizing "
         "p1 = 0.001, p2 = 0.01, gate error eps = 0.01 on the ansatz rotations, 1000 shots. Driving metrics "
-        f"from `qnav eval` on {preset.eval_limit or 1242} test scenes (sampled actions).", "",
-        markdown_table(result), "",
-        "![return](return_vs_episodes.png)", "", "![entropy](entropy_vs_episodes.png)", "",
-        "## What the numbers show", "",
+        f"from `qnav eval` on {preset.eval_limit or 1242} test scenes (sampled actions).",
+        "",
+        markdown_table(result),
+        "",
+        "![return](return_vs_episodes.png)",
+        "",
+        "![entropy](entropy_vs_episodes.png)",
+        "",
+        "## What the numbers show",
+        "",
         "- Trainability (AUC of the smoothed return): " + compare(result, names[2], names[1]),
         "- Noise on top of parameter-shift: " + compare(result, names[3], names[2]),
         "- Late-training entropy, noisy vs noiseless parameter-shift (the paper: noise keeps entropy high): "
@@ -55,12 +90,13 @@ def noisy_training(preset: Preset, out: Path, args) -> str:
         "- Nav-Q backprop vs NavA2C: " + compare(result, names[1], names[0]),
         f"- Quantum cost: parameter-shift ran {rows[names[2]]['circuits']:,} circuits over all seeds, "
         f"backprop {rows[names[1]]['circuits']:,}; the noisy variant took {rows[names[3]]['shots']:,} shots.",
-        "", "On an exact simulator parameter-shift and backprop compute the same gradient (tests/test_train.py "
+        "",
+        "On an exact simulator parameter-shift and backprop compute the same gradient (tests/test_train.py "
         "checks the first update), so any gap between those two curves comes from floating-point differences "
         "that eventually flip a sampled action, not from the method.",
     ]
     (out / "summary.md").write_text("\n".join(text) + "\n")
-    return "\n".join(text[text.index("## What the numbers show"):])
+    return "\n".join(text[text.index("## What the numbers show") :])
 
 
 if __name__ == "__main__":

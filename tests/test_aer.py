@@ -44,7 +44,7 @@ def test_aer_matches_pennylane(name, size):
     aer = _value_and_grads(qnav.make_backend(name, engine="aer", **kw), c, x, w, "parameter-shift")
     # PennyLane's backprop is an independent reference for qnav's parameter-shift on Aer.
     ref = _value_and_grads(qnav.make_backend(name, **kw), c, x, w, "backprop")
-    for a, r in zip(aer, ref):
+    for a, r in zip(aer, ref, strict=True):
         assert a.dtype == torch.float64
         torch.testing.assert_close(a, r, atol=1e-6, rtol=0)
 
@@ -53,11 +53,12 @@ def test_gate_error_matches_pennylane():
     # Gate error perturbs the angles before any engine, so equal seeds give equal circuits.
     c = qnav.QIDEP(2, 1, 6)
     x, w = _inputs(c)
-    aer = _value_and_grads(qnav.make_backend("gate-error", engine="aer", gate_error=0.2, seed=3), c, x, w,
-                           "parameter-shift")
+    aer = _value_and_grads(
+        qnav.make_backend("gate-error", engine="aer", gate_error=0.2, seed=3), c, x, w, "parameter-shift"
+    )
     ref = _value_and_grads(qnav.make_backend("gate-error", gate_error=0.2, seed=3), c, x, w, "parameter-shift")
     exact = qnav.make_backend("exact", engine="aer").expvals(c, x, w).detach()
-    for a, r in zip(aer, ref):
+    for a, r in zip(aer, ref, strict=True):
         torch.testing.assert_close(a, r, atol=1e-6, rtol=0)
     assert (aer[0] - exact).abs().max() > 1e-3
 
@@ -175,7 +176,7 @@ def test_device_zero_angles_readout(device):
 
     # The same circuit without readout error: flips must account for the difference exactly.
     no_readout = qnav.make_backend("device", engine="aer")
-    no_readout.engine.simulator  # builds the noise model and the readout table
+    _ = no_readout.engine.simulator  # builds the noise model and the readout table
     no_readout.engine.readout.clear()
     z_gates = no_readout.expvals(c, x, w)[0].numpy()
     np.testing.assert_allclose(z, z_gates * (1 - 2 * readout), atol=1e-12)
@@ -228,12 +229,18 @@ def test_unknown_device_lists_valid_ones():
     assert "FakeManilaV2" in device_names()
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(name="exact", device="FakeManilaV2"), "device='FakeManilaV2' applies only to backend 'device', not 'exact'"),
-    (dict(name="shots", shots=10, sampling="exact"), "unknown sampling 'exact'; valid: multinomial, aer"),
-    (dict(name="device", p1=0.01), "apply only to backend 'depolarizing'"),
-    (dict(name="device", device=5), "unknown device 5; valid:"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (
+            dict(name="exact", device="FakeManilaV2"),
+            "device='FakeManilaV2' applies only to backend 'device', not 'exact'",
+        ),
+        (dict(name="shots", shots=10, sampling="exact"), "unknown sampling 'exact'; valid: multinomial, aer"),
+        (dict(name="device", p1=0.01), "apply only to backend 'depolarizing'"),
+        (dict(name="device", device=5), "unknown device 5; valid:"),
+    ],
+)
 def test_invalid_aer_backends(kwargs, match):
     with pytest.raises(ValueError, match=match):
         qnav.make_backend(engine="aer", **kwargs)
@@ -264,5 +271,6 @@ def test_capability_matrix_has_aer_rows():
     rows = [r for r in capabilities() if r["engine"] == "aer"]
     assert {r["backend"] for r in rows} == set(AerEngine.backends)
     assert {(r["backend"], r["diff_method"]) for r in rows if r["valid"]} == {
-        (name, "parameter-shift") for name in AerEngine.backends}
+        (name, "parameter-shift") for name in AerEngine.backends
+    }
     assert all(r["reason"] for r in rows if not r["valid"])

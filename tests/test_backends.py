@@ -7,13 +7,16 @@ import qnav
 from qnav.backends import capabilities
 
 
-@pytest.mark.parametrize("kwargs, method, match", [
-    (dict(name="shots", shots=100), "backprop", "valid: parameter-shift"),
-    (dict(name="shots", shots=100), "adjoint", "valid: parameter-shift"),
-    (dict(name="depolarizing"), "adjoint", "valid: backprop, parameter-shift"),
-    (dict(name="gate-error"), "adjoint", "valid: backprop, parameter-shift"),
-    (dict(name="exact"), "finite-diff", "unknown diff_method 'finite-diff'"),
-])
+@pytest.mark.parametrize(
+    "kwargs, method, match",
+    [
+        (dict(name="shots", shots=100), "backprop", "valid: parameter-shift"),
+        (dict(name="shots", shots=100), "adjoint", "valid: parameter-shift"),
+        (dict(name="depolarizing"), "adjoint", "valid: backprop, parameter-shift"),
+        (dict(name="gate-error"), "adjoint", "valid: backprop, parameter-shift"),
+        (dict(name="exact"), "finite-diff", "unknown diff_method 'finite-diff'"),
+    ],
+)
 def test_invalid_method_combinations(kwargs, method, match):
     b = qnav.make_backend(**kwargs)
     with pytest.raises(ValueError, match=match):
@@ -25,16 +28,19 @@ def test_invalid_method_combinations(kwargs, method, match):
         qnav.QuantumCritic(c, b, method)
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(name="noisy"), "unknown backend 'noisy'; valid: exact, shots, depolarizing, gate-error, device"),
-    (dict(name="exact", engine="cirq"), "unknown engine 'cirq'; valid: pennylane"),
-    (dict(name="shots"), "needs shots=N"),
-    (dict(name="exact", shots=100), "means no shots.*--backend shots"),
-    (dict(name="shots", shots=0), "positive integer"),
-    (dict(name="shots", shots=10.5), "positive integer"),
-    (dict(name="device"), "not available on engine 'pennylane'"),
-    (dict(name="exact", seed=-3), "seed"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(name="noisy"), "unknown backend 'noisy'; valid: exact, shots, depolarizing, gate-error, device"),
+        (dict(name="exact", engine="cirq"), "unknown engine 'cirq'; valid: pennylane"),
+        (dict(name="shots"), "needs shots=N"),
+        (dict(name="exact", shots=100), "means no shots.*--backend shots"),
+        (dict(name="shots", shots=0), "positive integer"),
+        (dict(name="shots", shots=10.5), "positive integer"),
+        (dict(name="device"), "not available on engine 'pennylane'"),
+        (dict(name="exact", seed=-3), "seed"),
+    ],
+)
 def test_invalid_backends(kwargs, match):
     with pytest.raises(ValueError, match=match):
         qnav.make_backend(**kwargs)
@@ -44,10 +50,14 @@ def test_capability_matrix():
     rows = {(r["backend"], r["engine"], r["diff_method"]): r for r in capabilities()}
     valid = {k for k, r in rows.items() if r["valid"] and k[1] == "pennylane"}
     assert valid == {
-        ("exact", "pennylane", "backprop"), ("exact", "pennylane", "adjoint"),
-        ("exact", "pennylane", "parameter-shift"), ("shots", "pennylane", "parameter-shift"),
-        ("depolarizing", "pennylane", "backprop"), ("depolarizing", "pennylane", "parameter-shift"),
-        ("gate-error", "pennylane", "backprop"), ("gate-error", "pennylane", "parameter-shift"),
+        ("exact", "pennylane", "backprop"),
+        ("exact", "pennylane", "adjoint"),
+        ("exact", "pennylane", "parameter-shift"),
+        ("shots", "pennylane", "parameter-shift"),
+        ("depolarizing", "pennylane", "backprop"),
+        ("depolarizing", "pennylane", "parameter-shift"),
+        ("gate-error", "pennylane", "backprop"),
+        ("gate-error", "pennylane", "parameter-shift"),
     }
     assert all(r["reason"] for r in rows.values() if not r["valid"])
     # every valid row really runs a gradient
@@ -73,7 +83,7 @@ def test_quantum_critic_gradients_reach_inputs():
         assert v.shape == (7, 1) and critic.expvals(x).shape == (7, 2)
         v.pow(2).sum().backward()
         grads[m] = [x.grad] + [p.grad for p in critic.parameters()]
-    for a, b in zip(grads["backprop"], grads["parameter-shift"]):
+    for a, b in zip(grads["backprop"], grads["parameter-shift"], strict=True):
         assert torch.allclose(a, b, atol=1e-8)
 
 

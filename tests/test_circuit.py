@@ -2,10 +2,10 @@ import math
 
 import numpy as np
 import pytest
+import reference_sim
 import torch
 
 import qnav
-import reference_sim
 
 PAPER_TABLE = [(4, 1, 29), (4, 2, 53), (4, 3, 77), (6, 1, 31), (6, 2, 55), (6, 3, 79)]
 
@@ -15,16 +15,23 @@ def test_reduced_circuit_layout():
     assert (c.num_sublayers, c.weight_shape, c.num_weights, c.num_angles) == (1, (1, 1, 2, 2), 4, 10)
     listing = [(g.name, g.wires, g.source) for g in c.gates]
     assert listing == [
-        ("RX", (0,), ("input", 0)), ("RY", (0,), ("input", 1)), ("RZ", (0,), ("input", 2)),
-        ("RX", (1,), ("input", 3)), ("RY", (1,), ("input", 4)), ("RZ", (1,), ("input", 5)),
-        ("RY", (0,), ("weight", 0)), ("RY", (1,), ("weight", 2)),
-        ("RZ", (0,), ("weight", 1)), ("RZ", (1,), ("weight", 3)),
+        ("RX", (0,), ("input", 0)),
+        ("RY", (0,), ("input", 1)),
+        ("RZ", (0,), ("input", 2)),
+        ("RX", (1,), ("input", 3)),
+        ("RY", (1,), ("input", 4)),
+        ("RZ", (1,), ("input", 5)),
+        ("RY", (0,), ("weight", 0)),
+        ("RY", (1,), ("weight", 2)),
+        ("RZ", (0,), ("weight", 1)),
+        ("RZ", (1,), ("weight", 3)),
         ("CZ", (0, 1), None),  # one CZ for n = 2, not the authors' cancelling pair
     ]
 
 
-@pytest.mark.parametrize("n, expected", [(1, []), (2, [(0, 1)]), (3, [(0, 1), (1, 2), (2, 0)]),
-                                         (4, [(0, 1), (1, 2), (2, 3), (3, 0)])])
+@pytest.mark.parametrize(
+    "n, expected", [(1, []), (2, [(0, 1)]), (3, [(0, 1), (1, 2), (2, 0)]), (4, [(0, 1), (1, 2), (2, 3), (3, 0)])]
+)
 def test_entangler(n, expected):
     c = qnav.QIDEP(n, 1, 3 * n)
     assert [g.wires for g in c.gates if g.name == "CZ"] == expected
@@ -77,12 +84,15 @@ def test_reduced_critic_count():
     assert qnav.num_parameters(qnav.QuantumCritic(qnav.QIDEP(2, 1, 6), qnav.make_backend("exact"))) == 4 + 3
 
 
-@pytest.mark.parametrize("kwargs, word", [
-    (dict(n_qubits=0, n_layers=1, input_dim=6), "n_qubits"),
-    (dict(n_qubits=2, n_layers=0, input_dim=6), "n_layers"),
-    (dict(n_qubits=2, n_layers=1, input_dim=0), "input_dim"),
-    (dict(n_qubits=2, n_layers=1, input_dim=6, input_scaling="tanh"), "input_scaling"),
-])
+@pytest.mark.parametrize(
+    "kwargs, word",
+    [
+        (dict(n_qubits=0, n_layers=1, input_dim=6), "n_qubits"),
+        (dict(n_qubits=2, n_layers=0, input_dim=6), "n_layers"),
+        (dict(n_qubits=2, n_layers=1, input_dim=0), "input_dim"),
+        (dict(n_qubits=2, n_layers=1, input_dim=6, input_scaling="tanh"), "input_scaling"),
+    ],
+)
 def test_invalid_sizes(kwargs, word):
     with pytest.raises(ValueError, match=word):
         qnav.QIDEP(**kwargs)

@@ -110,7 +110,7 @@ def test_same_seed_and_actions_give_same_trajectory():
 
     first, second = trajectory(11), trajectory(11)
     assert len(first) == len(second) > 1
-    for a, b in zip(first, second):
+    for a, b in zip(first, second, strict=True):
         np.testing.assert_array_equal(a[0], b[0])
         np.testing.assert_array_equal(a[1], b[1])
         assert a[2:] == b[2:]
@@ -146,7 +146,7 @@ def test_reset_options_pick_the_scene(env):
 def test_scene_grids(grid_fn, count, speeds, distances):
     scenes = getattr(envs, grid_fn)()
     assert len(scenes) == count == len(set(scenes))
-    for values, (low, high, n) in zip(zip(*scenes), (speeds, distances)):
+    for values, (low, high, n) in zip(zip(*scenes, strict=True), (speeds, distances), strict=True):
         unique = sorted(set(values))
         assert (unique[0], unique[-1], len(unique)) == (low, high, n)
         steps = np.diff(unique)
@@ -268,8 +268,11 @@ def test_over_speeding_term_appears_exactly_above_50_kmh(env):
 
 
 def test_reward_is_scaled_sum_of_terms_and_fed_back(env):
-    steps = run(env, lambda obs: int(np.random.default_rng(int(obs["scalars"][1] * 1e6)).integers(3)),
-                options={"ped_speed": 1.5, "ped_distance": 30.0})
+    steps = run(
+        env,
+        lambda obs: int(np.random.default_rng(int(obs["scalars"][1] * 1e6)).integers(3)),
+        options={"ped_speed": 1.5, "ped_distance": 30.0},
+    )
     for obs, reward, _, _, info in steps:
         assert reward == pytest.approx(1e-3 * sum(info["reward_terms"].values()), rel=1e-12, abs=1e-15)
         assert obs["scalars"][0] == pytest.approx(reward, rel=1e-6)
@@ -391,7 +394,7 @@ def test_grid_channels(env):
     assert grid[1].sum() == 0  # pedestrian 70 m ahead: out of view
     assert grid[3].sum() == 0  # nothing travelled yet
     car_row, lane_col = 40, 16
-    assert grid[2, :car_row + 1, lane_col].all() and grid[2].sum() == car_row + 1
+    assert grid[2, : car_row + 1, lane_col].all() and grid[2].sum() == car_row + 1
     # Road columns: the car's lane centre is 2 m right of the road centre.
     assert grid[0, 0, lane_col] == 1.0 and grid[0, 0, -1] == 0.0 and grid[0, 0, 0] == 0.5
 
@@ -399,7 +402,7 @@ def test_grid_channels(env):
         obs, *_ = env.step(ACCELERATE)
     rows, cols = np.nonzero(obs["grid"][3])  # travelled: behind the car, on its lane
     assert rows.size >= 3 and rows.min() >= car_row and set(cols) == {lane_col}
-    assert obs["grid"][2, car_row + 1:].sum() == 0  # planned path: ahead only
+    assert obs["grid"][2, car_row + 1 :].sum() == 0  # planned path: ahead only
 
     env.vehicle.position[0] = 70.0 - 20.0  # pedestrian 20 m ahead, 6 m to the left
     obs, *_ = env.step(MAINTAIN)
@@ -437,8 +440,14 @@ def test_record_episode_gif_and_errors(tmp_path):
     import imageio.v3 as iio
 
     e = make(render_mode="rgb_array")
-    out = envs.record_episode(e, lambda obs: ACCELERATE, tmp_path / "ep.gif", seed=0,
-                              options={"ped_speed": 1.0, "ped_distance": 0.0}, max_steps=6)
+    out = envs.record_episode(
+        e,
+        lambda obs: ACCELERATE,
+        tmp_path / "ep.gif",
+        seed=0,
+        options={"ped_speed": 1.0, "ped_distance": 0.0},
+        max_steps=6,
+    )
     assert out["steps"] == 6 and out["frames"] == 7
     frames = iio.imread(tmp_path / "ep.gif", index=None)
     assert frames.shape[1:] == (200, 600, 3) and len(frames) >= 2

@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
+import reference_sim
 import torch
 
 import qnav
-import reference_sim
 from qnav.gradients import SHIFT
 
 # (n_qubits, n_layers, input_dim): n = 1, 2, > 2; L > 1; inputs that need padding.
@@ -34,7 +34,7 @@ def _grads(c, x, w, readout, method, backend=None):
     return e.detach(), gx, gw
 
 
-@pytest.mark.parametrize("size", SIZES, ids=[f"n{n}-L{l}-p{p}" for n, l, p in SIZES])
+@pytest.mark.parametrize("size", SIZES, ids=[f"n{n}-L{layers}-p{p}" for n, layers, p in SIZES])
 def test_methods_agree_on_exact(size):
     c, x, w, readout = _problem(*size)
     ref = _grads(c, x, w, readout, "backprop")
@@ -44,7 +44,7 @@ def test_methods_agree_on_exact(size):
         np.testing.assert_allclose(ref[0][row].numpy(), truth, atol=1e-10)
     for method in ("adjoint", "parameter-shift"):
         got = _grads(c, x, w, readout, method)
-        for name, a, b in zip(("values", "d/dx", "d/dw"), got, ref):
+        for name, a, b in zip(("values", "d/dx", "d/dw"), got, ref, strict=True):
             assert torch.allclose(a, b, atol=1e-6, rtol=0), f"{method} {name}: max diff {(a - b).abs().max():.2e}"
         assert got[1].abs().max() > 1e-3 and got[2].abs().max() > 1e-3  # a zero gradient would agree trivially
 
@@ -106,6 +106,7 @@ def test_results_keep_input_dtype(method, dtype):
 
 
 # -- shots -----------------------------------------------------------------------------
+
 
 def _shot_gradient_samples(shots, repeats, seed):
     """``repeats`` independent parameter-shift estimates of d<Z_0>/dx for one input, in one call."""

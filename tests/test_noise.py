@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
+import reference_sim
 import torch
 
 import qnav
-import reference_sim
 
 
 def _one_qubit_rx(t):
@@ -71,7 +71,7 @@ def test_depolarizing_gradients_backprop_vs_shift():
         x, w = x0.clone().requires_grad_(), w0.clone().requires_grad_()
         e = qnav.make_backend("depolarizing", p1=0.05, p2=0.1).expvals(c, x, w, method)
         grads.append(torch.autograd.grad(e.sum(), [x, w]))
-    for a, b in zip(*grads):
+    for a, b in zip(*grads, strict=True):
         assert torch.allclose(a, b, atol=1e-8)
 
 
@@ -85,6 +85,7 @@ def test_depolarizing_with_shots_within_standard_error():
 
 
 # -- gate error ------------------------------------------------------------------------
+
 
 def _mean_cos_overrotation(t, eps):
     """E[cos(t (1 + eps delta))], delta ~ U(0, 1)."""
@@ -138,13 +139,16 @@ def test_gate_error_is_seeded():
     assert torch.equal(run(1), run(1)) and not torch.equal(run(1), run(2))
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(name="depolarizing", p1=-0.1), "p1"),
-    (dict(name="depolarizing", p2=2.0), "p2"),
-    (dict(name="gate-error", gate_error=-1.0), "gate_error"),
-    (dict(name="gate-error", gate_error_targets="encoding"), "gate_error_targets"),
-    (dict(name="exact", p1=0.01), "p1/p2"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(name="depolarizing", p1=-0.1), "p1"),
+        (dict(name="depolarizing", p2=2.0), "p2"),
+        (dict(name="gate-error", gate_error=-1.0), "gate_error"),
+        (dict(name="gate-error", gate_error_targets="encoding"), "gate_error_targets"),
+        (dict(name="exact", p1=0.01), "p1/p2"),
+    ],
+)
 def test_invalid_noise_parameters(kwargs, match):
     with pytest.raises(ValueError, match=match):
         qnav.make_backend(**kwargs)

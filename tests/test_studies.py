@@ -30,17 +30,28 @@ def test_smoothing_and_auc_by_hand():
         smooth(returns, 0)
 
 
-@pytest.mark.parametrize("study, figures", [
-    ("noisy_training", ["return_vs_episodes.png", "entropy_vs_episodes.png"]),
-    ("gradient_methods", ["return_vs_episodes.png", "entropy_vs_episodes.png", "gradient_variance.png"]),
-    ("noise_sweep", ["noise_sweep.png"]),
-    ("learning_check", ["return_vs_episodes.png", "goal_vs_episodes.png", "collision_vs_episodes.png"]),
-])
+@pytest.mark.parametrize(
+    "study, figures",
+    [
+        ("noisy_training", ["return_vs_episodes.png", "entropy_vs_episodes.png"]),
+        ("gradient_methods", ["return_vs_episodes.png", "entropy_vs_episodes.png", "gradient_variance.png"]),
+        ("noise_sweep", ["noise_sweep.png"]),
+        ("learning_check", ["return_vs_episodes.png", "goal_vs_episodes.png", "collision_vs_episodes.png"]),
+    ],
+)
 def test_smoke_preset_end_to_end(tmp_path, study, figures):
     module = _load(study)
     out = tmp_path / study
-    assert module.study_main(study, module.PRESETS, getattr(module, study), STUDIES / "results",
-                             ["--preset", "smoke", "--out", str(out), "--no-progress"]) == 0
+    assert (
+        module.study_main(
+            study,
+            module.PRESETS,
+            getattr(module, study),
+            STUDIES / "results",
+            ["--preset", "smoke", "--out", str(out), "--no-progress"],
+        )
+        == 0
+    )
     for f in ["runs.csv", "summary.csv", "summary.md", *figures]:
         assert (out / f).stat().st_size > 0, f
     preset = module.PRESETS["smoke"]
@@ -82,8 +93,9 @@ def test_interrupted_study_resumes_without_rerunning(tmp_path):
     stamp = (done / "final.pt").stat().st_mtime_ns
     # seed 1 was interrupted after its episode-2 checkpoint: two CSV rows, no final checkpoint
     cut = run_dir_for(tmp_path, variant, 1)
-    config = dict(model="nava2c", seed=1, checkpoint_every=2, entropy_coef_final=None,
-                  env={**TrainConfig().env, "max_steps": 20})
+    config = dict(
+        model="nava2c", seed=1, checkpoint_every=2, entropy_coef_final=None, env={**TrainConfig().env, "max_steps": 20}
+    )
     train(TrainConfig(episodes=2, **config), cut, progress=False)
     (cut / "final.pt").unlink()
 
@@ -111,8 +123,7 @@ def test_ray_executor_runs_a_smoke_study(tmp_path):
 def test_bad_study_arguments_exit_2(tmp_path, capsys):
     module = _load("noisy_training")
     with pytest.raises(SystemExit) as exc:
-        module.study_main("noisy_training", module.PRESETS, module.noisy_training, tmp_path,
-                          ["--preset", "huge"])
+        module.study_main("noisy_training", module.PRESETS, module.noisy_training, tmp_path, ["--preset", "huge"])
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--preset" in err[0] and "quick" in err[0]
@@ -122,8 +133,12 @@ def test_test_grid_evaluation_is_reused_only_with_the_same_settings(tmp_path):
     from qnav.config import TrainConfig
     from qnav.study import evaluate_on_test_grid
     from qnav.trainer import train
-    run = train(TrainConfig(model="nava2c", episodes=1, env={**TrainConfig().env, "max_steps": 10}),
-                tmp_path / "run", progress=False)
+
+    run = train(
+        TrainConfig(model="nava2c", episodes=1, env={**TrainConfig().env, "max_steps": 10}),
+        tmp_path / "run",
+        progress=False,
+    )
     sampled = evaluate_on_test_grid(run, 2)
     saved = run / "eval_test.json"
     stamp = saved.stat().st_mtime_ns
@@ -138,15 +153,30 @@ def test_test_grid_evaluation_is_reused_only_with_the_same_settings(tmp_path):
 
 def test_learning_check_counts_collisions_in_the_scripted_drivers_scenes(tmp_path):
     from qnav.rundir import METRICS, RunDir
+
     module = _load("learning_check")
     run = RunDir(tmp_path / "run")
     run.write_config({})
     run.start_metrics(keep_episodes=0)
     # (scene, goal, collision): the first row falls outside the window of the last 5 episodes
-    played = [((2.0, 40.0), 0, 1), ((2.0, 40.0), 0, 1), ((1.0, 10.0), 0, 1), ((2.0, 40.0), 1, 0),
-              ((1.0, 20.0), 1, 0), ((1.9, 35.0), 0, 1)]
+    played = [
+        ((2.0, 40.0), 0, 1),
+        ((2.0, 40.0), 0, 1),
+        ((1.0, 10.0), 0, 1),
+        ((2.0, 40.0), 1, 0),
+        ((1.0, 20.0), 1, 0),
+        ((1.9, 35.0), 0, 1),
+    ]
     for i, ((speed, distance), goal, collision) in enumerate(played):
-        run.append_metrics({**dict.fromkeys(METRICS, 0), "episode": i, "ped_speed": speed,
-                            "ped_distance": distance, "goal": goal, "collision": collision})
+        run.append_metrics(
+            {
+                **dict.fromkeys(METRICS, 0),
+                "episode": i,
+                "ped_speed": speed,
+                "ped_distance": distance,
+                "goal": goal,
+                "collision": collision,
+            }
+        )
     counts = module.scripted_scene_counts(run.path, {(2.0, 40.0), (1.9, 35.0)}, last=5)
     assert counts == {"collisions": 3, "collisions_inside": 2, "inside": 3, "goals_inside": 1}

@@ -25,8 +25,9 @@ SMALL_ENV = ["--env", "max_steps=40"]
 
 def _train(tmp_path, name, *flags, episodes=3):
     out = tmp_path / name
-    rc = main(["train", "--episodes", str(episodes), "--seed", "1", "--out", str(out), "--no-progress",
-               *SMALL_ENV, *flags])
+    rc = main(
+        ["train", "--episodes", str(episodes), "--seed", "1", "--out", str(out), "--no-progress", *SMALL_ENV, *flags]
+    )
     assert rc == 0
     return out
 
@@ -36,13 +37,30 @@ def _rows(run):
         return list(csv.DictReader(f))
 
 
-@pytest.mark.parametrize("name, flags, per_step", [
-    ("nava2c", ["--model", "nava2c"], 0),
-    ("navq-backprop", ["--model", "navq", "--diff-method", "backprop"], 1),
-    ("navq-shift", ["--model", "navq", "--diff-method", "parameter-shift"], 1 + 2 * 10),
-    ("navq-noisy", ["--model", "navq", "--backend", "depolarizing", "--gate-error", "0.01", "--shots", "100",
-                    "--diff-method", "parameter-shift"], 1 + 2 * 10),
-])
+@pytest.mark.parametrize(
+    "name, flags, per_step",
+    [
+        ("nava2c", ["--model", "nava2c"], 0),
+        ("navq-backprop", ["--model", "navq", "--diff-method", "backprop"], 1),
+        ("navq-shift", ["--model", "navq", "--diff-method", "parameter-shift"], 1 + 2 * 10),
+        (
+            "navq-noisy",
+            [
+                "--model",
+                "navq",
+                "--backend",
+                "depolarizing",
+                "--gate-error",
+                "0.01",
+                "--shots",
+                "100",
+                "--diff-method",
+                "parameter-shift",
+            ],
+            1 + 2 * 10,
+        ),
+    ],
+)
 def test_train_writes_every_artefact(tmp_path, name, flags, per_step):
     run = _train(tmp_path, name, *flags)
     config = json.loads((run / "config.json").read_text())
@@ -131,8 +149,12 @@ def test_eval_on_a_run_with_known_outcomes(tmp_path):
         while not done:
             _, reward, terminated, truncated, info = env.step(ACCELERATE)
             steps, ret, near, done = steps + 1, ret + reward, near or info["near_miss"], terminated or truncated
-        assert (outcome["steps"], outcome["goal"], outcome["collision"], outcome["near_miss"]) == \
-            (steps, info["goal_reached"], info["collision"], near)
+        assert (outcome["steps"], outcome["goal"], outcome["collision"], outcome["near_miss"]) == (
+            steps,
+            info["goal_reached"],
+            info["collision"],
+            near,
+        )
         assert outcome["return"] == pytest.approx(ret, abs=1e-6)
     assert result["metrics"]["episodes"] == 6
     assert (run / "eval_test.json").exists()
@@ -140,24 +162,49 @@ def test_eval_on_a_run_with_known_outcomes(tmp_path):
 
 # -- resume --------------------------------------------------------------------------------
 
+
 def _cli(*args, **kwargs):
     env = dict(os.environ, SDL_VIDEODRIVER="dummy")
-    return subprocess.Popen([sys.executable, "-m", "qnav", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env, **kwargs)
+    return subprocess.Popen(
+        [sys.executable, "-m", "qnav", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        **kwargs,
+    )
 
 
 def _strip_wall(rows):
     return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rows]
 
 
-@pytest.mark.parametrize("backend", [
-    [],
-    # shots and gate error draw from the backend's generator: its state must be restored too
-    ["--backend", "gate-error", "--shots", "100"],
-], ids=["exact", "gate-error-shots"])
+@pytest.mark.parametrize(
+    "backend",
+    [
+        [],
+        # shots and gate error draw from the backend's generator: its state must be restored too
+        ["--backend", "gate-error", "--shots", "100"],
+    ],
+    ids=["exact", "gate-error-shots"],
+)
 def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path, backend):
-    flags = ["--model", "navq", "--diff-method", "parameter-shift", "--seed", "4", "--episodes", "14",
-             "--checkpoint-every", "3", "--no-progress", "--env", "max_steps=25", *backend]
+    flags = [
+        "--model",
+        "navq",
+        "--diff-method",
+        "parameter-shift",
+        "--seed",
+        "4",
+        "--episodes",
+        "14",
+        "--checkpoint-every",
+        "3",
+        "--no-progress",
+        "--env",
+        "max_steps=25",
+        *backend,
+    ]
     unbroken = tmp_path / "unbroken"
     assert _cli("train", *flags, "--out", str(unbroken)).wait(timeout=300) == 0
 
@@ -177,6 +224,7 @@ def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path, backend):
 
 def _tensorboard_steps(run):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
     acc = EventAccumulator(str(run / "tensorboard"))
     acc.Reload()
     return sorted(e.step for e in acc.Scalars("train/return"))
@@ -208,23 +256,36 @@ def test_resume_drops_a_half_written_row(tmp_path):
 
 # -- command-line errors ---------------------------------------------------------------------
 
-@pytest.mark.parametrize("args, words", [
-    (["train", "--model", "quantum", "--out", "X"], ["--model", "navq", "nava2c"]),
-    (["train", "--backend", "noisy", "--out", "X"], ["--backend", "exact", "depolarizing"]),
-    (["train", "--backend", "depolarizing", "--diff-method", "adjoint", "--out", "X"], ["adjoint", "valid: backprop, parameter-shift"]),
-    (["train", "--backend", "shots", "--out", "X"], ["shots=N"]),
-    (["train", "--shots", "0", "--out", "X"], ["--shots", "positive integer"]),
-    (["train", "--model", "nava2c", "--backend", "depolarizing", "--out", "X"], ["--model navq"]),
-    (["train", "--model", "nava2c", "--diff-method", "parameter-shift", "--out", "X"], ["--diff-method", "--model navq"]),
-    (["train", "--backend", "device", "--out", "X"], ["device", "engine"]),
-    (["train", "--out", "X", "--resume"], ["--resume", "no run"]),
-    (["train"], ["--out"]),
-    (["eval", "nowhere"], ["not a qnav run directory"]),
-    (["train", "--out", "/proc/qnav-cannot-write"], ["cannot use --out"]),
-    (["train", "--lr", "nan", "--out", "X"], ["lr", "finite"]),
-    (["train", "--gae-lambda", "0.9", "--return-normalization", "episode", "--out", "X"], ["gae_lambda", "running"]),
-    (["fly"], ["invalid choice", "train"]),
-])
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["train", "--model", "quantum", "--out", "X"], ["--model", "navq", "nava2c"]),
+        (["train", "--backend", "noisy", "--out", "X"], ["--backend", "exact", "depolarizing"]),
+        (
+            ["train", "--backend", "depolarizing", "--diff-method", "adjoint", "--out", "X"],
+            ["adjoint", "valid: backprop, parameter-shift"],
+        ),
+        (["train", "--backend", "shots", "--out", "X"], ["shots=N"]),
+        (["train", "--shots", "0", "--out", "X"], ["--shots", "positive integer"]),
+        (["train", "--model", "nava2c", "--backend", "depolarizing", "--out", "X"], ["--model navq"]),
+        (
+            ["train", "--model", "nava2c", "--diff-method", "parameter-shift", "--out", "X"],
+            ["--diff-method", "--model navq"],
+        ),
+        (["train", "--backend", "device", "--out", "X"], ["device", "engine"]),
+        (["train", "--out", "X", "--resume"], ["--resume", "no run"]),
+        (["train"], ["--out"]),
+        (["eval", "nowhere"], ["not a qnav run directory"]),
+        (["train", "--out", "/proc/qnav-cannot-write"], ["cannot use --out"]),
+        (["train", "--lr", "nan", "--out", "X"], ["lr", "finite"]),
+        (
+            ["train", "--gae-lambda", "0.9", "--return-normalization", "episode", "--out", "X"],
+            ["gae_lambda", "running"],
+        ),
+        (["fly"], ["invalid choice", "train"]),
+    ],
+)
 def test_invalid_flags_exit_2_with_one_line(tmp_path, args, words):
     args = [str(tmp_path / a) if a in ("X", "nowhere") else a for a in args]
     proc = _cli(*args, cwd=tmp_path)
@@ -262,6 +323,7 @@ def test_eval_records_an_episode(tmp_path):
     gif = tmp_path / "episode.gif"
     assert main(["eval", str(run), "--limit", "1", "--no-progress", "--record", str(gif)]) == 0
     import imageio.v3 as iio
+
     frames = iio.imread(gif, index=None)
     assert frames.ndim == 4 and frames.shape[0] >= 2 and frames.shape[-1] == 3
     assert main(["eval", str(run), "--limit", "1", "--no-progress", "--record", str(tmp_path / "x.avi")]) == 2
@@ -269,44 +331,59 @@ def test_eval_records_an_episode(tmp_path):
 
 # -- generalised advantage estimation --------------------------------------------------------
 
+
 def _episode(rewards, ended):
     from qnav.trainer import Episode
-    return Episode(None, None, None, torch.tensor(rewards, dtype=torch.float64),
-                   {"goal_reached": ended, "collision": False}, False)
+
+    return Episode(
+        None, None, None, torch.tensor(rewards, dtype=torch.float64), {"goal_reached": ended, "collision": False}, False
+    )
 
 
 def _gae_by_definition(rewards, values, gamma, lam, bootstrap):
     """A_t = sum_l (gamma lam)^l delta_{t+l}, written as the double sum of the definition."""
     v_next = list(values[1:]) + [bootstrap]
-    deltas = [r + gamma * vn - v for r, v, vn in zip(rewards, values, v_next)]
-    return [sum((gamma * lam) ** l * deltas[t + l] for l in range(len(deltas) - t)) for t in range(len(deltas))]
+    deltas = [r + gamma * vn - v for r, v, vn in zip(rewards, values, v_next, strict=True)]
+    return [sum((gamma * lam) ** k * deltas[t + k] for k in range(len(deltas) - t)) for t in range(len(deltas))]
 
 
 @pytest.mark.parametrize("lam", [0.0, 0.7, 1.0])
 @pytest.mark.parametrize("ended", [True, False])
 def test_gae_matches_its_definition(lam, ended):
     from qnav.trainer import RunningMoments, discounted_returns, gae
+
     rewards, values = [0.1, -0.3, 0.0, 0.25, 0.2], [0.5, -0.1, 0.3, 0.05, -0.2]
     config = TrainConfig(gae_lambda=lam, return_normalization="none", gamma=0.9)
     episode = _episode(rewards, ended)
-    adv, target = gae(episode, torch.tensor(values, dtype=torch.float64), config, RunningMoments(),
-                      discounted_returns(episode.rewards, 0.9))
+    adv, target = gae(
+        episode,
+        torch.tensor(values, dtype=torch.float64),
+        config,
+        RunningMoments(),
+        discounted_returns(episode.rewards, 0.9),
+    )
     # the last step bootstraps nothing, also for a timeout (it fails the task)
     expected = _gae_by_definition(rewards, values, 0.9, lam, 0.0)
     assert adv.tolist() == pytest.approx(expected, abs=1e-12)
-    assert target.tolist() == pytest.approx([a + v for a, v in zip(expected, values)], abs=1e-12)
+    assert target.tolist() == pytest.approx([a + v for a, v in zip(expected, values, strict=True)], abs=1e-12)
     if lam == 1.0:  # lambda = 1 is the Monte Carlo return
         assert target.tolist() == pytest.approx(discounted_returns(episode.rewards, 0.9).tolist(), abs=1e-12)
 
 
 def test_gae_running_scale_divides_rewards_by_the_return_std():
     from qnav.trainer import RunningMoments, discounted_returns, gae
+
     rewards, values = [0.02, 0.0, -0.04, 0.2], [0.1, 0.3, -0.2, 0.4]
     episode = _episode(rewards, True)
     returns = discounted_returns(episode.rewards, 0.99)
     moments = RunningMoments()
-    adv, _ = gae(episode, torch.tensor(values, dtype=torch.float64),
-                 TrainConfig(gae_lambda=0.9, return_normalization="running"), moments, returns)
+    adv, _ = gae(
+        episode,
+        torch.tensor(values, dtype=torch.float64),
+        TrainConfig(gae_lambda=0.9, return_normalization="running"),
+        moments,
+        returns,
+    )
     std = float(returns.std(unbiased=False))
     assert moments.count == 4 and moments.std == pytest.approx(std)
     expected = _gae_by_definition([r / std for r in rewards], values, 0.99, 0.9, 0.0)
@@ -316,13 +393,16 @@ def test_gae_running_scale_divides_rewards_by_the_return_std():
 def test_running_normalisation_uses_every_return_seen_so_far():
     # the default: three episodes of different lengths, normalised with the pooled mean and std
     from qnav.trainer import RunningMoments, normalize_returns
+
     gen = torch.Generator().manual_seed(3)
-    episodes = [torch.randn(n, generator=gen, dtype=torch.float64) * s + m
-                for n, s, m in ((7, 0.1, 0.2), (1, 1.0, -0.5), (30, 0.02, 0.0))]
+    episodes = [
+        torch.randn(n, generator=gen, dtype=torch.float64) * s + m
+        for n, s, m in ((7, 0.1, 0.2), (1, 1.0, -0.5), (30, 0.02, 0.0))
+    ]
     moments = RunningMoments()
     for i, returns in enumerate(episodes):
         out = normalize_returns(returns, "running", moments)
-        pooled = torch.cat(episodes[:i + 1])
+        pooled = torch.cat(episodes[: i + 1])
         mean, std = float(pooled.mean()), float(pooled.std(unbiased=False))
         assert moments.count == len(pooled)
         assert (moments.mean, moments.std) == pytest.approx((mean, std), rel=1e-12)
@@ -332,10 +412,13 @@ def test_running_normalisation_uses_every_return_seen_so_far():
     assert float(normalize_returns(episodes[0] - 1.0, "episode").mean()) == pytest.approx(0.0, abs=1e-12)
 
 
-@pytest.mark.parametrize("changes, words", [
-    ({"gae_lambda": 1.5}, ["gae_lambda", "[0, 1]"]),
-    ({"gae_lambda": 0.95, "return_normalization": "episode"}, ["gae_lambda", "running", "none"]),
-])
+@pytest.mark.parametrize(
+    "changes, words",
+    [
+        ({"gae_lambda": 1.5}, ["gae_lambda", "[0, 1]"]),
+        ({"gae_lambda": 0.95, "return_normalization": "episode"}, ["gae_lambda", "running", "none"]),
+    ],
+)
 def test_gae_config_errors(changes, words):
     with pytest.raises(ValueError) as err:
         TrainConfig(**changes).validate()
@@ -345,6 +428,7 @@ def test_gae_config_errors(changes, words):
 
 def test_cruise_reference_holds_its_speed_and_matches_a_hand_run():
     from qnav.evaluation import cruise_policy, run_policy_episodes
+
     env = make_env(TrainConfig())
     policy = cruise_policy(30, env.config["max_speed_kmh"])
     obs, _ = env.reset(options={"ped_speed": 1.0, "ped_distance": 0.0})  # the pedestrian never starts
@@ -354,7 +438,7 @@ def test_cruise_reference_holds_its_speed_and_matches_a_hand_run():
         speeds.append(info["speed_kmh"])
         steps, done = steps + 1, terminated or truncated
     assert info["goal_reached"]
-    settled = speeds[len(speeds) // 2:]  # the car starts at rest; judge the second half
+    settled = speeds[len(speeds) // 2 :]  # the car starts at rest; judge the second half
     assert 25 <= min(settled) and max(settled) <= 35, (min(settled), max(settled))
     [outcome] = run_policy_episodes(policy, env, [(1.0, 0.0)])
     assert (outcome["steps"], outcome["goal"], outcome["collision"]) == (steps, True, False)

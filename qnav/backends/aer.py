@@ -56,8 +56,11 @@ def device_names() -> list[str]:
     from qiskit_ibm_runtime import fake_provider  # slow import (~2 s): only for ``device``
     from qiskit_ibm_runtime.fake_provider.fake_backend import FakeBackendV2
 
-    return sorted(name for name, obj in vars(fake_provider).items()
-                  if isinstance(obj, type) and issubclass(obj, FakeBackendV2) and obj is not FakeBackendV2)
+    return sorted(
+        name
+        for name, obj in vars(fake_provider).items()
+        if isinstance(obj, type) and issubclass(obj, FakeBackendV2) and obj is not FakeBackendV2
+    )
 
 
 def load_device(name: str):
@@ -65,6 +68,7 @@ def load_device(name: str):
     if not isinstance(name, str) or name not in names:
         raise ValueError(f"unknown device {name!r}; valid: {', '.join(names)}")
     from qiskit_ibm_runtime import fake_provider
+
     return getattr(fake_provider, name)()
 
 
@@ -145,8 +149,15 @@ class AerEngine(Engine):
     backends = ("exact", "shots", "depolarizing", "gate-error", "device")
     autodiff = ()
 
-    def __init__(self, backend: str = "exact", depolarizing: Depolarizing | None = None, *,
-                 device: str | None = None, sampling: str = "multinomial", **options):
+    def __init__(
+        self,
+        backend: str = "exact",
+        depolarizing: Depolarizing | None = None,
+        *,
+        device: str | None = None,
+        sampling: str = "multinomial",
+        **options,
+    ):
         super().__init__(backend, depolarizing, **options)
         if sampling not in SAMPLINGS:
             raise ValueError(f"unknown sampling {sampling!r}; valid: {', '.join(SAMPLINGS)}")
@@ -180,7 +191,7 @@ class AerEngine(Engine):
             for err in noise.to_dict()["errors"]:
                 if err["type"] == "roerror":
                     # rows: prepared 0/1, columns: probability of reading 0/1
-                    (qubit,), = err["gate_qubits"]
+                    ((qubit,),) = err["gate_qubits"]
                     self.readout[qubit] = np.asarray(err["probabilities"], dtype=np.float64)
             return noise
         dep = self.depolarizing
@@ -207,8 +218,10 @@ class AerEngine(Engine):
     # -- compilation -----------------------------------------------------------------
     def check_circuit(self, circuit: QIDEP) -> None:
         if self.device is not None and circuit.n_qubits > self.device.num_qubits:
-            raise ValueError(f"circuit has {circuit.n_qubits} qubits but device {self.options['device']!r} "
-                             f"has only {self.device.num_qubits}")
+            raise ValueError(
+                f"circuit has {circuit.n_qubits} qubits but device {self.options['device']!r} "
+                f"has only {self.device.num_qubits}"
+            )
 
     def program(self, circuit: QIDEP) -> _Program:
         """The compiled circuit (built and transpiled once, then bound many times)."""
@@ -234,8 +247,10 @@ class AerEngine(Engine):
     # -- execution -------------------------------------------------------------------
     def run(self, circuit, angles, *, shots, rng, diff_method):
         if diff_method is not None:
-            raise ValueError(f"engine 'aer' cannot differentiate through the simulator ({diff_method}); "
-                             "use diff_method='parameter-shift'")
+            raise ValueError(
+                f"engine 'aer' cannot differentiate through the simulator ({diff_method}); "
+                "use diff_method='parameter-shift'"
+            )
         a = angles.detach().cpu().to(torch.float64).numpy()
         n = circuit.n_qubits
         if shots is not None and self.sampling == "aer":
@@ -246,8 +261,9 @@ class AerEngine(Engine):
             return torch.from_numpy(expvals_from_probs(probs, n))
         return torch.from_numpy(sample_expvals(probs, n, shots, rng))
 
-    def aer_call(self, circuit: QIDEP, angles: np.ndarray, shots: int | None = None,
-                 seed: int | None = None) -> tuple[QuantumCircuit, dict]:
+    def aer_call(
+        self, circuit: QIDEP, angles: np.ndarray, shots: int | None = None, seed: int | None = None
+    ) -> tuple[QuantumCircuit, dict]:
         """Arguments of the single ``simulator.run(qc, **kwargs)`` that executes every row of
         ``angles [B, num_angles]``: probabilities (one pass per row) unless Aer samples itself."""
         measure = shots is not None and self.sampling == "aer"
@@ -286,8 +302,9 @@ def _counts_expvals(result, batch: int, n: int, shots: int) -> np.ndarray:
 
 def _results(result, expected: int) -> list:
     if not result.success or len(result.results) != expected:
-        raise RuntimeError(f"Aer run failed or returned {len(result.results)} of {expected} results: "
-                           f"{getattr(result, 'status', '')}")
+        raise RuntimeError(
+            f"Aer run failed or returned {len(result.results)} of {expected} results: {getattr(result, 'status', '')}"
+        )
     return result.results
 
 

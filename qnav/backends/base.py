@@ -39,15 +39,24 @@ class Engine(ABC):
 
     def __init__(self, backend: str = "exact", depolarizing: Depolarizing | None = None, **options):
         if options:
-            raise ValueError(f"engine {self.name!r} takes no options {sorted(options)} (device= applies to "
-                             "backend 'device' on engine 'aer')")
+            raise ValueError(
+                f"engine {self.name!r} takes no options {sorted(options)} (device= applies to "
+                "backend 'device' on engine 'aer')"
+            )
         self.backend = backend
         self.depolarizing = depolarizing
         self.options: dict = {}
 
     @abstractmethod
-    def run(self, circuit: QIDEP, angles: torch.Tensor, *, shots: int | None,
-            rng: np.random.Generator, diff_method: str | None) -> torch.Tensor:
+    def run(
+        self,
+        circuit: QIDEP,
+        angles: torch.Tensor,
+        *,
+        shots: int | None,
+        rng: np.random.Generator,
+        diff_method: str | None,
+    ) -> torch.Tensor:
         """``<Z_j>`` for each row of ``angles [B, num_angles]`` as ``[B, n_qubits]``.
 
         ``diff_method`` is ``"backprop"``/``"adjoint"`` when the result must be
@@ -56,7 +65,7 @@ class Engine(ABC):
         None, else estimated from ``shots`` samples drawn with ``rng``.
         """
 
-    def check_circuit(self, circuit: QIDEP) -> None:
+    def check_circuit(self, circuit: QIDEP) -> None:  # noqa: B027 (optional hook: most engines run every circuit)
         """Raise ``ValueError`` if this engine cannot run ``circuit``."""
 
 
@@ -82,8 +91,15 @@ class Backend:
     shot sampling) come from one ``numpy`` generator seeded by ``seed``.
     """
 
-    def __init__(self, name: str, engine: Engine, *, shots: int | None = None,
-                 gate_error: GateError | None = None, seed: int | None = None):
+    def __init__(
+        self,
+        name: str,
+        engine: Engine,
+        *,
+        shots: int | None = None,
+        gate_error: GateError | None = None,
+        seed: int | None = None,
+    ):
         self.name = name
         self.engine = engine
         self.shots = shots
@@ -118,8 +134,10 @@ class Backend:
     def check_diff_method(self, diff_method: str) -> str:
         reason = self.invalid_reason(diff_method)
         if reason is not None:
-            raise ValueError(f"diff_method {diff_method!r} is not valid for {self.describe()}: {reason}; "
-                             f"valid: {', '.join(self.diff_methods)}")
+            raise ValueError(
+                f"diff_method {diff_method!r} is not valid for {self.describe()}: {reason}; "
+                f"valid: {', '.join(self.diff_methods)}"
+            )
         return diff_method
 
     # -- execution -----------------------------------------------------------------
@@ -138,14 +156,16 @@ class Backend:
         self.stats.shots += batch * (self.shots or 0)
         return out.reshape(batch, circuit.n_qubits).to(angles.dtype)
 
-    def expvals(self, circuit: QIDEP, x: torch.Tensor, w: torch.Tensor,
-                diff_method: str = "parameter-shift") -> torch.Tensor:
+    def expvals(
+        self, circuit: QIDEP, x: torch.Tensor, w: torch.Tensor, diff_method: str = "parameter-shift"
+    ) -> torch.Tensor:
         """``<Z_j>`` for each input row: ``[B, n]``, differentiable in ``x`` and ``w``."""
         self.check_diff_method(diff_method)
         self.engine.check_circuit(circuit)
         angles = circuit.angles(x, w)
         if diff_method == "parameter-shift":
             from ..gradients import parameter_shift_expvals
+
             return parameter_shift_expvals(self, circuit, angles, x.requires_grad, w.requires_grad)
         needs_grad = torch.is_grad_enabled() and angles.requires_grad
         return self.execute(circuit, angles, diff_method if needs_grad else None)
@@ -155,10 +175,15 @@ class Backend:
         dep = self.engine.depolarizing
         ge = self.gate_error
         return {
-            "backend": self.name, "engine": self.engine.name, "shots": self.shots,
-            "p1": dep.p1 if dep else None, "p2": dep.p2 if dep else None,
-            "gate_error": ge.eps if ge else None, "gate_error_targets": ge.targets if ge else None,
-            "seed": self.seed, **self.engine.options,
+            "backend": self.name,
+            "engine": self.engine.name,
+            "shots": self.shots,
+            "p1": dep.p1 if dep else None,
+            "p2": dep.p2 if dep else None,
+            "gate_error": ge.eps if ge else None,
+            "gate_error_targets": ge.targets if ge else None,
+            "seed": self.seed,
+            **self.engine.options,
         }
 
     def describe(self) -> str:
@@ -175,18 +200,29 @@ class Backend:
 
 def _engines() -> dict[str, type[Engine]]:
     from .pennylane import PennyLaneEngine
+
     engines = {"pennylane": PennyLaneEngine}
     try:
         from .aer import AerEngine
+
         engines["aer"] = AerEngine
     except ImportError:  # the Aer engine is optional until qiskit-aer is installed
         pass
     return engines
 
 
-def make_backend(name: str, *, engine: str = "pennylane", shots: int | None = None,
-                 p1: float | None = None, p2: float | None = None, gate_error: float | None = None,
-                 gate_error_targets: str = "ansatz", seed: int | None = None, **engine_options) -> Backend:
+def make_backend(
+    name: str,
+    *,
+    engine: str = "pennylane",
+    shots: int | None = None,
+    p1: float | None = None,
+    p2: float | None = None,
+    gate_error: float | None = None,
+    gate_error_targets: str = "ansatz",
+    seed: int | None = None,
+    **engine_options,
+) -> Backend:
     """Build a backend.
 
     ``name`` is the base model: ``exact``, ``shots`` (needs ``shots``),
@@ -205,8 +241,10 @@ def make_backend(name: str, *, engine: str = "pennylane", shots: int | None = No
     engine_cls = engines[engine]
     if name not in engine_cls.backends:
         supporting = [e for e, cls in engines.items() if name in cls.backends]
-        raise ValueError(f"backend {name!r} is not available on engine {engine!r}; "
-                         f"engines that run it: {', '.join(supporting) or 'none installed'}")
+        raise ValueError(
+            f"backend {name!r} is not available on engine {engine!r}; "
+            f"engines that run it: {', '.join(supporting) or 'none installed'}"
+        )
     if shots is not None:
         if isinstance(shots, bool) or not isinstance(shots, (int, np.integer)) or shots < 1:
             raise ValueError(f"shots must be a positive integer or None (exact), got {shots!r}")
@@ -214,8 +252,10 @@ def make_backend(name: str, *, engine: str = "pennylane", shots: int | None = No
     if name == "shots" and shots is None:
         raise ValueError("backend 'shots' needs shots=N (a positive integer)")
     if name == "exact" and shots is not None:
-        raise ValueError(f"backend 'exact' means no shots; for {shots} shots use backend 'shots' "
-                         f"(make_backend('shots', shots={shots}), or --backend shots --shots {shots})")
+        raise ValueError(
+            f"backend 'exact' means no shots; for {shots} shots use backend 'shots' "
+            f"(make_backend('shots', shots={shots}), or --backend shots --shots {shots})"
+        )
     if (p1 is not None or p2 is not None) and name != "depolarizing":
         raise ValueError(f"p1/p2 set the depolarizing strength and apply only to backend 'depolarizing', not {name!r}")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
@@ -241,14 +281,28 @@ def capabilities() -> list[dict]:
         for name in BACKENDS:
             if name not in cls.backends:
                 for method in DIFF_METHODS:
-                    rows.append({"backend": name, "engine": engine, "diff_method": method, "valid": False,
-                                 "reason": f"backend {name!r} is not available on engine {engine!r}"})
+                    rows.append(
+                        {
+                            "backend": name,
+                            "engine": engine,
+                            "diff_method": method,
+                            "valid": False,
+                            "reason": f"backend {name!r} is not available on engine {engine!r}",
+                        }
+                    )
                 continue
             backend = _default_backend(name, engine)
             for method in DIFF_METHODS:
                 reason = backend.invalid_reason(method)
-                rows.append({"backend": name, "engine": engine, "diff_method": method,
-                             "valid": reason is None, "reason": reason})
+                rows.append(
+                    {
+                        "backend": name,
+                        "engine": engine,
+                        "diff_method": method,
+                        "valid": reason is None,
+                        "reason": reason,
+                    }
+                )
     return rows
 
 

@@ -28,8 +28,7 @@ def expvals_from_probs(probs: np.ndarray, n_qubits: int) -> np.ndarray:
     return probs @ z_signs(n_qubits)
 
 
-def sample_expvals(probs: torch.Tensor | np.ndarray, n_qubits: int, shots: int,
-                   rng: np.random.Generator) -> np.ndarray:
+def sample_expvals(probs: torch.Tensor | np.ndarray, n_qubits: int, shots: int, rng: np.random.Generator) -> np.ndarray:
     """Estimate ``<Z_j>`` ``[B, n]`` from ``shots`` samples of each row of ``probs [B, 2^n]``."""
     p = np.asarray(probs.detach().cpu() if isinstance(probs, torch.Tensor) else probs, dtype=np.float64)
     p = np.clip(p.reshape(-1, 2**n_qubits), 0.0, None)

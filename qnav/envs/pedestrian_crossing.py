@@ -151,9 +151,7 @@ class SpeedAction(DiscreteMetaAction):
 
     @property
     def vehicle_class(self):
-        return functools.partial(
-            EgoVehicle, target_speeds=self.target_speeds, speed_tau=self.speed_tau
-        )
+        return functools.partial(EgoVehicle, target_speeds=self.target_speeds, speed_tau=self.speed_tau)
 
     @staticmethod
     def parse(action) -> int:
@@ -163,10 +161,7 @@ class SpeedAction(DiscreteMetaAction):
             value = value.reshape(()).item()
         if isinstance(value, Integral) and not isinstance(value, bool) and 0 <= value <= 2:
             return int(value)
-        raise ValueError(
-            f"action={action!r} is not accepted; use 0 (accelerate), 1 (maintain) "
-            "or 2 (decelerate)"
-        )
+        raise ValueError(f"action={action!r} is not accepted; use 0 (accelerate), 1 (maintain) or 2 (decelerate)")
 
 
 class Pedestrian(Obstacle):
@@ -452,18 +447,13 @@ class PedestrianCrossingEnv(AbstractEnv):
         cfg = self.config
         sim, pol = cfg["simulation_frequency"], cfg["policy_frequency"]
         if not (pol > 0 and sim >= pol and sim % pol == 0):
-            raise ValueError(
-                f"simulation_frequency={sim!r} must be a positive multiple of policy_frequency={pol!r}"
-            )
+            raise ValueError(f"simulation_frequency={sim!r} must be a positive multiple of policy_frequency={pol!r}")
         step, top = cfg["speed_step_kmh"], cfg["max_speed_kmh"]
         if not (step > 0 and top >= step and abs(top / step - round(top / step)) < 1e-9):
-            raise ValueError(
-                f"max_speed_kmh={top!r} must be a positive multiple of speed_step_kmh={step!r}"
-            )
+            raise ValueError(f"max_speed_kmh={top!r} must be a positive multiple of speed_step_kmh={step!r}")
         if not 0 < cfg["ped_position"] < cfg["goal_distance"]:
             raise ValueError(
-                f"ped_position={cfg['ped_position']!r} must lie in (0, goal_distance="
-                f"{cfg['goal_distance']!r})"
+                f"ped_position={cfg['ped_position']!r} must lie in (0, goal_distance={cfg['goal_distance']!r})"
             )
 
     def define_spaces(self) -> None:
@@ -533,12 +523,19 @@ class PedestrianCrossingEnv(AbstractEnv):
         net = RoadNetwork()
         # Oncoming lane (left of the centre line): drawn, never driven.
         net.add_lane(
-            "b", "a",
-            StraightLane([x_end, -width / 2], [x_start, -width / 2], width=width,
-                         line_types=(LineType.NONE, LineType.CONTINUOUS_LINE)),
+            "b",
+            "a",
+            StraightLane(
+                [x_end, -width / 2],
+                [x_start, -width / 2],
+                width=width,
+                line_types=(LineType.NONE, LineType.CONTINUOUS_LINE),
+            ),
         )
         self.lane = StraightLane(
-            [x_start, width / 2], [x_end, width / 2], width=width,
+            [x_start, width / 2],
+            [x_end, width / 2],
+            width=width,
             line_types=(LineType.STRIPED, LineType.CONTINUOUS_LINE),
         )
         net.add_lane("a", "b", self.lane)
@@ -639,10 +636,7 @@ class PedestrianCrossingEnv(AbstractEnv):
         """Is the pedestrian's centre within the car's footprint extended by these margins?"""
         car = self.vehicle
         ahead, right = self._relative_pedestrian()
-        return (
-            -(car.LENGTH / 2 + back) <= ahead <= car.LENGTH / 2 + front
-            and abs(right) <= car.WIDTH / 2 + side
-        )
+        return -(car.LENGTH / 2 + back) <= ahead <= car.LENGTH / 2 + front and abs(right) <= car.WIDTH / 2 + side
 
     def _speed_factor(self, speed_kmh: float) -> float:
         norm = self.config["hit_speed_norm_kmh"]
@@ -698,8 +692,7 @@ class PedestrianCrossingEnv(AbstractEnv):
     def _goal_reached(self) -> bool:
         # Within the tolerance, or past the goal (a guard should the car ever drift sideways).
         return bool(
-            self.distance_to_goal <= self.config["goal_tolerance"]
-            or self.vehicle.position[0] >= self.goal.position[0]
+            self.distance_to_goal <= self.config["goal_tolerance"] or self.vehicle.position[0] >= self.goal.position[0]
         )
 
     def _is_terminated(self) -> bool:
@@ -727,9 +720,7 @@ class PedestrianCrossingEnv(AbstractEnv):
     # ------------------------------------------------------------------ rendering
     def render(self):
         if self.render_mode is None:
-            gym.logger.warn(
-                'render() called without a render mode; create the env with render_mode="rgb_array"'
-            )
+            gym.logger.warn('render() called without a render mode; create the env with render_mode="rgb_array"')
             return None
         if self.viewer is None:
             self.viewer = PedestrianCrossingViewer(self)

@@ -40,9 +40,7 @@ def grid_values(start: float, stop: float, step: float, decimals: int = 6) -> li
     return [round(start + k * step, decimals) for k in range(count)]
 
 
-def scene_grid(
-    speeds: tuple[float, float, float], distances: tuple[float, float, float]
-) -> list[Scene]:
+def scene_grid(speeds: tuple[float, float, float], distances: tuple[float, float, float]) -> list[Scene]:
     """Cartesian product of two ``(start, stop, step)`` ranges, speed-major."""
     return [(s, d) for s in grid_values(*speeds) for d in grid_values(*distances)]
 
@@ -67,9 +65,7 @@ def _as_float(name: str, value, low: float, high: float, unit: str) -> float:
     return value
 
 
-def validate_scene(
-    ped_speed, ped_distance, max_ped_speed: float, max_ped_distance: float
-) -> Scene:
+def validate_scene(ped_speed, ped_distance, max_ped_speed: float, max_ped_distance: float) -> Scene:
     """Return the scene as floats, or raise ``ValueError`` naming the value and the accepted range.
 
     :param max_ped_speed: largest accepted walking speed [m/s]
