@@ -1,0 +1,185 @@
+"""Statistics for comparing training runs at small seed counts.
+
+A study compares variants (backprop vs parameter-shift, exact vs noisy) over a handful of seeds. With
+2-10 seeds "mean +- 2 standard errors" says little, so every comparison here is an estimate with a 95 %
+confidence interval, and its conclusion is worded from the interval (:func:`verdict`).
+
+- Aggregates over seeds use rliable (Agarwal et al. 2021, "Deep Reinforcement Learning at the Edge of the
+  Statistical Precipice"): the interquartile mean (IQM, the 25 % trimmed mean) with a stratified
+  percentile bootstrap interval (:func:`aggregate_interval`), the probability of improvement
+  ``P(X > Y)`` (Mann-Whitney U statistic over all pairs of runs, ties counted as 1/2) with its bootstrap
+  interval (:func:`probability_of_improvement`), and performance profiles (:func:`performance_profile`).
+- Variants of a study are paired: seed ``k`` of every variant sees the same scene sequence and the same
+  initial weights. Where both variants have the same seeds, :func:`paired_difference` uses the per-seed
+  differences ``a_k - b_k`` and a Student-t interval ``mean +- t_{n-1, 0.975} sd / sqrt(n)``, which is
+  exact for normal differences and, unlike a bootstrap, does not shrink to a point at 2-3 seeds.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.stats
+
+LEVEL = 0.95
+BOOTSTRAP_REPS = 5000  # rliable's default is 50,000; 5,000 keeps the percentile error below ~0.3 %
+
+
+@dataclass(frozen=True)
+class Interval:
+    """An estimate with its confidence interval, over ``n`` runs (seeds)."""
+
+    estimate: float
+    low: float
+    high: float
+    n: int
+    level: float = LEVEL
+
+    def excludes(self, value: float) -> bool:
+        return self.low > value or self.high < value
+
+    def format(self, digits: int = 3) -> str:
+        if math.isnan(self.estimate):
+            return "n/a"
+        return (
+            f"{self.estimate:.{digits}f} [{self.low:.{digits}f}, {self.high:.{digits}f}] "
+            f"({round(100 * self.level)} % CI, {self.n} seeds)"
+        )
+
+
+def _scores(values, name: str) -> np.ndarray:
+    v = np.asarray(values, dtype=float).reshape(-1)
+    v = v[~np.isnan(v)]
+    if v.size == 0:
+        raise ValueError(f"{name}: no finite scores")
+    return v
+
+
+def _rng(seed: int) -> np.random.RandomState:
+    # rliable (through arch) draws from a legacy RandomState
+    return np.random.RandomState(seed)
+
+
+def _bootstrap(library, *args, **kwargs):
+    """rliable's ``get_interval_estimates``, quiet about arch's notice that it will move on from the
+    ``random_state`` argument that rliable passes (a FutureWarning, nothing qnav can change)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+        return library.get_interval_estimates(*args, **kwargs)
+
+
+def iqm(values) -> float:
+    """Interquartile mean: the mean of the middle 50 % of the scores (rliable's ``aggregate_iqm``)."""
+    from rliable import metrics
+
+    return float(metrics.aggregate_iqm(_scores(values, "iqm")[:, None]))
+
+
+def aggregate_interval(
+    values, metric: str = "iqm", *, reps: int = BOOTSTRAP_REPS, seed: int = 0, level: float = LEVEL
+) -> Interval:
+    """``metric`` ("iqm", "mean" or "median") over runs with a stratified percentile-bootstrap interval
+    (rliable's ``get_interval_estimates``). One score per run (one task)."""
+    from rliable import library, metrics
+
+    funcs = {"iqm": metrics.aggregate_iqm, "mean": metrics.aggregate_mean, "median": metrics.aggregate_median}
+    if metric not in funcs:
+        raise ValueError(f"metric must be one of {', '.join(funcs)}, got {metric!r}")
+    v = _scores(values, metric)
+    if v.size == 1:
+        return Interval(float(v[0]), math.nan, math.nan, 1, level)
+    point, interval = _bootstrap(
+        library,
+        {"x": v[:, None]},
+        lambda s: np.array([funcs[metric](s)]),
+        reps=reps,
+        confidence_interval_size=level,
+        random_state=_rng(seed),
+    )
+    return Interval(float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0]), v.size, level)
+
+
+def probability_of_improvement(x, y, *, reps: int = BOOTSTRAP_REPS, seed: int = 0, level: float = LEVEL) -> Interval:
+    """``P(X > Y)`` for a random run of each variant (ties count 1/2), with rliable's stratified
+    bootstrap interval. 0.5 means no tendency either way."""
+    from rliable import library, metrics
+
+    a, b = _scores(x, "x")[:, None], _scores(y, "y")[:, None]
+    point = float(metrics.probability_of_improvement(a, b))
+    if min(a.size, b.size) < 2:
+        return Interval(point, math.nan, math.nan, min(a.size, b.size), level)
+    _, interval = _bootstrap(
+        library,
+        {"xy": [a, b]},
+        lambda s1, s2: np.array([metrics.probability_of_improvement(s1, s2)]),
+        reps=reps,
+        confidence_interval_size=level,
+        random_state=_rng(seed),
+    )
+    return Interval(point, float(interval["xy"][0, 0]), float(interval["xy"][1, 0]), min(a.size, b.size), level)
+
+
+def paired_difference(a, b, *, level: float = LEVEL) -> Interval:
+    """Mean of the per-seed differences ``a_k - b_k`` with a Student-t interval (paired seeds)."""
+    a, b = np.asarray(a, dtype=float).reshape(-1), np.asarray(b, dtype=float).reshape(-1)
+    if a.shape != b.shape:
+        raise ValueError(f"paired scores need the same seeds: got {a.size} and {b.size} scores")
+    d = a - b
+    d = d[~np.isnan(d)]
+    if d.size == 0:
+        raise ValueError("paired_difference: no seed has finite scores in both variants")
+    mean = float(d.mean())
+    if d.size < 2:
+        return Interval(mean, math.nan, math.nan, int(d.size), level)
+    half = float(scipy.stats.t.ppf(0.5 + level / 2, d.size - 1) * d.std(ddof=1) / math.sqrt(d.size))
+    return Interval(mean, mean - half, mean + half, int(d.size), level)
+
+
+def performance_profile(
+    scores: Mapping[str, Sequence[float]], taus, *, reps: int = 2000, seed: int = 0, level: float = LEVEL
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Fraction of runs with a score above each threshold in ``taus`` per variant, with bootstrap bands
+    (rliable's ``create_performance_profile``): ``(profiles, cis)``, ``cis[name]`` of shape ``[2, len(taus)]``."""
+    from rliable import library
+
+    taus = np.asarray(taus, dtype=float)
+    data = {name: _scores(v, name)[:, None] for name, v in scores.items()}
+    # what create_performance_profile does, with a seeded generator (it takes none)
+    return _bootstrap(
+        library,
+        data,
+        lambda s: library.score_distributions(s, taus),
+        reps=reps,
+        confidence_interval_size=level,
+        random_state=_rng(seed),
+    )
+
+
+def verdict(diff: Interval, a: str, b: str, what: str) -> str:
+    """A sentence that says only what the interval of ``a - b`` supports."""
+    if diff.n < 2 or math.isnan(diff.low):
+        return f"{a} vs {b}, {what}: difference {diff.estimate:+.3g} from {diff.n} seed(s), no interval possible."
+    ci = f"{diff.estimate:+.3g}, 95 % CI [{diff.low:+.3g}, {diff.high:+.3g}], {diff.n} paired seeds"
+    if diff.low > 0:
+        return f"{a} has a higher {what} than {b} ({ci})."
+    if diff.high < 0:
+        return f"{a} has a lower {what} than {b} ({ci})."
+    return (
+        f"{a} vs {b}, {what}: no difference resolved ({ci}); the interval includes 0, so differences up to "
+        f"{max(abs(diff.low), abs(diff.high)):.3g} either way are consistent with these seeds."
+    )
+
+
+__all__ = [
+    "Interval",
+    "aggregate_interval",
+    "iqm",
+    "paired_difference",
+    "performance_profile",
+    "probability_of_improvement",
+    "verdict",
+]
