@@ -123,20 +123,25 @@ def probability_of_improvement(x, y, *, reps: int = BOOTSTRAP_REPS, seed: int = 
     return Interval(point, float(interval["xy"][0, 0]), float(interval["xy"][1, 0]), min(a.size, b.size), level)
 
 
+def mean_interval(values, *, level: float = LEVEL) -> Interval:
+    """Mean over runs with a Student-t interval ``mean +- t_{n-1} sd / sqrt(n)`` (NaN bounds for one run)."""
+    v = _scores(values, "mean_interval")
+    mean = float(v.mean())
+    if v.size < 2:
+        return Interval(mean, math.nan, math.nan, 1, level)
+    half = float(scipy.stats.t.ppf(0.5 + level / 2, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
+    return Interval(mean, mean - half, mean + half, int(v.size), level)
+
+
 def paired_difference(a, b, *, level: float = LEVEL) -> Interval:
     """Mean of the per-seed differences ``a_k - b_k`` with a Student-t interval (paired seeds)."""
     a, b = np.asarray(a, dtype=float).reshape(-1), np.asarray(b, dtype=float).reshape(-1)
     if a.shape != b.shape:
         raise ValueError(f"paired scores need the same seeds: got {a.size} and {b.size} scores")
     d = a - b
-    d = d[~np.isnan(d)]
-    if d.size == 0:
+    if np.isnan(d).all():
         raise ValueError("paired_difference: no seed has finite scores in both variants")
-    mean = float(d.mean())
-    if d.size < 2:
-        return Interval(mean, math.nan, math.nan, int(d.size), level)
-    half = float(scipy.stats.t.ppf(0.5 + level / 2, d.size - 1) * d.std(ddof=1) / math.sqrt(d.size))
-    return Interval(mean, mean - half, mean + half, int(d.size), level)
+    return mean_interval(d, level=level)
 
 
 def performance_profile(
@@ -178,6 +183,7 @@ __all__ = [
     "Interval",
     "aggregate_interval",
     "iqm",
+    "mean_interval",
     "paired_difference",
     "performance_profile",
     "probability_of_improvement",

@@ -8,6 +8,7 @@ A study script (``studies/*.py``) declares its variants and presets and calls
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import statistics
 from .config import TrainConfig
 from .rundir import RunDir, atomic_write_bytes
 
@@ -291,11 +293,22 @@ def collect(variants: list[Variant], preset: Preset, out_dir: Path) -> StudyResu
             if key in ("circuits", "shots", "wall_seconds"):
                 agg[key] = sum(r[key] for r in rows)  # the variant's total cost
             else:
-                agg[f"{key}_mean"], agg[f"{key}_std"] = mean_std([r[key] for r in rows])
+                values = [r[key] for r in rows]
+                agg[f"{key}_mean"], agg[f"{key}_std"] = mean_std(values)
+                ci = _mean_ci(values)
+                agg[f"{key}_ci_low"], agg[f"{key}_ci_high"] = ci.low, ci.high
         table.append(agg)
     write_csv(out_dir / "runs.csv", runs)
     write_csv(out_dir / "summary.csv", table)
     return StudyResult(out_dir, variants, curves, runs, table)
+
+
+def _mean_ci(values) -> statistics.Interval:
+    """The mean over seeds with its 95 % Student-t interval (NaN where there are no finite values)."""
+    v = np.asarray(values, dtype=float)
+    if np.isnan(v).all():
+        return statistics.Interval(math.nan, math.nan, math.nan, 0)
+    return statistics.mean_interval(v)
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
@@ -314,7 +327,8 @@ def write_csv(path: Path, rows: list[dict]) -> None:
 
 
 def plot_curves(result: StudyResult, key: str, window: int, path: Path, ylabel: str, title: str):
-    """Smoothed curves, as in the paper: mean line, standard-deviation band, min/max dotted."""
+    """Smoothed curves: the mean over seeds, its 95 % confidence band (Student t over seeds, shown from
+    2 seeds on), min/max dotted. (The paper draws a standard-deviation band instead.)"""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -325,15 +339,20 @@ def plot_curves(result: StudyResult, key: str, window: int, path: Path, ylabel: 
     for i, variant in enumerate(result.variants):
         curves = np.stack([smooth(c, window) for c in result.curves[variant.name][key]])
         x = np.arange(1, curves.shape[1] + 1)
-        mean, std = curves.mean(0), curves.std(0)
+        n = curves.shape[0]
+        mean = curves.mean(0)
         color = colors[i % len(colors)]
         ax.plot(x, mean, color=color, lw=1.8, label=variant.name)
-        ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.18, lw=0)
+        if n > 1:
+            import scipy.stats
+
+            half = scipy.stats.t.ppf(0.975, n - 1) * curves.std(0, ddof=1) / math.sqrt(n)
+            ax.fill_between(x, mean - half, mean + half, color=color, alpha=0.18, lw=0)
         ax.plot(x, curves.min(0), color=color, lw=0.7, ls=":")
         ax.plot(x, curves.max(0), color=color, lw=0.7, ls=":")
     ax.set_xlabel("episode")
     ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=10)
+    ax.set_title(f"{title}\nline: mean over seeds; band: its 95 % CI; dotted: min / max", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -342,13 +361,18 @@ def plot_curves(result: StudyResult, key: str, window: int, path: Path, ylabel: 
     return fig
 
 
-def fmt(mean: float, std: float, digits: int = 3) -> str:
+def fmt(row: dict, key: str, digits: int = 3) -> str:
+    """``mean [low, high]``: the mean over seeds and its 95 % interval (no interval for one seed)."""
+    mean, low, high = row[f"{key}_mean"], row.get(f"{key}_ci_low", math.nan), row.get(f"{key}_ci_high", math.nan)
     if isinstance(mean, float) and math.isnan(mean):
         return "n/a"
-    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+    if isinstance(low, float) and math.isnan(low):
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
 def markdown_table(result: StudyResult) -> str:
+    """One row per variant: each metric as the mean over seeds with its 95 % confidence interval."""
     head = (
         "| variant | seeds | AUC (smoothed return) | final return | late entropy | late goal % | "
         "late collision % | eval crash % | eval near-miss % | eval TTG s | circuits | shots |"
@@ -356,40 +380,35 @@ def markdown_table(result: StudyResult) -> str:
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in result.table:
         lines.append(
-            f"| {r['variant']} | {r['seeds']} | {fmt(r['auc_mean'], r['auc_std'], 2)} | "
-            f"{fmt(r['final_return_mean'], r['final_return_std'])} | "
-            f"{fmt(r['late_entropy_mean'], r['late_entropy_std'])} | "
-            f"{fmt(r['late_goal_pct_mean'], r['late_goal_pct_std'], 1)} | "
-            f"{fmt(r['late_collision_pct_mean'], r['late_collision_pct_std'], 1)} | "
-            f"{fmt(r['eval_crash_rate_pct_mean'], r['eval_crash_rate_pct_std'], 1)} | "
-            f"{fmt(r['eval_near_miss_rate_pct_mean'], r['eval_near_miss_rate_pct_std'], 1)} | "
-            f"{fmt(r['eval_time_to_goal_s_mean'], r['eval_time_to_goal_s_std'], 2)} | "
-            f"{r['circuits']:,} | {r['shots']:,} |"
+            f"| {r['variant']} | {r['seeds']} | {fmt(r, 'auc', 2)} | {fmt(r, 'final_return')} | "
+            f"{fmt(r, 'late_entropy')} | {fmt(r, 'late_goal_pct', 1)} | {fmt(r, 'late_collision_pct', 1)} | "
+            f"{fmt(r, 'eval_crash_rate_pct', 1)} | {fmt(r, 'eval_near_miss_rate_pct', 1)} | "
+            f"{fmt(r, 'eval_time_to_goal_s', 2)} | {r['circuits']:,} | {r['shots']:,} |"
         )
+    lines += ["", "Cells: mean over seeds [95 % confidence interval, Student t over seeds]."]
     return "\n".join(lines)
 
 
+def per_seed(result: StudyResult, variant: str, key: str) -> dict[int, float]:
+    """``{seed: value}`` of one summary column for one variant."""
+    return {r["seed"]: float(r[key]) for r in result.runs if r["variant"] == variant}
+
+
 def compare(result: StudyResult, a: str, b: str, key: str = "auc") -> str:
-    """A sentence comparing two variants on ``key`` (mean ± std over seeds), saying whether the
-    difference exceeds the seed-to-seed spread."""
-    rows = {r["variant"]: r for r in result.table}
-    ma, sa = rows[a][f"{key}_mean"], rows[a][f"{key}_std"]
-    mb, sb = rows[b][f"{key}_mean"], rows[b][f"{key}_std"]
-    n = min(rows[a]["seeds"], rows[b]["seeds"])
-    se = math.sqrt((sa**2 + sb**2) / max(n, 1))
-    diff = ma - mb
-    if n < 2:
-        verdict = "not comparable with one seed (no seed-to-seed spread to compare against)"
-    else:
-        verdict = (
-            "within the seed-to-seed noise"
-            if abs(diff) < 2 * se
-            else ("clearly higher" if diff > 0 else "clearly lower")
-        )
-    return (
-        f"{a}: {key} {ma:.3f} ± {sa:.3f}; {b}: {mb:.3f} ± {sb:.3f}; difference {diff:+.3f} "
-        f"(2 standard errors = {2 * se:.3f}): {a} is {verdict}."
-    )
+    """A sentence comparing two variants on ``key``, worded from the 95 % interval of the paired
+    per-seed difference (seed ``k`` of both variants shares scenes and initial weights), with the
+    probability of improvement ``P(a > b)`` and its bootstrap interval."""
+    va, vb = per_seed(result, a, key), per_seed(result, b, key)
+    seeds = sorted(set(va) & set(vb))
+    if not seeds:
+        raise ValueError(f"variants {a!r} and {b!r} share no seeds")
+    xa, xb = np.array([va[s] for s in seeds]), np.array([vb[s] for s in seeds])
+    diff = statistics.paired_difference(xa, xb)
+    text = statistics.verdict(diff, a, b, key)
+    if len(seeds) > 1:
+        poi = statistics.probability_of_improvement(xa, xb)
+        text += f" P({a} > {b}) = {poi.estimate:.2f} [{poi.low:.2f}, {poi.high:.2f}]."
+    return text
 
 
 def add_study_arguments(parser, presets: dict) -> None:
@@ -408,6 +427,9 @@ def add_study_arguments(parser, presets: dict) -> None:
     )
     parser.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     parser.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPU count)")
+    parser.add_argument(
+        "--seeds", type=int, default=None, help="number of seeds (0..N-1), overriding the preset's seed count"
+    )
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -430,9 +452,14 @@ def study_main(name: str, presets: dict, body, results_root, argv=None) -> int:
     args = parser.parse_args(argv)
     if args.workers is not None and args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
+    if args.seeds is not None and args.seeds < 1:
+        parser.error(f"--seeds must be >= 1, got {args.seeds}")
     out = Path(args.out) if args.out else Path(results_root) / f"{name}-{args.preset}"
     try:
-        summary = body(presets[args.preset], out, args)
+        preset = presets[args.preset]
+        if args.seeds is not None:
+            preset = dataclasses.replace(preset, seeds=tuple(range(args.seeds)))
+        summary = body(preset, out, args)
     except ValueError as err:
         print(f"studies/{name}.py: error: {err}", file=sys.stderr)
         return 2

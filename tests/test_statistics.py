@@ -50,6 +50,13 @@ def test_paired_interval_equals_scipy_one_sample_t():
     assert (got.low, got.high) == pytest.approx((ref.low, ref.high))
 
 
+def test_mean_interval_equals_scipy_t_interval():
+    v = np.array([3.0, 1.5, 2.2, 4.1, 2.9])
+    got = st.mean_interval(v)
+    ref = scipy.stats.t.interval(0.95, v.size - 1, loc=v.mean(), scale=scipy.stats.sem(v))
+    assert (got.low, got.high) == pytest.approx(ref)
+
+
 def test_verdict_follows_the_interval():
     higher = st.Interval(1.0, 0.2, 1.8, 5)
     lower = st.Interval(-1.0, -1.8, -0.2, 5)
@@ -77,3 +84,18 @@ def test_bad_input_is_refused():
         st.paired_difference([1.0, 2.0], [1.0])
     with pytest.raises(ValueError, match="no finite"):
         st.iqm([math.nan])
+
+
+def test_study_compare_pairs_runs_by_seed():
+    from qnav.study import StudyResult, compare
+
+    # b is a + 1 on every seed, with a large seed-to-seed spread: unpaired, the spread would hide it.
+    a = {0: 10.0, 1: 50.0, 2: 90.0, 3: 30.0}
+    b = {s: v + 1.0 + 0.01 * s for s, v in a.items()}
+    runs = [{"variant": "A", "seed": s, "auc": v} for s, v in a.items()]
+    runs += [{"variant": "B", "seed": s, "auc": v} for s, v in b.items()]
+    result = StudyResult(out_dir=None, variants=[], curves={}, runs=runs, table=[])
+    text = compare(result, "B", "A")
+    assert text.startswith("B has a higher auc than A") and "4 paired seeds" in text
+    ref = scipy.stats.ttest_rel(list(b.values()), list(a.values())).confidence_interval(0.95)
+    assert f"[{ref.low:+.3g}, {ref.high:+.3g}]" in text
