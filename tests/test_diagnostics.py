@@ -1,0 +1,69 @@
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+from sklearn.metrics import explained_variance_score
+
+import qnav
+from qnav.diagnostics import COLUMNS, critic_diagnostics
+
+
+def _update(backend, diff_method="parameter-shift", seed=0, batch=40):
+    """One critic value loss on hidden states that come out of a small torch layer (as from the LSTM)."""
+    torch.manual_seed(seed)
+    critic = qnav.QuantumCritic(qnav.QIDEP(2, 1, 6), backend, diff_method=diff_method).double()
+    lstm_out = torch.nn.Linear(3, 6).double()
+    h = lstm_out(torch.randn(batch, 3, dtype=torch.float64))
+    values = critic(h).squeeze(1)
+    targets = torch.randn(batch, dtype=torch.float64)
+    return critic_diagnostics(critic, h, values, targets, F.smooth_l1_loss), values, targets
+
+
+def test_exact_backend_is_its_own_noiseless_twin():
+    d, _, _ = _update(qnav.make_backend("exact"))
+    assert set(d) == set(COLUMNS)
+    assert d["value_rmse"] < 1e-12 and abs(d["value_bias"]) < 1e-12
+    for part in ("weights", "head", "hidden"):
+        assert d[f"grad_cos_{part}"] == pytest.approx(1.0, abs=1e-12)
+        assert d[f"grad_relerr_{part}"] < 1e-9
+
+
+def test_value_error_grows_with_depolarizing_strength_and_matches_a_direct_computation():
+    rmse = []
+    for p2 in (0.01, 0.05, 0.2):
+        d, values, _ = _update(qnav.make_backend("depolarizing", p1=p2 / 10, p2=p2))
+        rmse.append(d["value_rmse"])
+        assert d["grad_cos_weights"] < 1 - 1e-6  # noise changes the gradient's direction, not only its size
+    assert rmse[0] < rmse[1] < rmse[2]
+    # independent: the same critic and states run on the two backends side by side
+    torch.manual_seed(0)
+    noisy, exact = qnav.make_backend("depolarizing", p1=0.02, p2=0.2), qnav.make_backend("exact")
+    c = qnav.QuantumCritic(qnav.QIDEP(2, 1, 6), noisy).double()
+    h = torch.nn.Linear(3, 6).double()(torch.randn(40, 3, dtype=torch.float64)).detach()
+    with torch.no_grad():
+        v_noisy = c(h).squeeze(1)
+        c.backend = exact
+        v_exact = c(h).squeeze(1)
+    assert rmse[2] == pytest.approx(float((v_noisy - v_exact).pow(2).mean().sqrt()), rel=1e-9)
+
+
+def test_shot_noise_in_the_gradient_shrinks_with_more_shots():
+    # parameter-shift with N shots: gradient error ~ 1/sqrt(N), so 100x the shots is ~10x smaller
+    err = [_update(qnav.make_backend("shots", shots=s, seed=3))[0]["grad_relerr_weights"] for s in (100, 10_000)]
+    assert err[1] < err[0] / 4
+
+
+def test_explained_variance_equals_sklearn():
+    d, values, targets = _update(qnav.make_backend("exact"))
+    ref = explained_variance_score(targets.numpy(), values.detach().numpy())
+    assert d["value_explained_variance"] == pytest.approx(ref, abs=1e-12)
+
+
+def test_classical_critic_gets_only_explained_variance():
+    critic = qnav.ClassicalCritic(6).double()
+    h = torch.randn(20, 6, dtype=torch.float64)
+    values = critic(h).squeeze(1)
+    d = critic_diagnostics(critic, h, values, torch.randn(20, dtype=torch.float64), F.smooth_l1_loss)
+    assert not math.isnan(d["value_explained_variance"])
+    assert all(math.isnan(d[k]) for k in COLUMNS if k != "value_explained_variance")
