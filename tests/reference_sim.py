@@ -63,7 +63,7 @@ def _depolarize(rho: np.ndarray, lam: float, wires: tuple[int, ...], n: int) -> 
 
 
 def gate_sequence(n: int, layers: int, sublayers: int):
-    """``(name, wires, angle column)`` in order, built from REFERENCE.md section 1 alone (not from
+    """``(name, wires, angle column)`` in order, built from docs/conventions.md section 1 alone (not from
     ``QIDEP.gates``), so a wrong gate order or entangler in qnav shows up as a mismatch."""
     seq, col = [], 0
     for _ in range(layers):
@@ -104,7 +104,7 @@ def expvals(circuit, angles: np.ndarray, p1: float = 0.0, p2: float = 0.0) -> np
 
 
 def angles(circuit, x: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Gate angles for one input, straight from REFERENCE.md section 1 (not from QIDEP.angles)."""
+    """Gate angles for one input, straight from docs/conventions.md section 1 (not from QIDEP.angles)."""
     n, k = circuit.n_qubits, circuit.num_sublayers
     xs = np.arctan(x) if circuit.input_scaling == "atan" else np.asarray(x, dtype=float)
     xs = np.concatenate([xs, np.zeros(3 * n * k - len(xs))])

@@ -57,7 +57,7 @@ class PennyLaneEngine(Engine):
 
                 def flush(wire):
                     if survival[wire] < 1.0:
-                        # PennyLane's p is 3/4 of Qiskit's lam (REFERENCE.md section 2).
+                        # PennyLane's p is 3/4 of Qiskit's lam (docs/conventions.md section 2).
                         qml.DepolarizingChannel(3 * (1 - survival[wire]) / 4, wires=wire)
                         survival[wire] = 1.0
 
