@@ -1,4 +1,4 @@
-"""The ``qnav`` command line: ``train``, ``eval``, ``backends``.
+"""The ``qnav`` command line: ``train``, ``eval``, ``backends``, ``budget``.
 
 User errors (bad flags, invalid combinations, missing run directories) print one line on
 stderr and exit with status 2, never a traceback.
@@ -62,7 +62,7 @@ def _build_parser() -> argparse.ArgumentParser:
     from .backends import BACKENDS, DIFF_METHODS
 
     parser = _Parser(prog="qnav", description="Noise and hardware realism for quantum-supported RL (Nav-Q).")
-    sub = parser.add_subparsers(dest="command", metavar="{train,eval,backends}", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", metavar="{train,eval,backends,budget}", parser_class=_Parser)
     sub.required = True
 
     d = TrainConfig()
@@ -164,7 +164,37 @@ def _build_parser() -> argparse.ArgumentParser:
         description="Which gradient methods each backend supports on each engine.",
     )
     b.add_argument("--json", action="store_true")
+    _add_budget_parser(sub)
     return parser
+
+
+def _add_budget_parser(sub) -> None:
+    from .hardware import DEFAULT_STEPS
+
+    d = TrainConfig()
+    g = sub.add_parser(
+        "budget",
+        help="QPU time a training run would take on an IBM device",
+        description="Cost a Nav-Q training run on an IBM device snapshot: circuits, executions, jobs and "
+        "estimated QPU seconds per episode and per run, for every gradient method hardware can run. "
+        "Circuits come from the trainer's own update on a STEPS-decision episode.",
+    )
+    g.add_argument("--device", required=True, metavar="NAME", help="device snapshot, e.g. FakeManilaV2, FakeTorino")
+    g.add_argument("--shots", type=_positive_int, required=True, help="shots per circuit")
+    g.add_argument("--episodes", type=_positive_int, default=d.episodes, help=f"default {d.episodes}")
+    g.add_argument(
+        "--diff-method", default="parameter-shift", help="the method to mark in the table (default parameter-shift)"
+    )
+    g.add_argument(
+        "--steps",
+        type=_positive_int,
+        default=DEFAULT_STEPS,
+        help=f"decisions per episode (default {DEFAULT_STEPS}, the episode cap; 60 for a policy at the limiter)",
+    )
+    g.add_argument("--qubits", type=_positive_int, default=d.qubits, help=f"default {d.qubits}")
+    g.add_argument("--layers", type=_positive_int, default=d.layers, help=f"default {d.layers}")
+    g.add_argument("--latent-dim", type=_positive_int, default=d.latent_dim, help=f"default {d.latent_dim}")
+    g.add_argument("--json", action="store_true", help="print the budget as JSON")
 
 
 def _config_from_args(args) -> tuple[TrainConfig, dict]:
@@ -306,6 +336,30 @@ def _cmd_backends(args) -> int:
     return 0
 
 
+def _cmd_budget(args) -> int:
+    from .hardware import budget, format_budget, hardware_diff_methods
+
+    usable = hardware_diff_methods(args.shots)
+    if args.diff_method not in usable:
+        raise UsageError(
+            f"qnav budget: --diff-method {args.diff_method!r} cannot run on hardware; usable: {', '.join(usable)}"
+        )
+    try:
+        result = budget(
+            args.device,
+            shots=args.shots,
+            episodes=args.episodes,
+            steps=args.steps,
+            qubits=args.qubits,
+            layers=args.layers,
+            latent_dim=args.latent_dim,
+        )
+    except (ValueError, TypeError) as err:
+        raise UsageError(f"qnav budget: {err}") from None
+    print(json.dumps(result, indent=2) if args.json else format_budget(result, args.diff_method))
+    return 0
+
+
 def main(argv=None) -> int:
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     warnings.filterwarnings("ignore", category=UserWarning)
@@ -313,7 +367,8 @@ def main(argv=None) -> int:
     args = argparse.Namespace(command=None)
     try:
         args = parser.parse_args(argv)
-        handler = {"train": _cmd_train, "eval": _cmd_eval, "backends": _cmd_backends}[args.command]
+        handler = {"train": _cmd_train, "eval": _cmd_eval, "backends": _cmd_backends, "budget": _cmd_budget}
+        handler = handler[args.command]
         return handler(args)
     except UsageError as err:
         print(str(err), file=sys.stderr)

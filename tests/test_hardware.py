@@ -1,0 +1,151 @@
+"""The hardware cost model and ``qnav budget``: against hand arithmetic, the snapshot's own
+calibration tables, the Aer device engine's layout, and the trainer's real update."""
+
+import csv
+import json
+import math
+
+import pytest
+
+import qnav
+from qnav import hardware
+from qnav.cli import main
+from qnav.hardware import (
+    JOB_OVERHEAD_SECONDS,
+    MAX_EXECUTIONS_PER_JOB,
+    MAX_JOB_SECONDS,
+    budget,
+    circuit_report,
+    circuits_per_job,
+    episode_calls,
+    qpu_seconds,
+    split_jobs,
+)
+
+# FakeManilaV2's default_rep_delay (its configuration JSON: 250 us).
+MANILA_REP_DELAY = 250e-6
+
+
+@pytest.fixture(scope="module")
+def manila():
+    from qiskit_ibm_runtime.fake_provider import FakeManilaV2
+
+    return FakeManilaV2()
+
+
+def test_one_qubit_report_matches_hand_arithmetic(manila):
+    c = qnav.QIDEP(1, 1, 3)  # RX RY RZ (inputs), RY RZ (weights): 5 angles, no entangler
+    r = circuit_report(c, manila)
+    (q,) = [cal.physical for cal in r.qubits]
+    target = manila.target
+    # One qubit: the duration is the sum of its gates' durations (rz is virtual: 0 s).
+    by_hand = sum(n * target[name][(q,)].duration for name, n in r.ops.items())
+    assert r.gate_seconds == pytest.approx(by_hand, rel=1e-12) and r.gate_seconds > 0
+    assert r.measure_seconds == target["measure"][(q,)].duration
+    assert r.rep_delay_seconds == MANILA_REP_DELAY
+    assert r.seconds_per_execution == pytest.approx(MANILA_REP_DELAY + by_hand + r.measure_seconds)
+    assert set(r.ops) <= set(target.operation_names) and r.two_qubit_gates == []
+
+
+def test_calibration_comes_from_the_snapshot_tables(manila):
+    r = circuit_report(qnav.QIDEP(2, 1, 6), manila)
+    props = manila.properties()  # BackendProperties: a second path into the same snapshot
+    for cal in r.qubits:
+        assert cal.t1_s == pytest.approx(props.t1(cal.physical))
+        assert cal.t2_s == pytest.approx(props.t2(cal.physical))
+        assert cal.readout_error == pytest.approx(props.readout_error(cal.physical))
+        assert cal.gate_errors["sx"] == pytest.approx(props.gate_error("sx", cal.physical))
+    (cx,) = r.two_qubit_gates
+    assert cx["gate"] == "cx" and r.ops["cx"] == 1
+    assert cx["error"] == pytest.approx(props.gate_error("cx", cx["qubits"]))
+
+
+def test_physical_qubits_are_the_aer_device_engines():
+    # Three qubits on FakeLimaV2's T: the CZ ring needs routing, and the layout is not the
+    # trivial one. (On FakeManilaV2's line the transpiler breaks a tie between two mirror-image
+    # layouts differently from call to call, even with seed_transpiler=0.)
+    c = qnav.QIDEP(3, 1, 9)
+    engine = qnav.make_backend("device", engine="aer", device="FakeLimaV2").engine
+    physical = [cal.physical for cal in circuit_report(c, "FakeLimaV2").qubits]
+    assert physical == engine.layout(c) and physical != [0, 1, 2]
+
+
+def test_jobs_split_at_the_execution_and_time_limits():
+    assert MAX_EXECUTIONS_PER_JOB == 10_000_000 and MAX_JOB_SECONDS == 10_800
+    t = 256e-6
+    assert split_jobs(10_500, 1000, t) == [10_000, 500]  # 10.5 million executions: two jobs
+    assert split_jobs(10_000, 1000, t) == [10_000]
+    # 10 ms per execution, 1000 shots: 10 s per circuit, so the 3 h cap binds first.
+    assert circuits_per_job(1000, 0.01) == math.floor((10_800 - JOB_OVERHEAD_SECONDS) / 10)
+    jobs, seconds = qpu_seconds([10_500, 20], 1000, t)
+    assert jobs == 3 and seconds == pytest.approx(3 * JOB_OVERHEAD_SECONDS + 10_520 * 1000 * t)
+    with pytest.raises(ValueError, match="fewer shots"):
+        circuits_per_job(20_000_000, 1e-4)
+
+
+def test_budget_of_a_tiny_case_by_hand(manila):
+    steps, shots, episodes = 4, 100, 3
+    result = budget("FakeManilaV2", shots=shots, episodes=episodes, steps=steps, qubits=1, layers=1, latent_dim=3)
+    (row,) = result["rows"]
+    assert row["diff_method"] == "parameter-shift"
+    # every input and weight angle needs a gradient: 1 + 2 * 5 circuits per decision, one call
+    assert row["calls"] == 1 and row["circuits"] == steps * 11
+    assert row["executions"] == row["shots"] == steps * 11 * shots
+    r = circuit_report(qnav.QIDEP(1, 1, 3), manila)
+    t_exec = MANILA_REP_DELAY + r.gate_seconds + r.measure_seconds
+    assert row["jobs"] == 1
+    assert row["qpu_seconds"] == pytest.approx(JOB_OVERHEAD_SECONDS + steps * 11 * shots * t_exec)
+    assert row["run_jobs"] == episodes and row["run_circuits"] == episodes * steps * 11
+    assert row["run_qpu_hours"] == pytest.approx(episodes * row["qpu_seconds"] / 3600)
+
+
+def test_circuits_per_episode_equal_a_real_training_update(tmp_path):
+    """The budget's count equals what ``qnav train`` records for an episode of the same length."""
+    out = tmp_path / "run"
+    flags = ["--backend", "shots", "--shots", "10", "--diff-method", "parameter-shift", "--env", "max_steps=6"]
+    assert main(["train", "--episodes", "2", "--seed", "0", "--out", str(out), "--no-progress", *flags]) == 0
+    with open(out / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    for row in rows:
+        calls, stats = episode_calls(
+            "parameter-shift", steps=int(row["steps"]), shots=10, qubits=2, layers=1, latent_dim=6
+        )
+        assert stats.circuits == int(row["circuits"]) and stats.shots == int(row["shots"])
+        assert calls == [stats.circuits]  # forward and shifted circuits in one engine call
+
+
+def test_only_hardware_methods_are_costed():
+    methods = hardware.hardware_diff_methods()
+    assert "parameter-shift" in methods and "backprop" not in methods and "adjoint" not in methods
+    with pytest.raises(ValueError, match="cannot run on hardware"):
+        budget("FakeManilaV2", shots=10, episodes=1, steps=2, diff_methods=("backprop",))
+
+
+def test_budget_cli_json_matches_the_api(capsys):
+    args = ["budget", "--device", "FakeManilaV2", "--shots", "100", "--episodes", "7", "--steps", "3", "--json"]
+    assert main(args) == 0
+    printed = json.loads(capsys.readouterr().out)
+    expected = budget("FakeManilaV2", shots=100, episodes=7, steps=3)
+    assert printed["rows"] == json.loads(json.dumps(expected["rows"]))
+    assert main(args[:-1]) == 0
+    table = capsys.readouterr().out
+    assert "parameter-shift" in table and f"{expected['rows'][0]['circuits']:,}" in table
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--device", "FakeNowhere", "--shots", "10"], ["unknown device", "FakeTorino"]),
+        (["--device", "FakeManilaV2", "--shots", "0"], ["--shots", "positive"]),
+        (["--device", "FakeManilaV2", "--shots", "10", "--episodes", "0"], ["--episodes", "positive"]),
+        (["--device", "FakeManilaV2", "--shots", "10", "--diff-method", "backprop"], ["backprop", "parameter-shift"]),
+        (["--device", "FakeManilaV2", "--shots", "10", "--qubits", "6"], ["6 qubits"]),
+    ],
+)
+def test_budget_bad_input_is_one_line_exit_2(capsys, args, words):
+    assert main(["budget", *args]) == 2
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    for word in words:
+        assert word in lines[0], lines[0]
