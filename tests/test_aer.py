@@ -12,7 +12,7 @@ from qnav.backends import capabilities
 
 pytest.importorskip("qiskit_aer")
 
-from qnav.backends.aer import AerEngine, device_names  # noqa: E402
+from qnav.backends.snapshot import snapshot_names  # noqa: E402
 
 # (n_qubits, n_layers, input_dim): n=1, n=2, ring n=3 with padding, L>1, several sublayers.
 SIZES = [(1, 1, 3), (1, 2, 5), (2, 1, 6), (2, 2, 6), (3, 2, 7), (4, 1, 12)]
@@ -134,7 +134,7 @@ def device():
     b = qnav.make_backend("device", engine="aer")
     c = qnav.QIDEP(2, 1, 6)
     eng = b.engine
-    target = eng.device.target
+    target = eng.snapshot.target
     prog = eng.program(c)
     layout = eng.layout(c)
     readout = [target["measure"][(q,)].error for q in layout]
@@ -143,7 +143,7 @@ def device():
     # over its duration (T1 moves the Bloch vector by <= 2t/T1, T2 by <= t/T2).
     budget = []
     for q in layout:
-        props = eng.device.qubit_properties(q)
+        props = eng.snapshot.qubit_properties(q)
         total = 0.0
         for inst in prog.qc.data:
             qargs = tuple(prog.qc.find_bit(b).index for b in inst.qubits)
@@ -226,7 +226,7 @@ def test_device_ring_is_routed():
 def test_unknown_device_lists_valid_ones():
     with pytest.raises(ValueError, match=r"unknown device 'FakeNowhere'; valid: .*FakeManilaV2"):
         qnav.make_backend("device", engine="aer", device="FakeNowhere")
-    assert "FakeManilaV2" in device_names()
+    assert "FakeManilaV2" in snapshot_names()
 
 
 @pytest.mark.parametrize(
@@ -269,8 +269,8 @@ def test_autodiff_refused(name, method):
 
 def test_capability_matrix_has_aer_rows():
     rows = [r for r in capabilities() if r["engine"] == "aer"]
-    assert {r["backend"] for r in rows} == set(AerEngine.backends)
+    assert {r["backend"] for r in rows} == set(qnav.BACKENDS)
     assert {(r["backend"], r["diff_method"]) for r in rows if r["valid"]} == {
-        (name, "parameter-shift") for name in AerEngine.backends
+        (name, "parameter-shift") for name in qnav.BACKENDS
     }
     assert all(r["reason"] for r in rows if not r["valid"])

@@ -36,11 +36,11 @@ from qiskit_aer import AerSimulator
 from qiskit_aer.noise import NoiseModel, depolarizing_error
 
 from ..circuit import QIDEP
-from ..noise import Depolarizing
-from .base import Engine
+from ..noise import Noise
+from .engine import Engine
 from .sampling import expvals_from_probs, sample_expvals
+from .snapshot import load_snapshot
 
-DEFAULT_DEVICE = "FakeManilaV2"
 SAMPLINGS = ("multinomial", "aer")
 # Gate names the QIDEP circuit is built from (and the depolarizing errors attach to).
 ONE_QUBIT_GATES = ("rx", "ry", "rz")
@@ -49,27 +49,6 @@ TWO_QUBIT_GATES = ("cz",)
 # One thread: for a few qubits Aer's OpenMP threads gain nothing here, and on a busy
 # machine they stall each other (we measured 10x slowdowns with 2 threads under load).
 RUN_OPTIONS = {"runtime_parameter_bind_enable": True, "max_parallel_threads": 1}
-
-
-def device_names() -> list[str]:
-    """Names of the calibrated device snapshots (``FakeBackendV2`` classes) available offline."""
-    from qiskit_ibm_runtime import fake_provider  # slow import (~2 s): only for ``device``
-    from qiskit_ibm_runtime.fake_provider.fake_backend import FakeBackendV2
-
-    return sorted(
-        name
-        for name, obj in vars(fake_provider).items()
-        if isinstance(obj, type) and issubclass(obj, FakeBackendV2) and obj is not FakeBackendV2
-    )
-
-
-def load_device(name: str):
-    names = device_names()
-    if not isinstance(name, str) or name not in names:
-        raise ValueError(f"unknown device {name!r}; valid: {', '.join(names)}")
-    from qiskit_ibm_runtime import fake_provider
-
-    return getattr(fake_provider, name)()
 
 
 class _Program:
@@ -146,31 +125,16 @@ def build_circuit(circuit: QIDEP) -> tuple[QuantumCircuit, list[Parameter]]:
 
 class AerEngine(Engine):
     name = "aer"
-    backends = ("exact", "shots", "depolarizing", "gate-error", "device")
-    autodiff = ()
+    bases = ("exact", "depolarizing", "device")
+    options = {"sampling": SAMPLINGS}  # the first value is the default
 
-    def __init__(
-        self,
-        backend: str = "exact",
-        depolarizing: Depolarizing | None = None,
-        *,
-        device: str | None = None,
-        sampling: str = "multinomial",
-        **options,
-    ):
-        super().__init__(backend, depolarizing, **options)
-        if sampling not in SAMPLINGS:
-            raise ValueError(f"unknown sampling {sampling!r}; valid: {', '.join(SAMPLINGS)}")
+    def __init__(self, noise: Noise | None = None, *, sampling: str = "multinomial"):
+        super().__init__(noise, sampling=sampling)
         self.sampling = sampling
-        self.options = {} if sampling == "multinomial" else {"sampling": sampling}
-        self.device = None
+        self.depolarizing = self.noise.depolarizing
+        # The IBM device snapshot (a qiskit FakeBackendV2) whose calibrated noise applies, if any.
+        self.snapshot = load_snapshot(self.noise.device) if self.noise.device is not None else None
         self.readout: dict[int, np.ndarray] = {}
-        if backend == "device":
-            name = DEFAULT_DEVICE if device is None else device
-            self.device = load_device(name)
-            self.options = {"device": name, **self.options}
-        elif device is not None:
-            raise ValueError(f"device={device!r} applies only to backend 'device', not {backend!r}")
         self._simulator = None
         self._programs: dict = {}
 
@@ -186,8 +150,8 @@ class AerEngine(Engine):
         return self._simulator
 
     def _noise_model(self) -> NoiseModel | None:
-        if self.device is not None:
-            noise = NoiseModel.from_backend(self.device)
+        if self.snapshot is not None:
+            noise = NoiseModel.from_backend(self.snapshot)
             for err in noise.to_dict()["errors"]:
                 if err["type"] == "roerror":
                     # rows: prepared 0/1, columns: probability of reading 0/1
@@ -217,10 +181,10 @@ class AerEngine(Engine):
 
     # -- compilation -----------------------------------------------------------------
     def check_circuit(self, circuit: QIDEP) -> None:
-        if self.device is not None and circuit.n_qubits > self.device.num_qubits:
+        if self.snapshot is not None and circuit.n_qubits > self.snapshot.num_qubits:
             raise ValueError(
-                f"circuit has {circuit.n_qubits} qubits but device {self.options['device']!r} "
-                f"has only {self.device.num_qubits}"
+                f"circuit has {circuit.n_qubits} qubits but device {self.noise.device!r} "
+                f"has only {self.snapshot.num_qubits}"
             )
 
     def program(self, circuit: QIDEP) -> _Program:
@@ -230,9 +194,9 @@ class AerEngine(Engine):
             self.check_circuit(circuit)
             qc, params = build_circuit(circuit)
             qubits = list(range(circuit.n_qubits))
-            if self.device is not None:
+            if self.snapshot is not None:
                 # Fixed transpiler seed: the same device always gets the same qubits.
-                qc = transpile(qc, self.device, optimization_level=1, seed_transpiler=0)
+                qc = transpile(qc, self.snapshot, optimization_level=1, seed_transpiler=0)
                 # Routing may move logical qubits; measure where each one ends up.
                 qubits = list(qc.layout.final_index_layout())
             self._check_noise_applies(qc)
@@ -308,4 +272,4 @@ def _results(result, expected: int) -> list:
     return result.results
 
 
-__all__ = ["AerEngine", "DEFAULT_DEVICE", "SAMPLINGS", "build_circuit", "device_names"]
+__all__ = ["AerEngine", "SAMPLINGS", "build_circuit"]

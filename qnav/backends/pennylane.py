@@ -15,8 +15,8 @@ import pennylane as qml
 import torch
 
 from ..circuit import QIDEP
-from ..noise import Depolarizing
-from .base import Engine
+from ..noise import Depolarizing, Noise
+from .engine import Engine
 from .sampling import sample_expvals, z_signs
 
 HAS_LIGHTNING = importlib.util.find_spec("pennylane_lightning") is not None
@@ -24,18 +24,32 @@ HAS_LIGHTNING = importlib.util.find_spec("pennylane_lightning") is not None
 
 class PennyLaneEngine(Engine):
     name = "pennylane"
-    backends = ("exact", "shots", "depolarizing", "gate-error")
-    autodiff = ("backprop", "adjoint")
-    autodiff_noisy = ("backprop",)
+    bases = ("exact", "depolarizing")
 
-    def __init__(self, backend: str = "exact", depolarizing: Depolarizing | None = None, **options):
-        super().__init__(backend, depolarizing, **options)
+    def __init__(self, noise: Noise | None = None, **options):
+        super().__init__(noise, **options)
+        self.depolarizing = self.noise.depolarizing
         self._qnodes: dict = {}
         self._kraus = {}
-        if depolarizing is not None:
-            self._kraus = {1: Depolarizing.kraus(depolarizing.p1, 1), 2: Depolarizing.kraus(depolarizing.p2, 2)}
+        if self.depolarizing is not None:
+            dep = self.depolarizing
+            self._kraus = {1: Depolarizing.kraus(dep.p1, 1), 2: Depolarizing.kraus(dep.p2, 2)}
 
-    def device_name(self, diff_method: str | None) -> str:
+    @classmethod
+    def supports(cls, method: str, *, shots: int | None, noisy: bool) -> str | None:
+        if method == "parameter-shift":
+            return None
+        if method not in ("backprop", "adjoint"):
+            return f"{method} is not available on engine {cls.name!r}"
+        if shots is not None:
+            return f"{method} needs exact expectation values, not shots"
+        if noisy and method == "adjoint":
+            # default.mixed has no adjoint method: it needs a statevector to run backwards.
+            return "adjoint needs a noiseless statevector"
+        return None
+
+    def simulator_name(self, diff_method: str | None) -> str:
+        """The PennyLane simulator (``qml.device`` name) for this noise and gradient method."""
         if self.depolarizing is not None:
             return "default.mixed"
         if diff_method == "adjoint" and HAS_LIGHTNING:
@@ -45,7 +59,7 @@ class PennyLaneEngine(Engine):
     def _qnode(self, circuit: QIDEP, diff_method: str | None, measure: str):
         key = (id(circuit), diff_method, measure)
         if key not in self._qnodes:
-            dev = qml.device(self.device_name(diff_method), wires=circuit.n_qubits)
+            dev = qml.device(self.simulator_name(diff_method), wires=circuit.n_qubits)
             dep = self.depolarizing
 
             def body(angles):

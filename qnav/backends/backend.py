@@ -1,0 +1,145 @@
+"""The middle layer: :class:`Backend`, an engine plus the shots, gate error and seed that define
+what "running the circuit" means.
+
+The split follows PennyLane's tapes-vs-devices idea: :class:`qnav.QIDEP`
+describes the circuit once, an :class:`Engine` only executes batches of angles,
+and the parameter-shift rule (:mod:`qnav.gradients`) is written once on top of
+:meth:`Backend.execute`, so it works unchanged for every engine. Which gradient
+methods are valid is the engine's answer (:meth:`Engine.supports`); a backend
+holds no per-engine tables.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..circuit import QIDEP
+from ..gradients import parameter_shift_expvals
+from ..noise import GateError
+from .engine import DIFF_METHODS, Engine, Stats
+
+
+def method_reason(engine: type[Engine] | Engine, method: str, *, shots: int | None, noisy: bool) -> str | None:
+    """Why ``method`` is invalid on ``engine`` with these shots and noise, or None if it is valid."""
+    if method not in DIFF_METHODS:
+        return f"unknown diff_method {method!r}; valid: {', '.join(DIFF_METHODS)}"
+    return engine.supports(method, shots=shots, noisy=noisy)
+
+
+class Backend:
+    """A ready-to-run configuration: engine, shots, gate error and random stream.
+
+    Build one with :func:`qnav.make_backend`. All random draws (gate error,
+    shot sampling) come from one ``numpy`` generator seeded by ``seed``.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        engine: Engine,
+        *,
+        shots: int | None = None,
+        gate_error: GateError | None = None,
+        seed: int | None = None,
+    ):
+        self.name = name
+        self.engine = engine
+        self.shots = shots
+        self.gate_error = gate_error
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.stats = Stats()
+
+    # -- validity ------------------------------------------------------------------
+    @property
+    def noisy(self) -> bool:
+        """Channel noise makes the state mixed (gate error keeps it pure: it only changes angles)."""
+        return self.engine.noise.noisy
+
+    def invalid_reason(self, diff_method: str) -> str | None:
+        """Why ``diff_method`` cannot be used on this backend, or None if it can."""
+        return method_reason(self.engine, diff_method, shots=self.shots, noisy=self.noisy)
+
+    @property
+    def diff_methods(self) -> tuple[str, ...]:
+        return tuple(m for m in DIFF_METHODS if self.invalid_reason(m) is None)
+
+    def check_diff_method(self, diff_method: str) -> str:
+        reason = self.invalid_reason(diff_method)
+        if reason is not None:
+            raise ValueError(
+                f"diff_method {diff_method!r} is not valid for {self.describe()}: {reason}; "
+                f"valid: {', '.join(self.diff_methods)}"
+            )
+        return diff_method
+
+    # -- execution -----------------------------------------------------------------
+    def execute(self, circuit: QIDEP, angles: torch.Tensor, diff_method: str | None = None) -> torch.Tensor:
+        """Run every row of ``angles [B, G]`` in one engine call: ``[B, n]``, dtype of ``angles``.
+
+        Gate error (if any) perturbs each row's angles independently, so each
+        row is one independent circuit execution.
+        """
+        if self.gate_error is not None and self.gate_error.eps > 0:
+            angles = self.gate_error.perturb(angles, circuit.angle_mask(self.gate_error.targets), self.rng)
+        out = self.engine.run(circuit, angles, shots=self.shots, rng=self.rng, diff_method=diff_method)
+        batch = angles.shape[0]
+        self.stats.calls += 1
+        self.stats.circuits += batch
+        self.stats.shots += batch * (self.shots or 0)
+        return out.reshape(batch, circuit.n_qubits).to(angles.dtype)
+
+    def expvals(
+        self, circuit: QIDEP, x: torch.Tensor, w: torch.Tensor, diff_method: str = "parameter-shift"
+    ) -> torch.Tensor:
+        """``<Z_j>`` for each input row: ``[B, n]``, differentiable in ``x`` and ``w``.
+
+        NaN or infinite inputs or weights are refused with ``ValueError`` on every
+        engine (they would give NaN values on exact engines and fail inside the
+        sampler with shots).
+        """
+        self.check_diff_method(diff_method)
+        self.engine.check_circuit(circuit)
+        x, w = circuit.check_inputs(x, w)
+        for label, t in (("inputs x", x), ("weights w", w)):
+            if not bool(torch.isfinite(t.detach()).all()):
+                raise ValueError(f"critic {label} contain NaN or infinite values; a finite tensor is needed")
+        angles = circuit.angles(x, w)
+        if diff_method == "parameter-shift":
+            return parameter_shift_expvals(self, circuit, angles, x.requires_grad, w.requires_grad)
+        needs_grad = torch.is_grad_enabled() and angles.requires_grad
+        return self.execute(circuit, angles, diff_method if needs_grad else None)
+
+    # -- description ---------------------------------------------------------------
+    def config(self) -> dict:
+        noise = self.engine.noise
+        dep = noise.depolarizing
+        ge = self.gate_error
+        config = {
+            "backend": self.name,
+            "engine": self.engine.name,
+            "shots": self.shots,
+            "p1": dep.p1 if dep else None,
+            "p2": dep.p2 if dep else None,
+            "gate_error": ge.eps if ge else None,
+            "gate_error_targets": ge.targets if ge else None,
+            "seed": self.seed,
+        }
+        if noise.device is not None:
+            config["device"] = noise.device
+        return {**config, **self.engine.option_values}
+
+    def describe(self) -> str:
+        extras = []
+        if self.shots is not None:
+            extras.append(f"shots={self.shots}")
+        if self.gate_error is not None:
+            extras.append(f"gate_error={self.gate_error.eps}")
+        return f"backend {self.name!r} on engine {self.engine.name!r}" + (f" ({', '.join(extras)})" if extras else "")
+
+    def __repr__(self) -> str:
+        return f"Backend({', '.join(f'{k}={v!r}' for k, v in self.config().items() if v is not None)})"
+
+
+__all__ = ["Backend", "method_reason"]

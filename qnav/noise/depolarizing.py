@@ -1,0 +1,51 @@
+"""Depolarizing error after every gate, in Qiskit's ``depolarizing_error(lam, n)`` convention.
+
+After every gate, on that gate's qubits, ``rho -> (1 - lam) rho + lam I/d`` with
+``lam = p1`` (one-qubit gates, d = 2) or ``p2`` (CZ, d = 4). PennyLane's
+``DepolarizingChannel(p)`` writes the one-qubit channel with ``p = 3 lam / 4``.
+Nav-Q's noisy setting uses ``p1 = 0.001`` and ``p2 = 0.01``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._checks import check_number
+
+PAULIS = (
+    np.eye(2, dtype=complex),
+    np.array([[0, 1], [1, 0]], dtype=complex),
+    np.array([[0, -1j], [1j, 0]], dtype=complex),
+    np.array([[1, 0], [0, -1]], dtype=complex),
+)
+
+
+@dataclass(frozen=True)
+class Depolarizing:
+    """Depolarizing error after every gate (Qiskit's ``lam`` convention)."""
+
+    p1: float = 0.001
+    p2: float = 0.01
+
+    def __post_init__(self):
+        # lam may go up to 4^n / (4^n - 1) (the fully depolarizing point is lam = 1).
+        object.__setattr__(self, "p1", check_number("p1", self.p1, 0.0, 4 / 3))
+        object.__setattr__(self, "p2", check_number("p2", self.p2, 0.0, 16 / 15))
+
+    def lam(self, num_wires: int) -> float:
+        return self.p1 if num_wires == 1 else self.p2
+
+    @staticmethod
+    def kraus(lam: float, num_wires: int) -> list[np.ndarray]:
+        """Kraus operators of ``rho -> (1 - lam) rho + lam I/d`` on ``num_wires`` qubits:
+        ``sqrt(1 - lam (d^2-1)/d^2) I`` and ``sqrt(lam/d^2) P`` for every non-identity Pauli P."""
+        d2 = 4**num_wires
+        paulis = [np.array([[1.0]], dtype=complex)]
+        for _ in range(num_wires):
+            paulis = [np.kron(a, b) for a in paulis for b in PAULIS]
+        ops = [math.sqrt(1 - lam * (d2 - 1) / d2) * paulis[0]]
+        ops += [math.sqrt(lam / d2) * p for p in paulis[1:]]
+        return ops
