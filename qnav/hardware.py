@@ -57,7 +57,6 @@ import numpy as np
 import torch
 
 from .backends import Backend, Engine
-from .backends.base import BACKENDS
 from .circuit import QIDEP
 
 # IBM Quantum documentation, "Job limits": at most 10 million executions per Sampler job.
@@ -76,9 +75,9 @@ TRANSPILE_OPTIONS = {"optimization_level": 1, "seed_transpiler": 0}
 def load_device(device):
     """A device snapshot by name (``"FakeTorino"``) or as given (a ``BackendV2``)."""
     if isinstance(device, str):
-        from .backends.aer import load_device as _load
+        from .backends.snapshot import load_snapshot
 
-        return _load(device)
+        return load_snapshot(device)
     if not hasattr(device, "target"):
         raise TypeError(f"device must be a snapshot name such as 'FakeManilaV2' or a BackendV2, got {device!r}")
     return device
@@ -224,10 +223,9 @@ class CountingEngine(Engine):
     """Executes nothing: records the size of every batch and returns ``<Z_j> = 0``."""
 
     name = "counting"
-    backends = BACKENDS
 
     def __init__(self):
-        super().__init__("shots")
+        super().__init__()
         self.calls: list[int] = []
 
     def run(self, circuit, angles, *, shots, rng, diff_method):
