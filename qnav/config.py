@@ -122,6 +122,9 @@ class TrainConfig:
                     "--backend/--shots/--p1/--p2/--gate-error/--device configure the quantum critic "
                     "and apply only to --model navq"
                 )
+        from .envs.env_config import validate_env_config  # unknown keys, types and ranges of the env
+
+        validate_env_config(self.env)
         return self
 
     def entropy_coef_at(self, episode: int) -> float:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from qnav.envs.env_config import validate_env_config
 from qnav.envs.pedestrian_crossing import (
     ACCELERATE,
     ACTION_NAMES,
@@ -50,4 +51,5 @@ __all__ = [
     "train_scenes",
     "test_scenes",
     "validate_scene",
+    "validate_env_config",
 ]

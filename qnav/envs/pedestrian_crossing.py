@@ -86,6 +86,7 @@ together); without them the scene is drawn uniformly from the training grid (``t
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 import os
@@ -105,6 +106,7 @@ from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.controller import MDPVehicle
 from highway_env.vehicle.objects import Landmark, Obstacle
 
+from qnav.envs.env_config import check_full_config, grid_shape
 from qnav.envs.scenes import (
     TRAIN_PED_DISTANCES,
     TRAIN_PED_SPEEDS,
@@ -215,17 +217,7 @@ class CarIntentionObservation(ObservationType):
         self.res_long, self.res_lat = (float(r) for r in cfg["grid_resolution"])
         self.ahead, self.behind = float(cfg["grid_ahead"]), float(cfg["grid_behind"])
         self.side = float(cfg["grid_side"])
-        if min(self.res_long, self.res_lat) <= 0:
-            raise ValueError(f"grid_resolution={cfg['grid_resolution']!r}: both entries must be > 0")
-        rows = (self.ahead + self.behind) / self.res_long
-        cols = 2 * self.side / self.res_lat
-        if min(rows, cols) < 1 or abs(rows - round(rows)) > 1e-9 or abs(cols - round(cols)) > 1e-9:
-            raise ValueError(
-                f"grid_ahead={self.ahead:g} + grid_behind={self.behind:g} and 2 * grid_side="
-                f"{2 * self.side:g} must be positive whole multiples of grid_resolution="
-                f"{cfg['grid_resolution']!r}"
-            )
-        self.shape = (len(GRID_CHANNELS), int(round(rows)), int(round(cols)))
+        self.shape = (len(GRID_CHANNELS), *grid_shape(cfg))
         rows_idx, cols_idx = np.arange(self.shape[1]), np.arange(self.shape[2])
         # Cell centres and edges relative to the car: ahead (rows), to the right (columns).
         self._a = self.ahead - (rows_idx + 0.5) * self.res_long
@@ -352,6 +344,8 @@ class PedestrianCrossingEnv(AbstractEnv):
         self.last_action = MAINTAIN
         self.policy_steps = 0
         self.crash_speed: float | None = None
+        self.speed_before = 0.0  # [m/s] the car's speed when the last action was taken
+        self._checked_config: dict | None = None
         self.trail = np.zeros((1, 2))
         self.trail_length = 0
         super().__init__(config=config, render_mode=render_mode)
@@ -446,17 +440,11 @@ class PedestrianCrossingEnv(AbstractEnv):
         }
 
     def _check_config(self) -> None:
-        cfg = self.config
-        sim, pol = cfg["simulation_frequency"], cfg["policy_frequency"]
-        if not (pol > 0 and sim >= pol and sim % pol == 0):
-            raise ValueError(f"simulation_frequency={sim!r} must be a positive multiple of policy_frequency={pol!r}")
-        step, top = cfg["speed_step_kmh"], cfg["max_speed_kmh"]
-        if not (step > 0 and top >= step and abs(top / step - round(top / step)) < 1e-9):
-            raise ValueError(f"max_speed_kmh={top!r} must be a positive multiple of speed_step_kmh={step!r}")
-        if not 0 < cfg["ped_position"] < cfg["goal_distance"]:
-            raise ValueError(
-                f"ped_position={cfg['ped_position']!r} must lie in (0, goal_distance={cfg['goal_distance']!r})"
-            )
+        # Every key, type and range (env_config.py); highway-env itself checks none of them.
+        # Checked again only when the config changed (reset defines the spaces twice per episode).
+        if self.config != self._checked_config:
+            check_full_config(self.config, self.default_config())
+            self._checked_config = copy.deepcopy(self.config)
 
     def define_spaces(self) -> None:
         self._check_config()
@@ -479,6 +467,9 @@ class PedestrianCrossingEnv(AbstractEnv):
         return self._scene
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        # Overrides AbstractEnv.reset, which takes no scene: this one validates the scene options
+        # (and a new config) before changing any state, then draws or sets the scene that _reset
+        # builds, and reports zero reward terms in the first info.
         options = dict(options or {})
         accepted = {"ped_speed", "ped_distance", "config"}
         unknown = set(options) - accepted
@@ -574,6 +565,7 @@ class PedestrianCrossingEnv(AbstractEnv):
         self.trail_length = 1
         self.last_reward, self.last_action = 0.0, MAINTAIN
         self.crash_speed = None
+        self.speed_before = car.speed
 
     # ------------------------------------------------------------------ dynamics
     @property
@@ -581,15 +573,19 @@ class PedestrianCrossingEnv(AbstractEnv):
         return int(self.config["simulation_frequency"] // self.config["policy_frequency"])
 
     def step(self, action):
+        # Overrides AbstractEnv.step, which observes before it computes the reward: here the
+        # observation's first scalar is this step's reward, so the reward comes first. The step
+        # also validates the action, counts decisions (``policy_steps``, for truncation at
+        # ``max_steps`` and an exact ``time``), and computes the reward terms once, for both the
+        # reward (as highway-env's ``_reward`` hook would) and ``info["reward_terms"]``.
         if self.road is None or self.vehicle is None:
             raise RuntimeError("call reset() before step()")
         action = SpeedAction.parse(action)
-        speed_before = self.vehicle.speed
         self._simulate(action)
         self.policy_steps += 1
         self.time = self.policy_steps / self.config["policy_frequency"]
 
-        terms = self._rewards(action, speed_before)
+        terms = self._rewards(action)
         reward = self.config["reward_scale"] * sum(terms.values())
         self.last_reward, self.last_action = float(reward), action
         terminated = self._is_terminated()
@@ -604,6 +600,7 @@ class PedestrianCrossingEnv(AbstractEnv):
         """Advance ``simulation_frequency / policy_frequency`` frames with a constant action."""
         dt = 1.0 / self.config["simulation_frequency"]
         car = self.vehicle
+        self.speed_before = car.speed  # the braking term looks at the speed the action was taken at
         for frame in range(self._frames):
             if frame == 0 and action is not None:
                 self.action_type.act(action)  # sets the target speed, then low-level control
@@ -656,7 +653,7 @@ class PedestrianCrossingEnv(AbstractEnv):
         front = slow if speed_kmh <= cfg["hit_area_fast_kmh"] else fast
         return self._in_box(front, cfg["hit_area_side"], cfg["hit_area_back"])
 
-    def _rewards(self, action: int, speed_before: float) -> dict[str, float]:
+    def _rewards(self, action: int) -> dict[str, float]:
         """The reward terms of the last step, in the paper's units (before ``reward_scale``)."""
         cfg = self.config
         car = self.vehicle
@@ -674,15 +671,15 @@ class PedestrianCrossingEnv(AbstractEnv):
         if speed_kmh > cfg["speed_limit_kmh"]:
             terms["over_speeding"] = -float(cfg["over_speeding_penalty"])
         terms["not_goal"] = -cfg["distance_penalty_per_m"] * self.distance_to_goal
-        if action == DECELERATE and speed_before / KMH < cfg["standstill_kmh"]:
+        if action == DECELERATE and self.speed_before / KMH < cfg["standstill_kmh"]:
             terms["braking"] = -float(cfg["braking_penalty"])
         if abs(car.action["steering"]) > cfg["steer_threshold"]:
             terms["steer"] = -float(cfg["steer_penalty"])
         return {k: float(v) for k, v in terms.items()}
 
     def _reward(self, action: int) -> float:
-        """highway-env's hook; ``step`` computes the reward from :meth:`_rewards` directly."""
-        return self.config["reward_scale"] * sum(self._rewards(action, self.vehicle.speed).values())
+        """highway-env's hook: the reward of the step just simulated, exactly as ``step`` returned it."""
+        return self.config["reward_scale"] * sum(self._rewards(action).values())
 
     @property
     def distance_to_goal(self) -> float:
