@@ -15,7 +15,6 @@ and on the paper's noisy setting (depolarizing + gate error + 1000 shots), and w
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import tempfile
 import warnings
@@ -24,6 +23,7 @@ from pathlib import Path
 warnings.filterwarnings("ignore")
 
 from qnav.config import TRAINING_ENV, TrainConfig  # noqa: E402
+from qnav.rundir import RunDir  # noqa: E402
 from qnav.trainer import train  # noqa: E402
 
 # every episode lasts max_steps decisions: no goal within reach, one scene whose pedestrian never
@@ -53,8 +53,7 @@ def measure(kwargs: dict, episodes: int, seed: int) -> dict:
             Path(tmp) / "run",
             progress=False,
         )
-        with open(Path(tmp) / "run" / "metrics.csv") as f:
-            rows = list(csv.DictReader(f))
+        rows = RunDir(Path(tmp) / "run").read_metrics()
     wall = float(rows[-1]["wall_seconds"]) - float(rows[0]["wall_seconds"])
     steps = sum(int(r["steps"]) for r in rows[1:])
     return {

@@ -265,8 +265,13 @@ def _cmd_train(args) -> int:
         raise UsageError(f"qnav: error: {err}") from None
     except OSError as err:
         raise UsageError(f"qnav train: cannot use --out {args.out}: {err.strerror or err}") from None
-    # From here on a failure is not a usage error: let it show its traceback.
-    path = train(config, args.out, resume=args.resume, progress=not args.no_progress, threads=args.threads)
+    # From here on a failure is not a usage error (traceback), except a locked or inconsistent run directory.
+    from .rundir import RunDirError
+
+    try:
+        path = train(config, args.out, resume=args.resume, progress=not args.no_progress, threads=args.threads)
+    except RunDirError as err:
+        raise UsageError(f"qnav train: {err}") from None
     print(f"run saved to {path}")
     return 0
 
@@ -282,7 +287,7 @@ def _cmd_eval(args) -> int:
     import torch
 
     from .evaluation import evaluate_run, format_metrics
-    from .rundir import RunDir
+    from .rundir import RunDir, RunDirError
 
     torch.set_num_threads(1)
     run = RunDir(args.run_dir)
@@ -300,14 +305,17 @@ def _cmd_eval(args) -> int:
         except ValueError as err:
             raise UsageError(f"qnav eval: --record: {err}") from None
         print(f"recorded {rec['steps']} steps to {args.record}", file=sys.stderr)
-    result = evaluate_run(
-        args.run_dir,
-        scenes=args.scenes,
-        deterministic=args.deterministic,
-        limit=args.limit,
-        seed=args.seed,
-        progress=not args.no_progress,
-    )
+    try:
+        result = evaluate_run(
+            args.run_dir,
+            scenes=args.scenes,
+            deterministic=args.deterministic,
+            limit=args.limit,
+            seed=args.seed,
+            progress=not args.no_progress,
+        )
+    except RunDirError as err:  # corrupt, foreign or missing checkpoints
+        raise UsageError(f"qnav eval: {err}") from None
     if args.json:
         print(json.dumps(result["metrics"], indent=2))
     else:

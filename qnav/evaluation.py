@@ -8,10 +8,11 @@ from pathlib import Path
 
 import torch
 
-from .envs import test_scenes, train_scenes
-from .rundir import atomic_write_bytes
+from .envs import paper_test_scenes
+from .rundir import RunDir, atomic_write_bytes
 
 SAFETY_THRESHOLD = 0.20  # a scenario is "safe" if crash and near-miss rates are both below 20 %
+SCENE_GRIDS = ("test", "train")
 
 
 def driving_metrics(outcomes: list[dict], dt: float, scenario: str = "scenario-1") -> dict:
@@ -120,16 +121,21 @@ def evaluate_run(
     seed: int = 0,
     progress: bool = False,
 ) -> dict:
-    """Evaluate a run's trained agent; writes ``eval_<scenes>.json`` into the run directory."""
+    """Evaluate a run's trained agent and save the result in the run directory
+    (``RunDir.eval_path``: ``eval_<scenes>[_deterministic][_limitN].json``).
+
+    ``scenes="test"``: the authors' test grid; ``"train"``: the run's own training grid (its
+    env config's ``train_grid``).
+    """
     from .trainer import load_agent
 
-    grids = {"test": test_scenes, "train": train_scenes}
-    if scenes not in grids:
-        raise ValueError(f"scenes must be one of {', '.join(grids)}, got {scenes!r}")
+    if scenes not in SCENE_GRIDS:
+        raise ValueError(f"scenes must be one of {', '.join(SCENE_GRIDS)}, got {scenes!r}")
     if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
         raise ValueError(f"limit must be a positive integer, got {limit!r}")
     agent, config, env = load_agent(run_dir)
-    chosen = spread(grids[scenes](), limit)  # an even spread over the grid, not just its first rows
+    grid = env.train_scenes() if scenes == "train" else paper_test_scenes()
+    chosen = spread(grid, limit)  # an even spread over the grid, not just its first rows
     outcomes = run_episodes(agent, env, chosen, deterministic=deterministic, seed=seed, progress=progress)
     dt = 1.0 / env.config["policy_frequency"]
     result = {
@@ -141,8 +147,8 @@ def evaluate_run(
         "metrics": driving_metrics(outcomes, dt),
         "episodes": outcomes,
     }
-    suffix = "_deterministic" if deterministic else ""
-    atomic_write_bytes(Path(run_dir) / f"eval_{scenes}{suffix}.json", (json.dumps(result, indent=2) + "\n").encode())
+    path = RunDir(run_dir).eval_path(scenes, deterministic=deterministic, limit=limit)
+    atomic_write_bytes(path, (json.dumps(result, indent=2) + "\n").encode())
     return result
 
 
@@ -165,10 +171,13 @@ def agent_policy(agent, *, deterministic: bool = True, seed: int = 0):
 
 
 def record_run_episode(run_dir, path, *, ped_speed: float, ped_distance: float, deterministic: bool = True) -> dict:
-    """Write one episode of a run's trained agent to a GIF (or MP4)."""
+    """Write one episode of a run's trained agent to a GIF (or MP4).
+
+    Raises ``ValueError`` before playing anything if ``path`` cannot be written."""
     from .envs import record_episode
     from .trainer import load_agent, make_env
 
+    check_writable(path)
     agent, config, _ = load_agent(run_dir)
     env = make_env(config, render_mode="rgb_array")
     return record_episode(
@@ -177,6 +186,20 @@ def record_run_episode(run_dir, path, *, ped_speed: float, ped_distance: float, 
         path,
         options={"ped_speed": ped_speed, "ped_distance": ped_distance},
     )
+
+
+def check_writable(path) -> None:
+    """``ValueError`` naming ``path`` and the reason if a file cannot be written there (checked by
+    opening it for appending, which changes nothing in an existing file)."""
+    path = Path(path)
+    existed = path.exists()
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as err:
+        raise ValueError(f"cannot write {path}: {err.strerror or err}") from None
+    if not existed:
+        path.unlink(missing_ok=True)
 
 
 def format_metrics(metrics: dict) -> str:

@@ -61,14 +61,14 @@ def run_is_finished(run_dir: Path, config: dict | None = None, eval_limit: int |
         check_same_run(TrainConfig.from_dict(RunDir(run_dir).read_config()), TrainConfig.from_dict(config))
         if RunDir(run_dir).read_config()["episodes"] != config["episodes"]:
             return False
-    if not (run_dir / "final.pt").exists():
+    if not RunDir(run_dir).final_path.exists():
         return False
     return _saved_eval(run_dir, eval_limit) is not None
 
 
 def _saved_eval(run_dir: Path, eval_limit: int | None, deterministic: bool = False) -> dict | None:
     """The metrics of a saved test-grid evaluation made with these settings (seed 0), else None."""
-    path = Path(run_dir) / f"eval_test{'_deterministic' if deterministic else ''}.json"
+    path = RunDir(run_dir).eval_path("test", deterministic=deterministic, limit=eval_limit)
     if not path.exists():
         return None
     saved = json.loads(path.read_text())
@@ -99,7 +99,7 @@ def execute_run(run_dir: str, config: dict, eval_limit: int | None) -> str:
 
     torch.set_num_threads(1)
     run_dir = Path(run_dir)
-    if not (run_dir / "final.pt").exists():
+    if not RunDir(run_dir).final_path.exists():
         train(TrainConfig.from_dict(config), run_dir, resume=RunDir(run_dir).exists(), progress=False)
     evaluate_on_test_grid(run_dir, eval_limit)
     return str(run_dir)
@@ -188,13 +188,13 @@ def auc(values, window: int) -> float:
     return float(np.sum((s[1:] + s[:-1]) / 2)) if len(s) > 1 else 0.0
 
 
-def read_run(run_dir: Path) -> dict:
+def read_run(run_dir: Path, eval_limit: int | None = None) -> dict:
     rows = RunDir(run_dir).read_metrics()
     data = {
         key: np.array([float(r[key]) for r in rows])
         for key in ("return", "entropy", "circuits", "shots", "goal", "collision", "wall_seconds")
     }
-    eval_path = Path(run_dir) / "eval_test.json"
+    eval_path = RunDir(run_dir).eval_path("test", limit=eval_limit)
     data["eval"] = json.loads(eval_path.read_text())["metrics"] if eval_path.exists() else {}
     return data
 
@@ -276,7 +276,7 @@ def run_study(
 def collect(variants: list[Variant], preset: Preset, out_dir: Path) -> StudyResult:
     curves, runs, table = {}, [], []
     for variant in variants:
-        per_seed = [read_run(run_dir_for(out_dir, variant, s)) for s in preset.seeds]
+        per_seed = [read_run(run_dir_for(out_dir, variant, s), preset.eval_limit) for s in preset.seeds]
         curves[variant.name] = {
             key: np.stack([d[key] for d in per_seed]).astype(float)
             for key in ("return", "entropy", "goal", "collision")

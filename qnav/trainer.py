@@ -230,6 +230,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     config.validate()
     torch.set_num_threads(threads)
     run = RunDir(out_dir)
+    run.acquire_lock()  # one trainer per run directory (RunDirError names the holder)
     env = make_env(config)
     agent = make_agent(config, env)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.lr)
@@ -328,11 +329,9 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     finally:
         bar.close()
         writer.close()
-    if not run.final_path.exists():
-        # killed between the last checkpoint and final.pt: the checkpoint is the final agent
-        last = run.load_checkpoint()
-        if last is not None and last["episode"] == config.episodes:
-            run.save_checkpoint(last, final=True)
+    # killed between the last checkpoint and final.pt, or final.pt unreadable: the checkpoint is the final agent
+    run.finish(config.episodes)
+    run.release_lock()
     return run.path
 
 

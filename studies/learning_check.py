@@ -34,7 +34,7 @@ def reference_row(preset: Preset) -> tuple[str, set, int]:
     distribution training draws from) and on the same test scenes as the agents: its table row,
     the training scenes where it collides, and how many training scenes there are."""
     from qnav.config import TrainConfig
-    from qnav.envs import test_scenes
+    from qnav.envs import paper_test_scenes
     from qnav.evaluation import cruise_policy, driving_metrics, run_policy_episodes, spread
     from qnav.trainer import make_env
 
@@ -44,7 +44,7 @@ def reference_row(preset: Preset) -> tuple[str, set, int]:
     train_outcomes = run_policy_episodes(policy, env, env.train_scenes())
     collided = {(o["ped_speed"], o["ped_distance"]) for o in train_outcomes if o["collision"]}
     train = driving_metrics(train_outcomes, dt)
-    test = driving_metrics(run_policy_episodes(policy, env, spread(test_scenes(), preset.eval_limit)), dt)
+    test = driving_metrics(run_policy_episodes(policy, env, spread(paper_test_scenes(), preset.eval_limit)), dt)
     env.close()
     row = (
         f"| scripted: cruise {REFERENCE_SPEED_KMH:g} km/h | - | {train['goal_rate_pct']:.1f} | "

@@ -117,7 +117,7 @@ def test_same_seed_and_actions_give_same_trajectory():
 
 
 def test_reset_without_options_draws_training_scenes_reproducibly(env):
-    train = set(envs.train_scenes())
+    train = set(envs.paper_train_scenes())
     drawn = []
     for seed in range(12):
         _, info = env.reset(seed=seed)
@@ -139,8 +139,8 @@ def test_reset_options_pick_the_scene(env):
 @pytest.mark.parametrize(
     "grid_fn, count, speeds, distances",
     [
-        ("train_scenes", 615, (0.6, 2.0, 15), (0.0, 40.0, 41)),
-        ("test_scenes", 1242, (0.25, 2.85, 27), (4.75, 49.75, 46)),
+        ("paper_train_scenes", 615, (0.6, 2.0, 15), (0.0, 40.0, 41)),
+        ("paper_test_scenes", 1242, (0.25, 2.85, 27), (4.75, 49.75, 46)),
     ],
 )
 def test_scene_grids(grid_fn, count, speeds, distances):
@@ -153,7 +153,7 @@ def test_scene_grids(grid_fn, count, speeds, distances):
         np.testing.assert_allclose(steps, steps[0], atol=1e-9)
         # Clean floats: each value equals its own short decimal form (0.9, not 0.9000000000000001).
         assert all(v == float(f"{v:.2f}") for v in unique)
-    assert {s for s, _ in scenes} >= ({0.6, 0.9, 2.0} if grid_fn == "train_scenes" else {0.25, 1.15, 2.85})
+    assert {s for s, _ in scenes} >= ({0.6, 0.9, 2.0} if grid_fn == "paper_train_scenes" else {0.25, 1.15, 2.85})
 
 
 # ---------------------------------------------------------------- invalid input

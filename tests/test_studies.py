@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from qnav.rundir import RunDir
 from qnav.study import Preset, Variant, auc, plot_curves, run_dir_for, run_study, smooth
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
@@ -80,7 +81,6 @@ def test_plot_has_every_series(tmp_path):
 
 def test_interrupted_study_resumes_without_rerunning(tmp_path):
     from qnav.config import TrainConfig
-    from qnav.rundir import RunDir
     from qnav.trainer import train
 
     preset = Preset(episodes=4, seeds=(0, 1), window=2, eval_limit=1, env={"max_steps": 20}, checkpoint_every=2)
@@ -90,17 +90,17 @@ def test_interrupted_study_resumes_without_rerunning(tmp_path):
     first = Preset(**{**preset.__dict__, "seeds": (0,)})
     run_study([variant], first, tmp_path, progress=False, workers=1)
     done = run_dir_for(tmp_path, variant, 0)
-    stamp = (done / "final.pt").stat().st_mtime_ns
+    stamp = RunDir(done).final_path.stat().st_mtime_ns
     # seed 1 was interrupted after its episode-2 checkpoint: two CSV rows, no final checkpoint
     cut = run_dir_for(tmp_path, variant, 1)
     config = dict(
         model="nava2c", seed=1, checkpoint_every=2, entropy_coef_final=None, env={**TrainConfig().env, "max_steps": 20}
     )
     train(TrainConfig(episodes=2, **config), cut, progress=False)
-    (cut / "final.pt").unlink()
+    RunDir(cut).final_path.unlink()
 
     result = run_study([variant], preset, tmp_path, progress=False, workers=1)
-    assert (done / "final.pt").stat().st_mtime_ns == stamp  # the finished run was not rerun
+    assert RunDir(done).final_path.stat().st_mtime_ns == stamp  # the finished run was not rerun
     assert [r["episodes"] for r in result.runs] == [4, 4]
     resumed = RunDir(cut).read_metrics()
     assert [int(r["episode"]) for r in resumed] == [0, 1, 2, 3]
@@ -117,7 +117,7 @@ def test_ray_executor_runs_a_smoke_study(tmp_path):
     result = run_study(variants, preset, tmp_path, executor="ray", workers=2, progress=False)
     assert [r["seed"] for r in result.runs] == [0, 1]
     assert all(r["episodes"] == 2 for r in result.runs)
-    assert all((run_dir_for(tmp_path, variants[0], s) / "eval_test.json").exists() for s in (0, 1))
+    assert all(RunDir(run_dir_for(tmp_path, variants[0], s)).eval_path("test", limit=1).exists() for s in (0, 1))
 
 
 def test_bad_study_arguments_exit_2(tmp_path, capsys):
@@ -140,19 +140,20 @@ def test_test_grid_evaluation_is_reused_only_with_the_same_settings(tmp_path):
         progress=False,
     )
     sampled = evaluate_on_test_grid(run, 2)
-    saved = run / "eval_test.json"
+    saved = RunDir(run).eval_path("test", limit=2)
     stamp = saved.stat().st_mtime_ns
     # reused, not recomputed (json.dumps compares NaN time-to-goal as equal)
     assert json.dumps(evaluate_on_test_grid(run, 2)) == json.dumps(sampled) and saved.stat().st_mtime_ns == stamp
     greedy = evaluate_on_test_grid(run, 2, deterministic=True)  # its own file, not the sampled one
-    assert (run / "eval_test_deterministic.json").exists() and saved.stat().st_mtime_ns == stamp
+    assert RunDir(run).eval_path("test", deterministic=True, limit=2).exists() and saved.stat().st_mtime_ns == stamp
     assert greedy["episodes"] == 2
-    assert evaluate_on_test_grid(run, 3)["episodes"] == 3  # another limit: evaluated again
-    assert json.loads(saved.read_text())["limit"] == 3
+    assert evaluate_on_test_grid(run, 3)["episodes"] == 3  # another limit: evaluated again, its own file
+    assert json.loads(RunDir(run).eval_path("test", limit=3).read_text())["limit"] == 3
+    assert saved.stat().st_mtime_ns == stamp
 
 
 def test_learning_check_counts_collisions_in_the_scripted_drivers_scenes(tmp_path):
-    from qnav.rundir import METRICS, RunDir
+    from qnav.rundir import METRICS
 
     module = _load("learning_check")
     run = RunDir(tmp_path / "run")

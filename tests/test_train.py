@@ -157,7 +157,7 @@ def test_eval_on_a_run_with_known_outcomes(tmp_path):
         )
         assert outcome["return"] == pytest.approx(ret, abs=1e-6)
     assert result["metrics"]["episodes"] == 6
-    assert (run / "eval_test.json").exists()
+    assert RunDir(run).eval_path("test", limit=6).exists()  # a partial evaluation has its own file
 
 
 # -- resume --------------------------------------------------------------------------------

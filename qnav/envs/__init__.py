@@ -20,7 +20,7 @@ from qnav.envs.pedestrian_crossing import (
     PedestrianCrossingEnv,
 )
 from qnav.envs.recording import record_episode
-from qnav.envs.scenes import test_scenes, train_scenes, validate_scene
+from qnav.envs.scenes import paper_test_scenes, paper_train_scenes, validate_scene
 
 PEDESTRIAN_CROSSING_ID = "qnav/PedestrianCrossing-v0"
 
@@ -48,8 +48,8 @@ __all__ = [
     "GRID_CHANNELS",
     "record_episode",
     "register_envs",
-    "train_scenes",
-    "test_scenes",
+    "paper_train_scenes",
+    "paper_test_scenes",
     "validate_scene",
     "validate_env_config",
 ]

@@ -45,13 +45,14 @@ def scene_grid(speeds: tuple[float, float, float], distances: tuple[float, float
     return [(s, d) for s in grid_values(*speeds) for d in grid_values(*distances)]
 
 
-def train_scenes() -> list[Scene]:
-    """The 615 training scenes ``(ped_speed, ped_distance)``."""
+def paper_train_scenes() -> list[Scene]:
+    """The authors' 615 training scenes ``(ped_speed, ped_distance)``: the env's default
+    ``train_grid``. A configured env's own grid is ``PedestrianCrossingEnv.train_scenes()``."""
     return scene_grid(TRAIN_PED_SPEEDS, TRAIN_PED_DISTANCES)
 
 
-def test_scenes() -> list[Scene]:
-    """The 1242 test scenes ``(ped_speed, ped_distance)`` of scenario 1."""
+def paper_test_scenes() -> list[Scene]:
+    """The authors' 1242 test scenes ``(ped_speed, ped_distance)`` of scenario 1."""
     return scene_grid(TEST_PED_SPEEDS, TEST_PED_DISTANCES)
 
 
