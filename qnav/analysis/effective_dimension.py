@@ -1,0 +1,150 @@
+"""Abbas et al.'s effective dimension and the normalised Fisher spectrum.
+
+Abbas et al. (2021), "The power of quantum neural networks", eq. 2: with ``M`` parameter samples
+``theta_m`` drawn uniformly from the parameter space, the normalised Fisher
+
+    F^(theta) = d F(theta) / E_theta[tr F(theta)]        (so that E_theta[tr F^] = d)
+
+and ``kappa = gamma n / (2 pi log n)`` for ``n`` data samples and ``gamma`` in ``(0, 1]``,
+
+    ED_{gamma,n} = 2 log( (1/M) sum_m sqrt(det(I + kappa F^(theta_m))) ) / log(kappa),
+
+and the normalised effective dimension is ``ED / d``. Computed stably: ``log det`` from the
+eigenvalues of ``F(theta_m)`` (``sum_i log1p(kappa lambda_i)``) and the average of square roots by
+log-sum-exp, as qiskit-machine-learning's ``EffectiveDimension`` does with ``slogdet``; ``gamma = 1``
+gives exactly its formula. ``kappa`` must exceed 1 (else ``log kappa <= 0``), i.e. ``n`` of about 60 or
+more for ``gamma = 1``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.special import logsumexp
+from torch import nn
+
+from .fisher import check_kind, check_weight_samples, fisher_dimension, fisher_factors
+
+
+@dataclass
+class FisherSamples:
+    """Fisher information at ``M`` parameter samples over one input set.
+
+    ``eigenvalues [M, r]``: eigenvalues of ``F(theta_m)`` (descending; ``r = min(N K, d)``, the rest are
+    0); ``mean_fisher [d, d]``: ``(1/M) sum_m F(theta_m)``; ``trace``: ``E_theta[tr F(theta)]``.
+    """
+
+    kind: str
+    d: int
+    num_inputs: int
+    eigenvalues: np.ndarray
+    mean_fisher: np.ndarray
+
+    @property
+    def num_weight_samples(self) -> int:
+        return self.eigenvalues.shape[0]
+
+    @property
+    def trace(self) -> float:
+        return float(self.eigenvalues.sum(1).mean())
+
+    def normalised_eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of ``F^(theta_m)`` for each sample, ``[M, r]``."""
+        return self.eigenvalues * self.d / self.trace
+
+    def spectrum(self) -> np.ndarray:
+        """Eigenvalues of the average normalised Fisher ``E_theta[F^(theta)]``, descending, ``[d]``."""
+        eig = np.linalg.eigvalsh(self.mean_fisher * self.d / self.trace)[::-1]
+        return np.clip(eig, 0.0, None)
+
+    def effective_dimension(self, n, gamma: float = 1.0):
+        """``ED_{gamma,n}`` (float, or an array for an array of ``n``)."""
+        return effective_dimension_from_eigenvalues(self.normalised_eigenvalues(), n, gamma)
+
+
+def _kappa(n, gamma):
+    if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0 < gamma <= 1:
+        raise ValueError(f"gamma must be a number in (0, 1], got {gamma!r}")
+    n = np.asarray(n, dtype=np.float64)
+    if np.any(~np.isfinite(n)) or np.any(n <= 1):
+        raise ValueError(f"n (the number of data samples) must be > 1, got {n.tolist()!r}")
+    kappa = gamma * n / (2 * math.pi * np.log(n))
+    if np.any(kappa <= 1):
+        raise ValueError(
+            f"gamma n / (2 pi log n) must exceed 1 for the effective dimension to be defined; "
+            f"n={n.tolist()!r}, gamma={gamma} give {kappa.tolist()!r}"
+        )
+    return n, kappa
+
+
+def effective_dimension_from_eigenvalues(normalised_eigenvalues, n, gamma: float = 1.0):
+    """``ED_{gamma,n}`` from the eigenvalues ``[M, r]`` of the normalised Fisher at each parameter sample."""
+    lam = np.clip(np.asarray(normalised_eigenvalues, dtype=np.float64), 0.0, None)
+    if lam.ndim != 2 or lam.shape[0] < 1:
+        raise ValueError(f"normalised_eigenvalues must have shape [M, r], got {lam.shape}")
+    n, kappa = _kappa(n, gamma)
+    k = kappa.reshape(-1, 1, 1)
+    half_logdet = 0.5 * np.log1p(k * lam[None]).sum(-1)  # [len(n), M]
+    ed = 2 * (logsumexp(half_logdet, axis=1) - math.log(lam.shape[0])) / np.log(kappa.reshape(-1))
+    return float(ed[0]) if n.ndim == 0 else ed.reshape(n.shape)
+
+
+def fisher_samples(
+    critic: nn.Module,
+    inputs: torch.Tensor,
+    weight_samples,
+    kind: str = "regression",
+    chunks: int = 1,
+    method: str = "auto",
+) -> FisherSamples:
+    """Fisher information of ``critic`` over ``inputs [N, input_dim]`` at every row of
+    ``weight_samples [M, d]``: one batched engine call per weight sample (``chunks`` calls with chunking)."""
+    check_kind(kind)
+    ws = check_weight_samples(critic, weight_samples, kind)
+    d = fisher_dimension(critic, kind)
+    n_inputs = inputs.shape[0]
+    eigs, total = [], np.zeros((d, d))
+    for theta in ws:
+        r = fisher_factors(critic, inputs, theta, kind, chunks, method).reshape(-1, d).numpy() / math.sqrt(n_inputs)
+        gram = r @ r.T if r.shape[0] < d else r.T @ r
+        eigs.append(np.clip(np.linalg.eigvalsh(gram)[::-1], 0.0, None))
+        total += r.T @ r
+    return FisherSamples(kind, d, n_inputs, np.stack(eigs), total / len(ws))
+
+
+@dataclass
+class EffectiveDimension:
+    """Result of :func:`effective_dimension`: ``value`` (ED), ``normalised`` (ED / d), ``d``, ``n``,
+    ``gamma``, the eigenvalue ``spectrum`` of the average normalised Fisher, and the ``fisher`` samples."""
+
+    value: float
+    normalised: float
+    d: int
+    n: float
+    gamma: float
+    spectrum: np.ndarray
+    fisher: FisherSamples
+
+
+def effective_dimension(
+    critic: nn.Module,
+    inputs: torch.Tensor,
+    weight_samples,
+    n,
+    gamma: float = 1.0,
+    kind: str = "regression",
+    chunks: int = 1,
+    method: str = "auto",
+) -> EffectiveDimension:
+    """Abbas et al.'s effective dimension of ``critic`` over ``inputs`` for ``n`` data samples.
+
+    ``weight_samples [M, d]``: parameter vectors (:func:`qnav.analysis.sample_weights`); ``kind``:
+    ``"regression"`` (all critic parameters, the paper's ``d``) or ``"outcomes"`` (the circuit's
+    outcome distribution, Abbas et al.'s and qiskit-machine-learning's); see :mod:`qnav.analysis.fisher`.
+    """
+    fs = fisher_samples(critic, inputs, weight_samples, kind, chunks, method)
+    ed = fs.effective_dimension(n, gamma)
+    return EffectiveDimension(ed, ed / fs.d, fs.d, n, gamma, fs.spectrum(), fs)
