@@ -3,6 +3,7 @@ the PennyLane engine, finite differences, a one-qubit closed form, and qiskit-ma
 ``EffectiveDimension`` on the same circuit as a ``SamplerQNN``."""
 
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -203,3 +204,63 @@ def test_sample_weights_is_seeded_and_leaves_the_critic_alone():
     nw = critic.circuit.num_weights
     assert a[:, :nw].min() >= 0 and a[:, :nw].max() < 2 * math.pi
     assert all(torch.equal(p, q) for p, q in zip(before, critic.parameters(), strict=True))
+
+
+def test_weight_gradients_match_the_engines_parameter_shift():
+    from qnav.analysis.gradient_variance import weight_gradients
+    from qnav.noise import Depolarizing
+
+    for dep, backend in (
+        (None, qnav.make_backend("exact")),
+        (Depolarizing(0.01, 0.05), qnav.make_backend("depolarizing", p1=0.01, p2=0.05)),
+    ):
+        grads = weight_gradients(2, 2, 3, dep, seed=4, chunks=2)
+        # rebuild sample 1 the way weight_gradients draws it, and differentiate it on the PennyLane engine
+        circuit = qnav.QIDEP(2, 2, 6)
+        gen = torch.Generator().manual_seed(4)
+        w = torch.rand((3, circuit.num_weights), generator=gen, dtype=torch.float64) * 2 * math.pi
+        head = (torch.rand((3, 2), generator=gen, dtype=torch.float64) * 2 - 1) / math.sqrt(2)
+        x = torch.randn((3, 6), generator=gen, dtype=torch.float64)
+        wi = w[1].reshape(circuit.weight_shape).clone().requires_grad_()
+        (backend.expvals(circuit, x[1:2], wi, "parameter-shift")[0] @ head[1]).backward()
+        assert np.allclose(grads[1], wi.grad.reshape(-1).numpy(), atol=1e-10)
+
+
+def test_fit_decay_recovers_a_known_rate():
+    from qnav.analysis.gradient_variance import fit_decay
+
+    rng = np.random.default_rng(0)
+    layers = np.arange(1, 9)
+    rates, ses = [], []
+    for _ in range(200):
+        truth = np.exp(-2.0 - 0.4 * layers)
+        se = 0.05 * truth  # relative standard error 0.05, the spread of log Var drawn below
+        var = truth * np.exp(rng.normal(0, 0.05, len(layers)))
+        fit = fit_decay(layers, var, se)
+        rates.append(fit["rate"])
+        ses.append(fit["rate_se"])
+    # the fitted rate is unbiased and its stated standard error matches its spread (to 20 %)
+    assert abs(np.mean(rates) - 0.4) < 3 * np.std(rates) / np.sqrt(len(rates))
+    assert np.mean(ses) == pytest.approx(np.std(rates), rel=0.2)
+    with pytest.raises(ValueError, match="at least 3 points"):
+        fit_decay([1, 2], [1.0, 0.5], [0.1, 0.1])
+
+
+def test_learnability_study_smoke(tmp_path, monkeypatch):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "studies" / "learnability.py"
+    spec = importlib.util.spec_from_file_location("learnability", path)
+    study = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "learnability", study)  # dataclasses look their module up there
+    spec.loader.exec_module(study)
+    out = tmp_path / "smoke"
+    argv = ["--preset", "smoke", "--out", str(out), "--no-progress"]
+    assert study.study_main("learnability", study.PRESETS, study.learnability, tmp_path, argv) == 0
+    for f in ("ed_table.csv", "fisher_spectra.csv", "fisher_spectra.png", "gradient_variance.png", "summary.md"):
+        assert (out / f).stat().st_size > 0, f
+    table = (out / "ed_table.csv").read_text().splitlines()
+    assert table[0].startswith("critic,qubits,layers,d,noise")
+    assert any(line.startswith("NavA2C,,,2305,exact") for line in table)
+    assert "every Nav-Q above NavA2C" in (out / "summary.md").read_text()

@@ -34,14 +34,19 @@ class FisherSamples:
     """Fisher information at ``M`` parameter samples over one input set.
 
     ``eigenvalues [M, r]``: eigenvalues of ``F(theta_m)`` (descending; ``r = min(N K, d)``, the rest are
-    0); ``mean_fisher [d, d]``: ``(1/M) sum_m F(theta_m)``; ``trace``: ``E_theta[tr F(theta)]``.
+    0); ``rows [M N K, d]``: the stacked Fisher factors scaled so that ``rows^T rows`` is the mean Fisher
+    ``(1/M) sum_m F(theta_m)``; ``trace``: ``E_theta[tr F(theta)]``.
     """
 
     kind: str
     d: int
     num_inputs: int
     eigenvalues: np.ndarray
-    mean_fisher: np.ndarray
+    rows: np.ndarray
+
+    @property
+    def mean_fisher(self) -> np.ndarray:
+        return self.rows.T @ self.rows
 
     @property
     def num_weight_samples(self) -> int:
@@ -57,8 +62,12 @@ class FisherSamples:
 
     def spectrum(self) -> np.ndarray:
         """Eigenvalues of the average normalised Fisher ``E_theta[F^(theta)]``, descending, ``[d]``."""
-        eig = np.linalg.eigvalsh(self.mean_fisher * self.d / self.trace)[::-1]
-        return np.clip(eig, 0.0, None)
+        r = self.rows
+        gram = r @ r.T if r.shape[0] < self.d else r.T @ r  # same non-zero eigenvalues, smaller matrix
+        eig = np.zeros(self.d)
+        top = np.linalg.eigvalsh(gram)[::-1][: self.d]
+        eig[: len(top)] = top
+        return np.clip(eig * self.d / self.trace, 0.0, None)
 
     def effective_dimension(self, n, gamma: float = 1.0):
         """``ED_{gamma,n}`` (float, or an array for an array of ``n``)."""
@@ -106,13 +115,13 @@ def fisher_samples(
     ws = check_weight_samples(critic, weight_samples, kind)
     d = fisher_dimension(critic, kind)
     n_inputs = inputs.shape[0]
-    eigs, total = [], np.zeros((d, d))
+    eigs, rows = [], []
     for theta in ws:
         r = fisher_factors(critic, inputs, theta, kind, chunks, method).reshape(-1, d).numpy() / math.sqrt(n_inputs)
         gram = r @ r.T if r.shape[0] < d else r.T @ r
         eigs.append(np.clip(np.linalg.eigvalsh(gram)[::-1], 0.0, None))
-        total += r.T @ r
-    return FisherSamples(kind, d, n_inputs, np.stack(eigs), total / len(ws))
+        rows.append(r / math.sqrt(len(ws)))
+    return FisherSamples(kind, d, n_inputs, np.stack(eigs), np.concatenate(rows))
 
 
 @dataclass
