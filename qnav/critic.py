@@ -9,6 +9,7 @@ from torch import nn
 
 from .backends import Backend
 from .circuit import QIDEP
+from .gradients import SPSA
 
 
 class QuantumCritic(nn.Module):
@@ -16,9 +17,20 @@ class QuantumCritic(nn.Module):
 
     The PQC weights (shape ``circuit.weight_shape``) start uniform in
     ``[0, 2 pi)``, as PennyLane's ``TorchLayer`` initialises them.
+    ``diff_method="spsa"`` takes ``spsa_directions`` (K, default 1) and
+    ``spsa_epsilon`` (default 0.1, see :mod:`qnav.gradients`); ``diff_method`` may
+    also be a ready :class:`qnav.gradients.Rule`.
     """
 
-    def __init__(self, circuit: QIDEP, backend: Backend, diff_method: str = "backprop"):
+    def __init__(
+        self,
+        circuit: QIDEP,
+        backend: Backend,
+        diff_method="backprop",
+        *,
+        spsa_directions: int | None = None,
+        spsa_epsilon: float | None = None,
+    ):
         super().__init__()
         if not isinstance(circuit, QIDEP):
             raise TypeError(f"circuit must be a qnav.QIDEP, got {type(circuit).__name__}")
@@ -26,6 +38,11 @@ class QuantumCritic(nn.Module):
             raise TypeError(f"backend must be a qnav Backend (see qnav.make_backend), got {type(backend).__name__}")
         self.circuit = circuit
         self.backend = backend
+        spsa = {k: v for k, v in (("directions", spsa_directions), ("epsilon", spsa_epsilon)) if v is not None}
+        if spsa:
+            if diff_method != "spsa":
+                raise ValueError(f"spsa_directions/spsa_epsilon apply to diff_method 'spsa' only, not {diff_method!r}")
+            diff_method = SPSA(**spsa)
         self.diff_method = backend.check_diff_method(diff_method)
         backend.engine.check_circuit(circuit)
         self.weights = nn.Parameter(torch.rand(circuit.weight_shape) * 2 * math.pi)

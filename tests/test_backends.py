@@ -19,7 +19,7 @@ from qnav.backends.pennylane import PennyLaneEngine
         (dict(name="shots", shots=100), "adjoint", "valid: parameter-shift"),
         (dict(name="depolarizing"), "adjoint", "valid: backprop, parameter-shift"),
         (dict(name="exact", gate_error=0.01, shots=10), "adjoint", "valid: parameter-shift"),
-        (dict(name="exact"), "finite-diff", "unknown diff_method 'finite-diff'"),
+        (dict(name="exact"), "finite-differences", "unknown diff_method 'finite-differences'"),
     ],
 )
 def test_invalid_method_combinations(kwargs, method, match):
@@ -160,7 +160,8 @@ def test_backend_layers_have_no_cycle():
 def test_capability_matrix():
     rows = {(r["backend"], r["engine"], r["diff_method"]): r for r in capabilities()}
     valid = {k for k, r in rows.items() if r["valid"] and k[1] == "pennylane"}
-    assert valid == {
+    # spsa and finite-diff run circuits only: valid wherever parameter-shift is (tests/test_estimators.py)
+    assert {k for k in valid if k[2] not in ("spsa", "finite-diff")} == {
         ("exact", "pennylane", "backprop"),
         ("exact", "pennylane", "adjoint"),
         ("exact", "pennylane", "parameter-shift"),

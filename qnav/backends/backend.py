@@ -15,9 +15,9 @@ import numpy as np
 import torch
 
 from ..circuit import QIDEP
-from ..gradients import parameter_shift_expvals
+from ..gradients import Rule, make_rule, rule_expvals
 from ..noise import GateError
-from .engine import DIFF_METHODS, Engine, Stats
+from .engine import CIRCUIT_METHODS, DIFF_METHODS, Engine, Stats
 
 
 def method_reason(engine: type[Engine] | Engine, method: str, *, shots: int | None, noisy: bool) -> str | None:
@@ -65,7 +65,10 @@ class Backend:
     def diff_methods(self) -> tuple[str, ...]:
         return tuple(m for m in DIFF_METHODS if self.invalid_reason(m) is None)
 
-    def check_diff_method(self, diff_method: str) -> str:
+    def check_diff_method(self, diff_method):
+        """``diff_method`` (a name, or a :class:`qnav.gradients.Rule`) if valid here, else ``ValueError``."""
+        if isinstance(diff_method, Rule):
+            return diff_method
         reason = self.invalid_reason(diff_method)
         if reason is not None:
             raise ValueError(
@@ -91,9 +94,12 @@ class Backend:
         return out.reshape(batch, circuit.n_qubits).to(angles.dtype)
 
     def expvals(
-        self, circuit: QIDEP, x: torch.Tensor, w: torch.Tensor, diff_method: str = "parameter-shift"
+        self, circuit: QIDEP, x: torch.Tensor, w: torch.Tensor, diff_method="parameter-shift"
     ) -> torch.Tensor:
         """``<Z_j>`` for each input row: ``[B, n]``, differentiable in ``x`` and ``w``.
+
+        ``diff_method``: a name of :data:`DIFF_METHODS`, or a :class:`qnav.gradients.Rule`
+        with options (``qnav.gradients.SPSA(directions=4, epsilon=0.05)``).
 
         NaN or infinite inputs or weights are refused with ``ValueError`` on every
         engine (they would give NaN values on exact engines and fail inside the
@@ -106,8 +112,9 @@ class Backend:
             if not bool(torch.isfinite(t.detach()).all()):
                 raise ValueError(f"critic {label} contain NaN or infinite values; a finite tensor is needed")
         angles = circuit.angles(x, w)
-        if diff_method == "parameter-shift":
-            return parameter_shift_expvals(self, circuit, angles, x.requires_grad, w.requires_grad)
+        if isinstance(diff_method, Rule) or diff_method in CIRCUIT_METHODS:
+            rule = make_rule(diff_method)
+            return rule_expvals(self, circuit, angles, x.requires_grad, w.requires_grad, rule)
         needs_grad = torch.is_grad_enabled() and angles.requires_grad
         return self.execute(circuit, angles, diff_method if needs_grad else None)
 

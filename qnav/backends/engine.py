@@ -3,8 +3,9 @@
 An engine knows nothing about backends, the registry or gradients. It receives
 its noise as data (:class:`qnav.noise.Noise`) and decides itself which gradient
 methods it can differentiate through (:meth:`Engine.supports`, after
-PennyLane's ``Device.supports_derivatives``); parameter-shift needs nothing from
-an engine, because qnav's shift rule only calls :meth:`Engine.run`.
+PennyLane's ``Device.supports_derivatives``); parameter-shift, SPSA and
+finite-diff need nothing from an engine, because qnav's rules (:mod:`qnav.gradients`)
+only call :meth:`Engine.run`.
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ import torch
 from ..circuit import QIDEP
 from ..noise import Noise
 
-DIFF_METHODS = ("backprop", "adjoint", "parameter-shift")
+DIFF_METHODS = ("backprop", "adjoint", "parameter-shift", "spsa", "finite-diff")
+# Rules that only run circuits (qnav.gradients): valid on every engine, with shots and noise.
+CIRCUIT_METHODS = ("parameter-shift", "spsa", "finite-diff")
 
 
 class Engine(ABC):
@@ -48,9 +51,9 @@ class Engine(ABC):
 
         ``shots``: the backend samples (None: exact expectation values);
         ``noisy``: the state is mixed (noise channels), so no statevector exists.
-        The default: parameter-shift only (it calls nothing but :meth:`run`).
+        The default: the circuit-only rules (they call nothing but :meth:`run`).
         """
-        if method == "parameter-shift":
+        if method in CIRCUIT_METHODS:
             return None
         return f"{method} is not available on engine {cls.name!r}"
 
@@ -103,4 +106,4 @@ class Stats:
         return asdict(self)
 
 
-__all__ = ["DIFF_METHODS", "Engine", "Stats"]
+__all__ = ["CIRCUIT_METHODS", "DIFF_METHODS", "Engine", "Stats"]

@@ -16,7 +16,7 @@ import torch
 
 from ..circuit import QIDEP
 from ..noise import Depolarizing, Noise
-from .engine import Engine
+from .engine import CIRCUIT_METHODS, Engine
 from .sampling import sample_expvals, z_signs
 
 HAS_LIGHTNING = importlib.util.find_spec("pennylane_lightning") is not None
@@ -37,7 +37,7 @@ class PennyLaneEngine(Engine):
 
     @classmethod
     def supports(cls, method: str, *, shots: int | None, noisy: bool) -> str | None:
-        if method == "parameter-shift":
+        if method in CIRCUIT_METHODS:
             return None
         if method not in ("backprop", "adjoint"):
             return f"{method} is not available on engine {cls.name!r}"
