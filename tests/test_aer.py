@@ -271,6 +271,6 @@ def test_capability_matrix_has_aer_rows():
     rows = [r for r in capabilities() if r["engine"] == "aer"]
     assert {r["backend"] for r in rows} == set(qnav.BACKENDS)
     assert {(r["backend"], r["diff_method"]) for r in rows if r["valid"]} == {
-        (name, "parameter-shift") for name in qnav.BACKENDS
+        (name, method) for name in qnav.BACKENDS for method in ("parameter-shift", "spsa", "finite-diff")
     }
     assert all(r["reason"] for r in rows if not r["valid"])
