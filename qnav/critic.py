@@ -10,6 +10,7 @@ from torch import nn
 from .backends import Backend
 from .circuit import QIDEP
 from .gradients import SPSA
+from .mitigation import mitigate
 
 
 class QuantumCritic(nn.Module):
@@ -19,7 +20,9 @@ class QuantumCritic(nn.Module):
     ``[0, 2 pi)``, as PennyLane's ``TorchLayer`` initialises them.
     ``diff_method="spsa"`` takes ``spsa_directions`` (K, default 1) and
     ``spsa_epsilon`` (default 0.1, see :mod:`qnav.gradients`); ``diff_method`` may
-    also be a ready :class:`qnav.gradients.Rule`.
+    also be a ready :class:`qnav.gradients.Rule`. ``mitigation`` (``"readout"``,
+    ``"zne"``, ``"readout+zne"``) wraps the backend with :func:`qnav.mitigation.mitigate`
+    (``zne_scales``, default 1, 3, 5), so every circuit the critic runs is mitigated.
     """
 
     def __init__(
@@ -30,12 +33,16 @@ class QuantumCritic(nn.Module):
         *,
         spsa_directions: int | None = None,
         spsa_epsilon: float | None = None,
+        mitigation=None,
+        zne_scales=None,
     ):
         super().__init__()
         if not isinstance(circuit, QIDEP):
             raise TypeError(f"circuit must be a qnav.QIDEP, got {type(circuit).__name__}")
         if not isinstance(backend, Backend):
             raise TypeError(f"backend must be a qnav Backend (see qnav.make_backend), got {type(backend).__name__}")
+        if mitigation is not None or zne_scales is not None:
+            backend = mitigate(backend, mitigation, zne_scales=zne_scales)
         self.circuit = circuit
         self.backend = backend
         spsa = {k: v for k, v in (("directions", spsa_directions), ("epsilon", spsa_epsilon)) if v is not None}

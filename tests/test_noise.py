@@ -125,7 +125,7 @@ def test_gate_error_targets():
 def test_gate_error_composes_with_depolarizing_and_shots():
     b = qnav.make_backend("depolarizing", shots=1000, gate_error=0.01, seed=0)
     assert b.shots == 1000 and b.gate_error.eps == 0.01 and b.engine.depolarizing.p2 == 0.01
-    assert b.diff_methods == ("parameter-shift",)
+    assert b.diff_methods == ("parameter-shift", "spsa", "finite-diff")
     c = qnav.QIDEP(2, 1, 6)
     w = torch.rand(c.weight_shape, requires_grad=True)
     b.expvals(c, torch.randn(10, 6), w, "parameter-shift").sum().backward()

@@ -115,7 +115,11 @@ def build_circuit(circuit: QIDEP) -> tuple[QuantumCircuit, list[Parameter]]:
     """The QIDEP circuit as a ``QuantumCircuit`` with one ``Parameter`` per gate angle."""
     params = [Parameter(f"a{i:03d}") for i in range(circuit.num_angles)]
     qc = QuantumCircuit(circuit.n_qubits)
-    for g in circuit.gates:
+    # A folded circuit (qnav.mitigation) marks where each copy ends: the transpiler must not cancel across.
+    barriers = set(getattr(circuit, "barriers", ()))
+    for i, g in enumerate(circuit.gates):
+        if i in barriers:
+            qc.barrier()
         if g.is_rotation:
             getattr(qc, g.name.lower())(params[g.angle], g.wires[0])
         else:
@@ -175,6 +179,8 @@ class AerEngine(Engine):
             return
         noisy = set(self.simulator.options.noise_model.noise_instructions)
         for name in qc.count_ops():
+            if name == "barrier":
+                continue
             lam = dep.lam(1 if name in ONE_QUBIT_GATES else 2)
             if lam > 0 and name not in noisy:
                 raise RuntimeError(f"gate {name!r} of the executed circuit has no depolarizing error attached")

@@ -1,0 +1,159 @@
+"""Readout-error mitigation for ``<Z_j>`` outputs.
+
+A readout error flips a measured bit: ``p01 = P(read 1 | prepared 0)``,
+``p10 = P(read 0 | prepared 1)``. When the flips act on each qubit independently
+(tensored readout error, the model of ``qiskit_aer``'s device noise and of
+mthree's calibration), the measured marginal of qubit ``j`` depends only on
+qubit ``j``'s flips, and
+``<Z_j>_measured = (1 - p01 - p10) <Z_j> + (p10 - p01)``. Its inverse
+``<Z_j> = (<Z_j>_measured - (p10 - p01)) / (1 - p01 - p10)`` is therefore EXACT
+for ``<Z_j>`` (with shots: unbiased, the shot noise scaled by ``1 / (1 - p01 - p10)``).
+It equals what mthree (M3) returns for these marginals with the same per-qubit
+calibrations (the tensored inverse, tested); M3's subspace solve pays off for
+many-qubit bitstring distributions, which qnav never needs, so it is not called here.
+
+Where the flip probabilities come from (``source``):
+
+- ``"device"``: the device snapshot's calibrated readout errors (Aer ``device``
+  backend), for the physical qubits each executed circuit is measured on;
+- ``"calibrate"``: two calibration circuits per qubit layout (all qubits in ``|0>``, and
+  all flipped to ``|1>`` by ``RX(pi)``) run once on the backend itself, with its shots
+  and noise, counted in ``backend.stats``: ``p01 = (1 - <Z_j>_0) / 2``,
+  ``p10 = (1 + <Z_j>_1) / 2``. Preparation errors (the ``RX(pi)`` gate's noise) are
+  folded into the calibration, as in every calibration-circuit method;
+- ``(p01, p10)`` numbers or per-qubit sequences, or an object with ``p01`` and ``p10``
+  attributes (a readout-error noise model).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import torch
+
+from ..circuit import Gate
+
+SOURCES = ("auto", "device", "calibrate")
+
+
+class PrepCircuit:
+    """Calibration circuit description: ``RX(a_j)`` on every wire (``a = 0`` or ``pi``)."""
+
+    def __init__(self, n_qubits: int):
+        self.n_qubits = n_qubits
+        self.gates = tuple(Gate("RX", (j,), "encoding", j, ("pad", j)) for j in range(n_qubits))
+        self.rotations = self.gates
+        self.num_angles = n_qubits
+
+    def angle_mask(self, role: str) -> torch.Tensor:
+        return torch.full((self.n_qubits,), role == "all")
+
+
+def _flip_array(name: str, value, n: int) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (n,)).copy() if np.ndim(value) == 0 else None
+    if arr is None:
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != (n,):
+            raise ValueError(f"readout {name} must be a number or {n} numbers (one per qubit), got {value!r}")
+    if not np.all((arr >= 0) & (arr <= 1)):
+        raise ValueError(f"readout {name} must be probabilities in [0, 1], got {value!r}")
+    return arr
+
+
+class ReadoutMitigation:
+    """Per-qubit inverse of tensored readout error on every executed circuit's ``<Z_j>``."""
+
+    name = "readout"
+
+    def __init__(self, source="auto"):
+        if isinstance(source, str):
+            if source not in SOURCES:
+                raise ValueError(f"unknown readout source {source!r}; valid: {', '.join(SOURCES)}, or (p01, p10)")
+        elif hasattr(source, "p01") and hasattr(source, "p10"):
+            source = (source.p01, source.p10)
+        elif not (isinstance(source, (tuple, list)) and len(source) == 2):
+            raise ValueError(f"readout source must be one of {SOURCES}, (p01, p10) or a readout model, got {source!r}")
+        self.source = source
+        self._cache: dict = {}
+
+    # -- calibration -------------------------------------------------------------------
+    def resolve(self, backend) -> str | tuple:
+        """The concrete source for ``backend``: ``auto`` picks the device snapshot where there is one."""
+        if self.source != "auto":
+            return self.source
+        if getattr(backend.engine, "device", None) is not None:
+            return "device"
+        model = getattr(backend, "readout_error", None)
+        if model is not None:
+            return (model.p01, model.p10)
+        return "calibrate"
+
+    def has_readout_error(self, backend) -> bool:
+        if getattr(backend.engine, "device", None) is not None or getattr(backend, "readout_error", None) is not None:
+            return True
+        return isinstance(self.source, tuple | list)
+
+    def flips(self, backend, circuit) -> tuple[np.ndarray, np.ndarray]:
+        """``(p01, p10)`` per wire of ``circuit`` as executed on ``backend``."""
+        source = self.resolve(backend)
+        n = circuit.n_qubits
+        if isinstance(source, tuple | list):
+            return _flip_array("p01", source[0], n), _flip_array("p10", source[1], n)
+        engine = backend.engine
+        layout = tuple(engine.layout(circuit)) if hasattr(engine, "layout") else tuple(range(n))
+        key = (source, layout)
+        if key not in self._cache:
+            self._cache[key] = (
+                self._device(engine, layout) if source == "device" else self._calibrate(backend, n, layout)
+            )
+        return self._cache[key]
+
+    @staticmethod
+    def _device(engine, layout) -> tuple[np.ndarray, np.ndarray]:
+        if getattr(engine, "device", None) is None:
+            raise ValueError("readout source 'device' needs a device backend (make_backend('device', engine='aer'))")
+        engine.simulator  # noqa: B018 (building the simulator reads the snapshot's readout table)
+        eye = np.eye(2)
+        tables = [engine.readout.get(q, eye) for q in layout]  # rows: prepared 0/1, columns: read 0/1
+        return np.array([t[0, 1] for t in tables]), np.array([t[1, 0] for t in tables])
+
+    def _calibrate(self, backend, n: int, layout) -> tuple[np.ndarray, np.ndarray]:
+        prep = PrepCircuit(n)
+        engine = backend.engine
+        if hasattr(engine, "layout") and tuple(engine.layout(prep)) != layout:
+            raise ValueError(
+                f"calibration circuits land on qubits {tuple(engine.layout(prep))}, not the circuit's {layout}; "
+                "use readout source 'device'"
+            )
+        angles = torch.tensor([[0.0] * n, [math.pi] * n], dtype=torch.float64)
+        z = backend.base_execute(prep, angles).numpy()
+        backend.mitigation_stats["calibration_circuits"] += 2
+        backend.mitigation_stats["calibration_shots"] += 2 * (backend.shots or 0)
+        p01, p10 = np.clip((1 - z[0]) / 2, 0, 1), np.clip((1 + z[1]) / 2, 0, 1)
+        return p01, p10
+
+    # -- correction --------------------------------------------------------------------
+    def correct(self, backend, circuit, z: torch.Tensor) -> torch.Tensor:
+        p01, p10 = self.flips(backend, circuit)
+        gain = 1 - p01 - p10
+        if np.any(gain <= 0):
+            raise ValueError(f"readout error p01 + p10 >= 1 cannot be inverted (p01={p01}, p10={p10})")
+        offset = torch.as_tensor(p10 - p01, dtype=z.dtype)
+        return (z - offset) / torch.as_tensor(gain, dtype=z.dtype)
+
+    def check_backend(self, backend) -> None:
+        if not self.has_readout_error(backend):
+            warnings.warn(
+                f"readout mitigation on {backend.describe()}, which has no readout error: harmless (the calibration "
+                "finds flip probabilities of 0 up to shot and preparation noise) but it costs 2 calibration circuits",
+                UserWarning,
+                stacklevel=4,
+            )
+
+    def __repr__(self) -> str:
+        return f"ReadoutMitigation(source={self.source!r})"
+
+
+__all__ = ["ReadoutMitigation", "SOURCES"]
