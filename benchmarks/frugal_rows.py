@@ -1,0 +1,129 @@
+"""Hardware-frugal rows of the critic-update benchmark: gradient estimators and error mitigation.
+
+Every row is one episode's critic update (500 inputs, reduced circuit, forward plus
+backward) measured beside its baseline in the same run: the estimators beside
+parameter-shift, each mitigation beside the same update unmitigated. Targets
+(issue "hardware-frugal gradients"): SPSA with K = 1 at most 1/5 of parameter-shift's
+circuits and 1/3 of its time on the PennyLane noisy path; ZNE (3 scales) at most
+3.5x the unmitigated update.
+
+    python benchmarks/frugal_rows.py [--inputs 500] [--repeats 3] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import critic_batch, median_time  # noqa: E402
+
+import qnav  # noqa: E402
+from qnav.gradients import SPSA, FiniteDiff  # noqa: E402
+from qnav.mitigation import mitigate  # noqa: E402
+
+NOISY = ("depolarizing + gate-error + shots=1000", dict(name="depolarizing", gate_error=0.01, shots=1000))
+DEVICE = ("device FakeManilaV2 + shots=1000", dict(name="device", engine="aer", shots=1000))
+
+
+def _update(backend, method, circuit, n_inputs, repeats):
+    x, w = critic_batch(circuit, n_inputs)
+
+    def step():
+        x.grad = w.grad = None
+        backend.expvals(circuit, x, w, method).sum().backward()
+
+    seconds = median_time(step, repeats)
+    backend.stats.reset()
+    step()
+    return seconds, backend.stats.circuits
+
+
+def _row(engine, label, method, mitigation, result, base, base_name, target=None, circuit_target=None):
+    seconds, circuits = result
+    time_ratio, circuit_ratio = seconds / base[0], circuits / base[1]
+    goals = []
+    if target is not None:
+        goals.append(f"time <= {target:g}x: {'met' if time_ratio <= target else 'MISSED'}")
+    if circuit_target is not None:
+        goals.append(f"circuits <= {circuit_target:g}x: {'met' if circuit_ratio <= circuit_target else 'MISSED'}")
+    return {
+        "engine": engine,
+        "backend": label,
+        "diff_method": method,
+        "mitigation": mitigation,
+        "seconds": seconds,
+        "circuits": circuits,
+        "baseline": base_name,
+        "baseline_seconds": base[0],
+        "time_ratio": time_ratio,
+        "circuit_ratio": circuit_ratio,
+        "target": ", ".join(goals),
+    }
+
+
+def frugal_rows(n_inputs: int = 500, repeats: int = 3, aer: bool = True) -> list[dict]:
+    warnings.filterwarnings("ignore", message=".*(no gate noise|no readout error).*", category=UserWarning)
+    circuit = qnav.QIDEP(2, 1, 6)
+    label, kwargs = NOISY
+    rows = []
+    ps = _update(qnav.make_backend(**kwargs, seed=0), "parameter-shift", circuit, n_inputs, repeats)
+    estimators = [("spsa K=1", SPSA(1), 1 / 3, 1 / 5), ("spsa K=4", SPSA(4), None, None)]
+    estimators.append(("finite-diff", FiniteDiff(), None, None))
+    for name, rule, target, circuit_target in estimators:
+        result = _update(qnav.make_backend(**kwargs, seed=0), rule, circuit, n_inputs, repeats)
+        rows.append(_row("pennylane", label, name, "none", result, ps, "parameter-shift", target, circuit_target))
+    for method, base in (("parameter-shift", ps), (SPSA(1), None)):
+        name = method if isinstance(method, str) else "spsa K=1"
+        if base is None:
+            base = _update(qnav.make_backend(**kwargs, seed=0), method, circuit, n_inputs, repeats)
+        zne = _update(mitigate(qnav.make_backend(**kwargs, seed=0), "zne"), method, circuit, n_inputs, repeats)
+        rows.append(_row("pennylane", label, name, "zne 1,3,5", zne, base, "unmitigated", 3.5))
+    if aer:
+        label, kwargs = DEVICE
+        base = _update(qnav.make_backend(**kwargs, seed=0), "parameter-shift", circuit, n_inputs, repeats)
+        for mitigation in ("readout", "zne", "readout+zne"):
+            backend = mitigate(qnav.make_backend(**kwargs, seed=0), mitigation)
+            result = _update(backend, "parameter-shift", circuit, n_inputs, repeats)
+            target = 3.5 if mitigation == "zne" else None
+            rows.append(_row("aer", label, "parameter-shift", mitigation, result, base, "unmitigated", target))
+    return rows
+
+
+def print_rows(rows: list[dict]) -> None:
+    head = (
+        f"{'engine':<9} {'backend':<40} {'method':<16} {'mitigation':<12} {'s':>7} {'circuits':>8} "
+        f"{'vs':<16} {'time':>6} {'circuits':>8}  target"
+    )
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        print(
+            f"{r['engine']:<9} {r['backend']:<40} {r['diff_method']:<16} {r['mitigation']:<12} {r['seconds']:>7.3f} "
+            f"{r['circuits']:>8} {r['baseline']:<16} {r['time_ratio']:>5.2f}x {r['circuit_ratio']:>7.2f}x  {r['target']}"
+        )
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--inputs", type=int, default=500)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--no-aer", action="store_true", help="skip the Aer device rows")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    rows = frugal_rows(args.inputs, args.repeats, aer=not args.no_aer)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(f"critic update: {args.inputs} inputs, 2 qubits, 1 layer; median of {args.repeats}")
+        print_rows(rows)
+
+
+if __name__ == "__main__":
+    main()
