@@ -102,6 +102,7 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", action="store_true", help="print JSON rows instead of a table")
     parser.add_argument("--no-aer", action="store_true", help="skip the Qiskit Aer rows")
+    parser.add_argument("--no-frugal", action="store_true", help="skip the SPSA, finite-diff and mitigation rows")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)  # like a training worker; keeps numbers comparable across machines
 
@@ -111,6 +112,8 @@ def main(argv=None):
         backend = qnav.make_backend(**kwargs)
         baseline = per_step_baseline(kwargs, circuit, args.inputs, args.baseline_inputs, 1)
         for method in backend.diff_methods:
+            if method in ("spsa", "finite-diff"):
+                continue  # beside parameter-shift in frugal_rows below
             seconds, circuits = qnav_update(kwargs, method, circuit, args.inputs, args.repeats)
             target = target_s if method == "parameter-shift" else None
             rows.append(
@@ -135,8 +138,13 @@ def main(argv=None):
         else:
             rows += aer_rows(args.inputs, args.repeats)
 
+    frugal = []
+    if not args.no_frugal:
+        from frugal_rows import frugal_rows, print_rows
+
+        frugal = frugal_rows(args.inputs, args.repeats, aer=not args.no_aer)
     if args.json:
-        print(json.dumps(rows, indent=2))
+        print(json.dumps(rows + frugal, indent=2))
         return
     print(f"critic update: {args.inputs} inputs, 2 qubits, 1 layer, 6 inputs; median of {args.repeats}")
     head = f"{'engine':<9} {'backend':<36} {'method':<16} {'qnav s':>8} {'baseline s':>10} {'speed-up':>9}  target"
@@ -156,6 +164,10 @@ def main(argv=None):
             f"{base if base is None else format(base, '10.2f'):>10} "
             f"{'' if base is None else format(r['speedup'], '8.0f') + 'x':>9}  {', '.join(goals)}"
         )
+
+    if frugal:
+        print("\ngradient estimators and error mitigation, each beside its baseline (benchmarks/frugal_rows.py):")
+        print_rows(frugal)
 
 
 if __name__ == "__main__":

@@ -105,7 +105,8 @@ def print_rows(rows: list[dict]) -> None:
     for r in rows:
         print(
             f"{r['engine']:<9} {r['backend']:<40} {r['diff_method']:<16} {r['mitigation']:<12} {r['seconds']:>7.3f} "
-            f"{r['circuits']:>8} {r['baseline']:<16} {r['time_ratio']:>5.2f}x {r['circuit_ratio']:>7.2f}x  {r['target']}"
+            f"{r['circuits']:>8} {r['baseline']:<16} {r['time_ratio']:>5.2f}x {r['circuit_ratio']:>7.2f}x  "
+            f"{r['target']}"
         )
 
 

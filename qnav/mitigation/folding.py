@@ -1,7 +1,7 @@
 """Global unitary folding of a QIDEP gate list (zero-noise extrapolation's noise scaling).
 
 For an odd integer scale factor ``lambda = 2m + 1``, global folding runs
-``U (U^dagger U)^m`` instead of ``U`` (Giurgi-Tiron et al. 2020, "Digital zero noise
+``U (U^dagger U)^m`` instead of ``U`` (Giurgica-Tiron et al. 2020, "Digital zero noise
 extrapolation"; PennyLane's ``qml.noise.fold_global`` and mitiq's ``fold_global`` do
 the same for integer scales). Ideally the result is unchanged; every gate runs
 ``lambda`` times, so gate noise is scaled by about ``lambda``.
