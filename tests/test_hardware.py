@@ -86,8 +86,11 @@ def test_jobs_split_at_the_execution_and_time_limits():
 def test_budget_of_a_tiny_case_by_hand(manila):
     steps, shots, episodes = 4, 100, 3
     result = budget("FakeManilaV2", shots=shots, episodes=episodes, steps=steps, qubits=1, layers=1, latent_dim=3)
-    (row,) = result["rows"]
-    assert row["diff_method"] == "parameter-shift"
+    rows = {r["diff_method"]: r for r in result["rows"]}
+    assert set(rows) == {"parameter-shift", "spsa", "finite-diff"}
+    # SPSA (K = 1): 1 + 2 circuits per decision whatever the angles; finite-diff as parameter-shift
+    assert rows["spsa"]["circuits"] == steps * 3 and rows["finite-diff"]["circuits"] == steps * 11
+    row = rows["parameter-shift"]
     # every input and weight angle needs a gradient: 1 + 2 * 5 circuits per decision, one call
     assert row["calls"] == 1 and row["circuits"] == steps * 11
     assert row["executions"] == row["shots"] == steps * 11 * shots

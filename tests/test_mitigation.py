@@ -190,7 +190,7 @@ class ReadoutEngine(PennyLaneEngine):
 
 
 def _readout_backend(shots=None):
-    backend = qnav.Backend("exact", ReadoutEngine("exact"), shots=shots, seed=0)
+    backend = qnav.Backend("exact", ReadoutEngine(), shots=shots, seed=0)
     backend.readout_error = SimpleNamespace(p01=P01, p10=P10)  # what a readout-error noise model exposes
     return backend
 

@@ -93,9 +93,7 @@ class Backend:
         self.stats.shots += batch * (self.shots or 0)
         return out.reshape(batch, circuit.n_qubits).to(angles.dtype)
 
-    def expvals(
-        self, circuit: QIDEP, x: torch.Tensor, w: torch.Tensor, diff_method="parameter-shift"
-    ) -> torch.Tensor:
+    def expvals(self, circuit: QIDEP, x: torch.Tensor, w: torch.Tensor, diff_method="parameter-shift") -> torch.Tensor:
         """``<Z_j>`` for each input row: ``[B, n]``, differentiable in ``x`` and ``w``.
 
         ``diff_method``: a name of :data:`DIFF_METHODS`, or a :class:`qnav.gradients.Rule`

@@ -104,7 +104,7 @@ def mitigate(backend: Backend, mitigation="readout+zne", *, zne_scales=None, zne
     ro = ReadoutMitigation(readout) if "readout" in names else None
     if ro is not None:
         ro.check_backend(backend)
-    if zne is not None and not (backend.name in ("depolarizing", "device") or backend.gate_error is not None):
+    if zne is not None and not (backend.noisy or backend.gate_error is not None):
         warnings.warn(
             f"zero-noise extrapolation on {backend.describe()}, which has no gate noise: harmless (every scale gives "
             f"the same value and the weights sum to 1) but it runs {len(zne.scales)}x the circuits, and with shots "

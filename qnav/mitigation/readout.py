@@ -38,6 +38,12 @@ from ..circuit import Gate
 SOURCES = ("auto", "device", "calibrate")
 
 
+def _device_engine(engine) -> bool:
+    """An engine running a device snapshot's noise, with its calibrated readout table (Aer ``device``)."""
+    noise = getattr(engine, "noise", None)
+    return getattr(noise, "device", None) is not None and hasattr(engine, "readout")
+
+
 class PrepCircuit:
     """Calibration circuit description: ``RX(a_j)`` on every wire (``a = 0`` or ``pi``)."""
 
@@ -83,7 +89,7 @@ class ReadoutMitigation:
         """The concrete source for ``backend``: ``auto`` picks the device snapshot where there is one."""
         if self.source != "auto":
             return self.source
-        if getattr(backend.engine, "device", None) is not None:
+        if _device_engine(backend.engine):
             return "device"
         model = getattr(backend, "readout_error", None)
         if model is not None:
@@ -91,7 +97,7 @@ class ReadoutMitigation:
         return "calibrate"
 
     def has_readout_error(self, backend) -> bool:
-        if getattr(backend.engine, "device", None) is not None or getattr(backend, "readout_error", None) is not None:
+        if _device_engine(backend.engine) or getattr(backend, "readout_error", None) is not None:
             return True
         return isinstance(self.source, tuple | list)
 
@@ -112,7 +118,7 @@ class ReadoutMitigation:
 
     @staticmethod
     def _device(engine, layout) -> tuple[np.ndarray, np.ndarray]:
-        if getattr(engine, "device", None) is None:
+        if not _device_engine(engine):
             raise ValueError("readout source 'device' needs a device backend (make_backend('device', engine='aer'))")
         engine.simulator  # noqa: B018 (building the simulator reads the snapshot's readout table)
         eye = np.eye(2)
