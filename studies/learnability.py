@@ -305,11 +305,11 @@ def plot_gradients(rows, path: Path):
 
 
 def _groups(rows, keys):
+    """Rows grouped by the values of ``keys`` (a tuple key), in first-seen order."""
     out: dict = {}
     for r in rows:
-        k = tuple(r[key] for key in keys)
-        out.setdefault(k if len(k) > 1 else k, []).append(r)
-    return {k if len(k) > 1 else k: v for k, v in out.items()}
+        out.setdefault(tuple(r[key] for key in keys), []).append(r)
+    return out
 
 
 def gradient_study(preset: LearnPreset):

@@ -12,7 +12,7 @@ and ``kappa = gamma n / (2 pi log n)`` for ``n`` data samples and ``gamma`` in `
 and the normalised effective dimension is ``ED / d``. Computed stably: ``log det`` from the
 eigenvalues of ``F(theta_m)`` (``sum_i log1p(kappa lambda_i)``) and the average of square roots by
 log-sum-exp, as qiskit-machine-learning's ``EffectiveDimension`` does with ``slogdet``; ``gamma = 1``
-gives exactly its formula. ``kappa`` must exceed 1 (else ``log kappa <= 0``), i.e. ``n`` of about 60 or
+gives exactly its formula. ``kappa`` must exceed 1 (else ``log kappa <= 0``), i.e. ``n`` of about 20 or
 more for ``gamma = 1``.
 """
 
