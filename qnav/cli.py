@@ -286,7 +286,7 @@ def _check_backend(config: TrainConfig) -> None:
 def _cmd_eval(args) -> int:
     import torch
 
-    from .evaluation import evaluate_run, format_metrics
+    from .evaluation import evaluate_run, format_metrics, format_split
     from .rundir import RunDir, RunDirError
 
     torch.set_num_threads(1)
@@ -322,6 +322,7 @@ def _cmd_eval(args) -> int:
         mode = "greedy" if args.deterministic else "sampled"
         print(f"{args.run_dir}: {args.scenes} scenes, {mode} actions")
         print(format_metrics(result["metrics"]))
+        print(format_split(result["metrics"]["split"]))
     return 0
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-from .envs import paper_test_scenes
+from .envs import paper_test_scenes, yield_required_scenes
 from .rundir import RunDir, atomic_write_bytes
 
 SAFETY_THRESHOLD = 0.20  # a scenario is "safe" if crash and near-miss rates are both below 20 %
@@ -45,6 +45,43 @@ def driving_metrics(outcomes: list[dict], dt: float, scenario: str = "scenario-1
         "scenarios": len(by_scenario),
         "mean_return": sum(o["return"] for o in outcomes) / n,
     }
+
+
+def _rate(episodes: list[dict], key: str) -> float:
+    return 100 * sum(bool(o[key]) for o in episodes) / len(episodes) if episodes else math.nan
+
+
+def split_metrics(outcomes: list[dict], required, dt: float) -> dict:
+    """Goal, collision and near-miss rates [%] and time to goal [s] (goal episodes only), separately for the
+    episodes in the ``required`` scenes (``(ped_speed, ped_distance)``, e.g. the yield-required ones of
+    :func:`qnav.envs.yield_required_scenes`) and for the rest; a part without episodes has ``episodes`` 0
+    and NaN rates."""
+    required = {(float(s), float(d)) for s, d in required}
+    parts = {"yield_required": [], "rest": []}
+    for o in outcomes:
+        parts["yield_required" if (float(o["ped_speed"]), float(o["ped_distance"])) in required else "rest"].append(o)
+    split = {}
+    for name, eps in parts.items():
+        goals = [o["steps"] * dt for o in eps if o["goal"]]
+        split[name] = {
+            "episodes": len(eps),
+            **{f"{key}_rate_pct": _rate(eps, key) for key in ("goal", "collision", "near_miss")},
+            "time_to_goal_s": sum(goals) / len(goals) if goals else math.nan,
+        }
+    return split
+
+
+def format_split(split: dict) -> str:
+    """The output of :func:`split_metrics` as aligned text, one line per part."""
+    lines = []
+    for name, label in (("yield_required", "yield-required scenes"), ("rest", "other scenes")):
+        m = split[name]
+        lines.append(
+            f"{label:<21}  {m['episodes']:>4} episodes  goal {m['goal_rate_pct']:6.2f} %  collision "
+            f"{m['collision_rate_pct']:6.2f} %  near miss {m['near_miss_rate_pct']:6.2f} %  "
+            f"time to goal {m['time_to_goal_s']:.2f} s"
+        )
+    return "\n".join(lines)
 
 
 @torch.no_grad()
@@ -138,13 +175,16 @@ def evaluate_run(
     chosen = spread(grid, limit)  # an even spread over the grid, not just its first rows
     outcomes = run_episodes(agent, env, chosen, deterministic=deterministic, seed=seed, progress=progress)
     dt = 1.0 / env.config["policy_frequency"]
+    metrics = driving_metrics(outcomes, dt)
+    # Yield-required: the scenes where cruise(50 km/h) collides in this run's env (cached per env config).
+    metrics["split"] = split_metrics(outcomes, yield_required_scenes(chosen, env.config), dt)
     result = {
         "run": str(Path(run_dir).name),
         "scenes": scenes,
         "deterministic": deterministic,
         "limit": limit,
         "seed": seed,
-        "metrics": driving_metrics(outcomes, dt),
+        "metrics": metrics,
         "episodes": outcomes,
     }
     path = RunDir(run_dir).eval_path(scenes, deterministic=deterministic, limit=limit)

@@ -21,6 +21,8 @@ from qnav.envs.pedestrian_crossing import (
 )
 from qnav.envs.recording import record_episode
 from qnav.envs.scenes import paper_test_scenes, paper_train_scenes, validate_scene
+from qnav.envs.scripted import cruise, yielding
+from qnav.envs.yield_required import yield_required_scenes
 
 PEDESTRIAN_CROSSING_ID = "qnav/PedestrianCrossing-v0"
 
@@ -52,4 +54,7 @@ __all__ = [
     "paper_test_scenes",
     "validate_scene",
     "validate_env_config",
+    "cruise",
+    "yielding",
+    "yield_required_scenes",
 ]
