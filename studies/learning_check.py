@@ -29,29 +29,55 @@ SCENE_WINDOW = 500  # episodes over which collisions are matched to the scripted
 REFERENCE_SPEED_KMH = 50
 
 
-def reference_row(preset: Preset) -> tuple[str, set, int]:
-    """The scripted cruise driver (it ignores the pedestrian) on all training scenes (the
-    distribution training draws from) and on the same test scenes as the agents: its table row,
-    the training scenes where it collides, and how many training scenes there are."""
+def reference_rows(preset: Preset) -> tuple[list[str], list[str], set, int]:
+    """Both scripted drivers (cruise at 50 km/h, which ignores the pedestrian, and the yielding driver) on
+    the training scenes (the distribution training draws from; an even spread of ``eval_limit`` of them
+    for presets under 100 episodes, to keep smoke runs short) and on the same test scenes as the agents:
+    their table rows, their split rows, the yield-required training scenes, and how many training scenes
+    were played."""
     from qnav.config import TrainConfig
-    from qnav.envs import paper_test_scenes
-    from qnav.evaluation import cruise_policy, driving_metrics, run_policy_episodes, spread
+    from qnav.envs import cruise, paper_test_scenes, yield_required_scenes, yielding
+    from qnav.evaluation import driving_metrics, run_policy_episodes, split_metrics, spread
     from qnav.trainer import make_env
 
     env = make_env(TrainConfig(env={**TrainConfig().env, **preset.env}))
     dt = 1.0 / env.config["policy_frequency"]
-    policy = cruise_policy(REFERENCE_SPEED_KMH, env.config["max_speed_kmh"])
-    train_outcomes = run_policy_episodes(policy, env, env.train_scenes())
-    collided = {(o["ped_speed"], o["ped_distance"]) for o in train_outcomes if o["collision"]}
-    train = driving_metrics(train_outcomes, dt)
-    test = driving_metrics(run_policy_episodes(policy, env, spread(paper_test_scenes(), preset.eval_limit)), dt)
+    train_scenes = spread(env.train_scenes(), None if preset.episodes >= 100 else preset.eval_limit)
+    test = spread(paper_test_scenes(), preset.eval_limit)
+    required = {"train": set(yield_required_scenes(train_scenes, env.config))}
+    required["test"] = set(yield_required_scenes(test, env.config))
+    rows, split_rows = [], []
+    for name, driver in (
+        (f"scripted: cruise {REFERENCE_SPEED_KMH:g} km/h", cruise(REFERENCE_SPEED_KMH, env.config)),
+        ("scripted: yielding", yielding(env.config)),
+    ):
+        grids = (("train", train_scenes), ("test", test))
+        outcomes = {grid: run_policy_episodes(driver, env, scenes) for grid, scenes in grids}
+        train, tst = (driving_metrics(outcomes[k], dt) for k in ("train", "test"))
+        rows.append(
+            f"| {name} | - | {train['goal_rate_pct']:.1f} | {train['crash_rate_pct']:.1f} | (reference) | "
+            f"{tst['goal_rate_pct']:.1f} | {tst['crash_rate_pct']:.1f} | {tst['near_miss_rate_pct']:.1f} | "
+            f"{tst['time_to_goal_s']:.2f} | - | - |"
+        )
+        for grid in ("train", "test"):
+            split_rows.append(split_row(name, "-", grid, split_metrics(outcomes[grid], required[grid], dt)))
     env.close()
-    row = (
-        f"| scripted: cruise {REFERENCE_SPEED_KMH:g} km/h | - | {train['goal_rate_pct']:.1f} | "
-        f"{train['crash_rate_pct']:.1f} | (reference) | {test['goal_rate_pct']:.1f} | "
-        f"{test['crash_rate_pct']:.1f} | {test['near_miss_rate_pct']:.1f} | {test['time_to_goal_s']:.2f} | - | - |"
-    )
-    return row, collided, train["episodes"]
+    return rows, split_rows, required["train"], len(train_scenes)
+
+
+def split_row(name: str, seed, grid: str, split: dict) -> str:
+    """One row of the yield-required / other scenes table."""
+    cells = []
+    for part in ("yield_required", "rest"):
+        m = split[part]
+        cells += [
+            f"{m['episodes']}",
+            f"{m['goal_rate_pct']:.1f}",
+            f"{m['collision_rate_pct']:.1f}",
+            f"{m['near_miss_rate_pct']:.1f}",
+            f"{m['time_to_goal_s']:.2f}",
+        ]
+    return f"| {name} | {seed} | {grid} | " + " | ".join(cells) + " |"
 
 
 def scripted_scene_counts(run_dir: Path, scenes: set, last: int) -> dict:
@@ -108,7 +134,8 @@ def learning_check(preset: Preset, out: Path, args) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     met = {}
-    reference, scripted_collisions, n_train = reference_row(preset)
+    references, reference_splits, scripted_collisions, n_train = reference_rows(preset)
+    split_rows = []
     counts = {"collisions": 0, "collisions_inside": 0, "inside": 0, "goals_inside": 0}
     for variant in VARIANTS:
         curves = result.curves[variant.name]
@@ -122,12 +149,14 @@ def learning_check(preset: Preset, out: Path, args) -> str:
                 counts[key] += value
             e = evaluate_on_test_grid(run_dir, preset.eval_limit)
             greedy = evaluate_on_test_grid(run_dir, preset.eval_limit, deterministic=True)
+            if "split" in greedy:  # evaluations saved before the split was reported have none
+                split_rows.append(split_row(variant.name, seed, "test (greedy)", greedy["split"]))
             lines.append(
                 f"| {variant.name} | {seed} | {goal:.1f} | {coll:.1f} | {'met' if ok else 'NOT met'} | "
                 f"{e['goal_rate_pct']:.1f} | {e['crash_rate_pct']:.1f} | {e['near_miss_rate_pct']:.1f} | "
                 f"{e['time_to_goal_s']:.2f} | {greedy['goal_rate_pct']:.1f} | {greedy['crash_rate_pct']:.1f} |"
             )
-    lines.append(reference)
+    lines += references
     table_end = len(lines)
     scenes = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
     lines += [
@@ -146,6 +175,15 @@ def learning_check(preset: Preset, out: Path, args) -> str:
         "pedestrians (up to 2.85 m/s, training 2.0) that start farther away (up to 49.75 m, beyond the "
         "40 m the grid shows ahead), and no scene where the pedestrian stays put; the scripted driver "
         "shows how much of the gap that alone explains.",
+        "",
+        "Yield-required scenes (those where the cruise at 50 km/h collides, found by playing them in this "
+        "env) and the others: episodes, goal %, collision %, near-miss %, time to goal s.",
+        "",
+        "| driver | seed | scenes | yield-required: n | goal % | collision % | near miss % | TTG s | "
+        "other: n | goal % | collision % | near miss % | TTG s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        *split_rows,
+        *reference_splits,
         "",
         "![goal rate](goal_vs_episodes.png)",
         "![collision rate](collision_vs_episodes.png)",
