@@ -68,8 +68,6 @@ JOB_OVERHEAD_SECONDS = 2.0
 # The trainer's episode cap (TRAINING_ENV: 125 decisions of 0.2 s = 25 s); every timeout is this long.
 # A policy driving at the limiter reaches the goal in 60 decisions (README, "Learning check").
 DEFAULT_STEPS = 125
-# The Aer device engine's transpiler settings: the same device always gets the same qubits.
-TRANSPILE_OPTIONS = {"optimization_level": 1, "seed_transpiler": 0}
 
 
 def load_device(device):
@@ -86,16 +84,10 @@ def load_device(device):
 def transpile_for_device(circuit: QIDEP, device):
     """``(isa_circuit, angle_params, qubits)``: the parameterized QIDEP circuit transpiled to
     ``device``'s target (no measurements), its angle parameters in angle-column order, and the
-    physical qubit each wire ends on (measure those)."""
-    from qiskit import transpile
+    physical qubit each wire ends on (measure those): the same compilation both engines run."""
+    from .backends.transpiled import transpile_to
 
-    from .backends.aer import build_circuit
-
-    if circuit.n_qubits > device.num_qubits:
-        raise ValueError(f"circuit has {circuit.n_qubits} qubits but device {device.name!r} has {device.num_qubits}")
-    qc, params = build_circuit(circuit)
-    isa = transpile(qc, device, **TRANSPILE_OPTIONS)
-    return isa, params, list(isa.layout.final_index_layout())
+    return transpile_to(circuit, device)
 
 
 @dataclass(frozen=True)

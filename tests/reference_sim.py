@@ -3,6 +3,14 @@
 It reads only the gate list of a QIDEP circuit and applies textbook matrices
 and the depolarizing *definition* ``rho -> (1 - lam) rho + lam Tr_q(rho) (x) I/d``
 (a partial trace, not Kraus operators), so it shares no code with the engines.
+Relaxation channels are written from their textbook Kraus operators (Nielsen &
+Chuang, section 8.3): amplitude damping ``[[1, 0], [0, sqrt(1-g)]]``,
+``[[0, sqrt(g)], [0, 0]]``; phase damping ``[[1, 0], [0, sqrt(1-l)]]``,
+``[[0, 0], [0, sqrt(l)]]``; thermal relaxation for a time ``t`` at zero temperature
+as amplitude damping with ``g = 1 - exp(-t/T1)`` then phase damping with
+``l = 1 - exp(t/T1 - 2t/T2)`` (populations decay as ``exp(-t/T1)``, coherences as
+``exp(-t/T2)``). Readout error flips each measured bit: ``P(read 1 | 0) = p01``,
+``P(read 0 | 1) = p10``.
 """
 
 from __future__ import annotations
@@ -83,9 +91,62 @@ def gate_sequence(n: int, layers: int, sublayers: int):
     return seq
 
 
-def expvals(circuit, angles: np.ndarray, p1: float = 0.0, p2: float = 0.0) -> np.ndarray:
-    """``<Z_j>`` for one row of gate angles (columns as in :func:`angles`), with optional
-    depolarizing after every gate."""
+def amplitude_damping(g: float) -> list[np.ndarray]:
+    return [np.array([[1, 0], [0, np.sqrt(1 - g)]], dtype=complex), np.array([[0, np.sqrt(g)], [0, 0]], dtype=complex)]
+
+
+def phase_damping(lam: float) -> list[np.ndarray]:
+    return [
+        np.array([[1, 0], [0, np.sqrt(1 - lam)]], dtype=complex),
+        np.array([[0, 0], [0, np.sqrt(lam)]], dtype=complex),
+    ]
+
+
+def thermal_relaxation(t1: float, t2: float, t: float) -> list[list[np.ndarray]]:
+    """Two channels, applied in turn: amplitude then phase damping (see the module docstring)."""
+    return [amplitude_damping(1 - np.exp(-t / t1)), phase_damping(1 - np.exp(t / t1 - 2 * t / t2))]
+
+
+def kraus_channel(rho: np.ndarray, ops: list[np.ndarray], wires: tuple[int, ...], n: int) -> np.ndarray:
+    """rho -> sum_k K rho K^dagger with the K acting on ``wires`` (big-endian in ``wires`` order)."""
+    return sum(_apply(rho, k, wires, n) for k in ops)
+
+
+def z_from_probs(diag: np.ndarray, n: int) -> np.ndarray:
+    out = []
+    for j in range(n):
+        bits = (np.arange(2**n) >> (n - 1 - j)) & 1
+        out.append(float(np.sum(diag * (1 - 2 * bits))))
+    return np.array(out)
+
+
+def flip_bits(diag: np.ndarray, n: int, readout) -> np.ndarray:
+    """Outcome probabilities after independent readout flips; ``readout[j] = (p01, p10)`` or None."""
+    p = diag.reshape((2,) * n)
+    for j, flips in enumerate(readout):
+        if flips is None:
+            continue
+        p01, p10 = flips
+        p0, p1 = np.take(p, 0, axis=j), np.take(p, 1, axis=j)
+        p = np.stack([p0 * (1 - p01) + p1 * p10, p0 * p01 + p1 * (1 - p10)], axis=j)
+    return p.reshape(-1)
+
+
+def expvals(
+    circuit,
+    angles: np.ndarray,
+    p1: float = 0.0,
+    p2: float = 0.0,
+    *,
+    thermal: tuple | None = None,
+    amplitude: float = 0.0,
+    dephasing: float = 0.0,
+    readout: tuple | None = None,
+) -> np.ndarray:
+    """``<Z_j>`` for one row of gate angles (columns as in :func:`angles`), with optional noise after
+    every gate, on its qubits, in this order: depolarizing ``p1``/``p2``; thermal relaxation
+    ``thermal = (t1, t2, (one-qubit time, two-qubit time))``; amplitude damping; phase damping.
+    ``readout = (p01, p10)`` flips every measured bit."""
     n = circuit.n_qubits
     rho = np.zeros((2**n, 2**n), dtype=complex)
     rho[0, 0] = 1
@@ -95,12 +156,60 @@ def expvals(circuit, angles: np.ndarray, p1: float = 0.0, p2: float = 0.0) -> np
         lam = p1 if len(wires) == 1 else p2
         if lam:
             rho = _depolarize(rho, lam, wires, n)
+        channels = []
+        if thermal is not None:
+            t1, t2, times = thermal
+            channels += thermal_relaxation(t1, t2, times[0] if len(wires) == 1 else times[1])
+        if amplitude:
+            channels.append(amplitude_damping(amplitude))
+        if dephasing:
+            channels.append(phase_damping(dephasing))
+        for ops in channels:
+            for w in wires:
+                rho = kraus_channel(rho, ops, (w,), n)
     diag = np.real(np.diag(rho))
-    out = []
-    for j in range(n):
-        bits = (np.arange(2**n) >> (n - 1 - j)) & 1
-        out.append(float(np.sum(diag * (1 - 2 * bits))))
-    return np.array(out)
+    if readout is not None:
+        diag = flip_bits(diag, n, [readout] * n)
+    return z_from_probs(diag, n)
+
+
+QISKIT_GATES = {
+    "sx": np.array([[1 + 1j, 1 - 1j], [1 - 1j, 1 + 1j]]) / 2,
+    "x": np.array([[0, 1], [1, 0]], dtype=complex),
+    "id": np.eye(2, dtype=complex),
+    # control first (big-endian in the listed qubits)
+    "cx": np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 1], [0, 0, 1, 0]], dtype=complex),
+}
+
+
+def run_instructions(instructions, values, measured, channels, flips=None) -> np.ndarray:
+    """``<Z_j>`` of a transpiled circuit: ``instructions`` as ``(name, qubits, params)`` with a param
+    either a column of ``values`` or a constant; after each gate the ``(kraus ops, qubits)`` that
+    ``channels(name, qubits)`` lists; ``measured[j]`` is wire j's qubit; ``flips[j] = (p01, p10)``."""
+    qubits = sorted({q for _, qs, _ in instructions for q in qs} | set(measured))
+    pos = {q: i for i, q in enumerate(qubits)}
+    n = len(qubits)
+    rho = np.zeros((2**n, 2**n), dtype=complex)
+    rho[0, 0] = 1
+    for name, qs, params in instructions:
+        if name == "barrier":
+            continue
+        args = [values[p] if isinstance(p, int) else p for p in params]
+        u = rot("RZ", args[0]) if name == "rz" else QISKIT_GATES[name]
+        rho = _apply(rho, u, tuple(pos[q] for q in qs), n)
+        for ops, on in channels(name, qs):
+            rho = kraus_channel(rho, ops, tuple(pos[q] for q in on), n)
+    # keep the measured qubits in wire order, trace out the rest
+    t = rho.reshape((2,) * (2 * n))
+    keep = [pos[q] for q in measured]
+    rest = [i for i in range(n) if i not in keep]
+    t = np.transpose(t, keep + rest + [n + i for i in keep] + [n + i for i in rest])
+    m, r = 2 ** len(keep), 2 ** len(rest)
+    reduced = np.einsum("arbr->ab", t.reshape(m, r, m, r))
+    diag = np.real(np.diag(reduced))
+    if flips is not None:
+        diag = flip_bits(diag, len(measured), flips)
+    return z_from_probs(diag, len(measured))
 
 
 def angles(circuit, x: np.ndarray, w: np.ndarray) -> np.ndarray:

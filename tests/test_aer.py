@@ -175,9 +175,7 @@ def test_device_zero_angles_readout(device):
     assert (z >= 1 - 2 * readout - budget).all()
 
     # The same circuit without readout error: flips must account for the difference exactly.
-    no_readout = qnav.make_backend("device", engine="aer")
-    _ = no_readout.engine.simulator  # builds the noise model and the readout table
-    no_readout.engine.readout.clear()
+    no_readout = qnav.make_backend("device", engine="aer", device_noise=("gate", "thermal"))
     z_gates = no_readout.expvals(c, x, w)[0].numpy()
     np.testing.assert_allclose(z, z_gates * (1 - 2 * readout), atol=1e-12)
 
@@ -238,6 +236,7 @@ def test_unknown_device_lists_valid_ones():
         ),
         (dict(name="shots", shots=10, sampling="exact"), "unknown sampling 'exact'; valid: multinomial, aer"),
         (dict(name="device", p1=0.01), "apply only to backend 'depolarizing'"),
+        (dict(name="device", device_noise="gate,cosmic"), "device_noise part 'cosmic' is not one of"),
         (dict(name="device", device=5), "unknown device 5; valid:"),
     ],
 )
@@ -246,9 +245,74 @@ def test_invalid_aer_backends(kwargs, match):
         qnav.make_backend(engine="aer", **kwargs)
 
 
-def test_device_on_pennylane_names_aer():
-    with pytest.raises(ValueError, match="not available on engine 'pennylane'; engines that run it: aer"):
-        qnav.make_backend("device")
+DEVICE_PARTS = [("gate",), ("readout",), ("thermal",), ("gate", "readout", "thermal")]
+
+
+@pytest.mark.parametrize("size", [(2, 1, 6), (4, 1, 12)], ids=["reduced", "4-qubit"])
+def test_device_noise_parts_agree_across_engines_and_reference(size):
+    """Each part of the device noise, and all of them, on both engines and the numpy reference."""
+    c = qnav.QIDEP(*size)
+    x, w = (t.detach() for t in _inputs(c, batch=2))
+    clean = qnav.make_backend("exact").expvals(c, x, w).numpy()
+    for parts in DEVICE_PARTS:
+        aer = qnav.make_backend("device", engine="aer", device_noise=parts)
+        pl = qnav.make_backend("device", device_noise=parts)
+        za, zp = aer.expvals(c, x, w).numpy(), pl.expvals(c, x, w).numpy()
+        np.testing.assert_allclose(zp, za, atol=1e-6, rtol=0, err_msg=str(parts))
+        assert pl.engine.layout(c) == aer.engine.layout(c)
+        assert np.abs(zp - clean).max() > 1e-3, parts  # the part really applies
+
+        truth = _device_reference(aer.engine, c, parts, x, w)
+        np.testing.assert_allclose(zp, truth, atol=1e-8, err_msg=str(parts))
+
+
+def _device_reference(engine, c, parts, x, w) -> np.ndarray:
+    """Reference ``<Z_j>`` of the transpiled circuit ``engine`` runs, with the device-noise ``parts``.
+
+    The transpiled gates in numpy; relaxation alone from the snapshot's T1, T2 and gate durations
+    by the textbook channels; gate errors as Kraus maps of Qiskit's calibrated errors (with
+    relaxation: Qiskit's combined error, whose depolarizing part is the reported error less what
+    relaxation explains); readout as flips with the reported assignment error.
+    """
+    import reference_sim
+    from qiskit.quantum_info import Kraus
+    from qiskit_aer.noise.device import basic_device_gate_errors
+
+    snap = engine.snapshot
+    target = snap.target
+    prog = engine.program(c).compiled
+    errors = {}
+    if "gate" in parts:
+        for name, q, error in basic_device_gate_errors(None, thermal_relaxation="thermal" in parts, target=target):
+            errors[name, tuple(q)] = list(Kraus(error).data)
+
+    def channels(name, qubits):
+        out = []
+        if (name, qubits) in errors:
+            out.append((errors[name, qubits], qubits[::-1]))  # Qiskit's matrices are little-endian
+        duration = target[name][qubits].duration if name in target.operation_names else 0
+        if parts == ("thermal",) and duration:
+            for q in qubits:
+                props = snap.qubit_properties(q)
+                for ops in reference_sim.thermal_relaxation(props.t1, min(props.t2, 2 * props.t1), duration):
+                    out.append((ops, (q,)))
+        return out
+
+    flips = [(target["measure"][(q,)].error,) * 2 for q in prog.qubits] if "readout" in parts else None
+    rows = []
+    for row in range(x.shape[0]):
+        values = prog.values(c.angles(x[row : row + 1], w).numpy())[0]
+        rows.append(reference_sim.run_instructions(prog.instructions(), values, prog.qubits, channels, flips))
+    return np.array(rows)
+
+
+def test_device_backprop_on_pennylane():
+    c = qnav.QIDEP(2, 1, 6)
+    b = qnav.make_backend("device")
+    assert b.diff_methods == ("backprop", "parameter-shift")
+    grads = [_value_and_grads(b, c, *_inputs(c, batch=3), m) for m in ("backprop", "parameter-shift")]
+    for a, r in zip(*grads, strict=True):
+        torch.testing.assert_close(a, r, atol=1e-8, rtol=0)
 
 
 def test_circuit_wider_than_device():
@@ -269,8 +333,14 @@ def test_autodiff_refused(name, method):
 
 def test_capability_matrix_has_aer_rows():
     rows = [r for r in capabilities() if r["engine"] == "aer"]
-    assert {r["backend"] for r in rows} == set(qnav.BACKENDS)
+    labels = set(qnav.BACKENDS) | {
+        "exact+readout_error",
+        "exact+t1/t2",
+        "exact+amplitude_damping",
+        "exact+phase_damping",
+    }
+    assert {r["backend"] for r in rows} == labels
     assert {(r["backend"], r["diff_method"]) for r in rows if r["valid"]} == {
-        (name, method) for name in qnav.BACKENDS for method in ("parameter-shift", "spsa", "finite-diff")
+        (name, method) for name in labels for method in ("parameter-shift", "spsa", "finite-diff")
     }
     assert all(r["reason"] for r in rows if not r["valid"])

@@ -51,7 +51,6 @@ def test_invalid_method_combinations(kwargs, method, match):
         (dict(name="exact", gate_error_targets="encoding"), "gate_error_targets"),
         (dict(name="shots", shots=0), "positive integer"),
         (dict(name="shots", shots=10.5), "positive integer"),
-        (dict(name="device"), "not available on engine 'pennylane'"),
         (dict(name="exact", seed=-3), "seed"),
     ],
 )
@@ -121,8 +120,9 @@ LAYERS = {
     "engine": set(),
     "sampling": set(),
     "snapshot": set(),
-    "pennylane": {"engine", "sampling"},
-    "aer": {"engine", "sampling", "snapshot"},
+    "transpiled": {"snapshot"},
+    "pennylane": {"engine", "sampling", "snapshot", "transpiled"},
+    "aer": {"engine", "sampling", "snapshot", "transpiled"},
     "backend": {"engine"},
     "registry": {"engine", "backend", "snapshot"},
 }
@@ -171,12 +171,24 @@ def test_capability_matrix():
         ("gate-error", "pennylane", "backprop"),
         ("gate-error", "pennylane", "adjoint"),
         ("gate-error", "pennylane", "parameter-shift"),
+        ("device", "pennylane", "backprop"),
+        ("device", "pennylane", "parameter-shift"),
+        ("exact+readout_error", "pennylane", "backprop"),
+        ("exact+readout_error", "pennylane", "adjoint"),
+        ("exact+readout_error", "pennylane", "parameter-shift"),
+        ("exact+t1/t2", "pennylane", "backprop"),
+        ("exact+t1/t2", "pennylane", "parameter-shift"),
+        ("exact+amplitude_damping", "pennylane", "backprop"),
+        ("exact+amplitude_damping", "pennylane", "parameter-shift"),
+        ("exact+phase_damping", "pennylane", "backprop"),
+        ("exact+phase_damping", "pennylane", "parameter-shift"),
     }
     assert all(r["reason"] for r in rows.values() if not r["valid"])
     # every valid row really runs a gradient
     c = qnav.QIDEP(2, 1, 6)
-    for backend, engine, method in sorted(valid):
-        b = qnav.make_backend(backend, engine=engine, shots=100 if backend == "shots" else None, seed=0)
+    for key in sorted(valid):
+        method = key[2]
+        b = qnav.make_backend(**rows[key]["settings"], seed=0)
         w = torch.rand(c.weight_shape, requires_grad=True)
         b.expvals(c, torch.randn(2, 6), w, method).sum().backward()
         assert torch.isfinite(w.grad).all()

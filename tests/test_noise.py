@@ -152,3 +152,208 @@ def test_gate_error_is_seeded():
 def test_invalid_noise_parameters(kwargs, match):
     with pytest.raises(ValueError, match=match):
         qnav.make_backend(**kwargs)
+
+
+# -- relaxation and readout ------------------------------------------------------------
+ENGINES = ["pennylane", "aer"]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("inputs", [3, 6])
+def test_amplitude_damping_decays_one_as_predicted(engine, inputs):
+    # RX(pi) prepares |1>; every later rotation is by 0. Each of the k = 5 per sublayer (one sublayer
+    # per 3 inputs) gates is followed by amplitude damping, and P(1) shrinks by (1 - gamma) each
+    # time: <Z> = 1 - 2 (1 - gamma)^k.
+    gamma = 0.07
+    c = qnav.QIDEP(1, 1, inputs, input_scaling=None)
+    x = torch.zeros(1, inputs, dtype=torch.float64)
+    x[0, 0] = math.pi
+    w = torch.zeros(c.weight_shape, dtype=torch.float64)
+    b = qnav.make_backend("exact", engine=engine, amplitude_damping=gamma)
+    for method in b.diff_methods:
+        z = b.expvals(c, x, w, method)[0, 0].item()
+        assert z == pytest.approx(1 - 2 * (1 - gamma) ** (5 * c.num_sublayers), abs=1e-10)
+
+
+def _random_problem(size, batch=2, seed=4):
+    c = qnav.QIDEP(*size)
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.randn(batch, c.input_dim, generator=gen, dtype=torch.float64)
+    w = torch.rand(c.weight_shape, generator=gen, dtype=torch.float64) * 6
+    return c, x, w
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("flips", [(0.1, 0.1), (0.02, 0.2)])
+def test_readout_error_maps_z_affinely(engine, flips):
+    c, x, w = _random_problem((3, 1, 9), batch=4)
+    p01, p10 = flips
+    clean = qnav.make_backend("depolarizing", engine=engine).expvals(c, x, w)
+    b = qnav.make_backend("depolarizing", engine=engine, readout_error=flips if p01 != p10 else p01)
+    for method in b.diff_methods:
+        torch.testing.assert_close(
+            b.expvals(c, x, w, method), (1 - p01 - p10) * clean + (p10 - p01), atol=1e-10, rtol=0
+        )
+
+
+def test_readout_error_with_shots_within_standard_error():
+    c, x, w = _random_problem((2, 1, 6), batch=1)
+    exact = qnav.make_backend("exact", readout_error=(0.05, 0.15)).expvals(c, x, w)[0]
+    rows, shots = 2000, 50
+    est = qnav.make_backend("exact", readout_error=(0.05, 0.15), shots=shots, seed=2).expvals(c, x.repeat(rows, 1), w)
+    se = torch.sqrt((1 - exact**2) / (rows * shots))
+    assert ((est.mean(0) - exact).abs() < 4 * se).all()
+
+
+THERMAL = dict(t1=40e-6, t2=55e-6, gate_times=(1e-6, 4e-6))  # strong enough to show in every <Z_j>
+CHANNELS = {
+    "thermal": (THERMAL, dict(thermal=(40e-6, 55e-6, (1e-6, 4e-6)))),
+    "amplitude": (dict(amplitude_damping=0.04), dict(amplitude=0.04)),
+    "phase": (dict(phase_damping=0.06), dict(dephasing=0.06)),
+    "readout": (dict(readout_error=(0.03, 0.08)), dict(readout=(0.03, 0.08))),
+    "all": (
+        dict(
+            name="depolarizing",
+            p1=0.01,
+            p2=0.03,
+            amplitude_damping=0.02,
+            phase_damping=0.03,
+            readout_error=0.02,
+            **THERMAL,
+        ),
+        dict(
+            p1=0.01, p2=0.03, amplitude=0.02, dephasing=0.03, readout=(0.02, 0.02), thermal=(40e-6, 55e-6, (1e-6, 4e-6))
+        ),
+    ),
+}
+
+
+@pytest.mark.parametrize("size", [(2, 1, 6), (4, 1, 12)], ids=["reduced", "4-qubit"])
+@pytest.mark.parametrize("noise", list(CHANNELS))
+def test_channels_match_density_matrix_on_both_engines(noise, size):
+    kwargs, ref_kwargs = CHANNELS[noise]
+    kwargs = {"name": "exact", **kwargs}
+    c, x, w = _random_problem(size)
+    got = {e: qnav.make_backend(engine=e, **kwargs).expvals(c, x, w).numpy() for e in ENGINES}
+    np.testing.assert_allclose(got["pennylane"], got["aer"], atol=1e-6, rtol=0)
+    clean = qnav.make_backend("exact").expvals(c, x, w).numpy()
+    for row in range(x.shape[0]):
+        truth = reference_sim.expvals(c, reference_sim.angles(c, x[row].numpy(), w.numpy()), **ref_kwargs)
+        np.testing.assert_allclose(got["pennylane"][row], truth, atol=1e-10)
+    assert np.abs(got["pennylane"] - clean).max() > 5e-3  # the noise really applies
+
+
+def test_thermal_relaxation_is_amplitude_then_phase_damping():
+    # PennyLane's ThermalRelaxationError against its own AmplitudeDamping + PhaseDamping, with the
+    # strengths the T1/T2 definition gives (equal gate times, so every gate gets the same channel).
+    t = 2e-6
+    thermal = qnav.noise.ThermalRelaxation(30e-6, 45e-6, (t, t))
+    gamma, lam = thermal.damping(1)
+    assert gamma == pytest.approx(1 - math.exp(-t / 30e-6)) and lam == pytest.approx(
+        1 - math.exp(t / 30e-6 - 2 * t / 45e-6)
+    )
+    c, x, w = _random_problem((2, 1, 6))
+    a = qnav.make_backend("exact", t1=30e-6, t2=45e-6, gate_times=(t, t)).expvals(c, x, w)
+    b = qnav.make_backend("exact", amplitude_damping=gamma, phase_damping=lam).expvals(c, x, w)
+    torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+
+
+def test_relaxation_gradients_backprop_vs_shift():
+    c, x0, w0 = _random_problem((2, 2, 7), batch=3)
+    grads = []
+    for method in ("backprop", "parameter-shift"):
+        x, w = x0.clone().requires_grad_(), w0.clone().requires_grad_()
+        b = qnav.make_backend("depolarizing", amplitude_damping=0.05, readout_error=(0.02, 0.1), **THERMAL)
+        e = b.expvals(c, x, w, method)
+        grads.append(torch.autograd.grad((e * torch.tensor([1.0, -0.5])).sum(), [x, w]))
+    for a, b in zip(*grads, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-8, rtol=0)
+
+
+def test_readout_keeps_adjoint():
+    # Readout flips act on the measured bits: the state stays pure, so adjoint still applies.
+    c, x0, w0 = _random_problem((2, 1, 6))
+    b = qnav.make_backend("exact", readout_error=0.05)
+    assert b.diff_methods == ("backprop", "adjoint", "parameter-shift")
+    assert qnav.make_backend("exact", amplitude_damping=0.01).diff_methods == ("backprop", "parameter-shift")
+    out = []
+    for method in ("backprop", "adjoint"):
+        w = w0.clone().requires_grad_()
+        e = b.expvals(c, x0, w, method)
+        out.append((e.detach(), torch.autograd.grad(e.sum(), w)[0]))
+    for a, r in zip(*out, strict=True):
+        torch.testing.assert_close(a, r, atol=1e-6, rtol=0)
+
+
+@pytest.mark.parametrize("kwargs", [dict(name="depolarizing"), dict(name="depolarizing", gate_error=0.05)])
+def test_merged_rotations_unchanged(kwargs):
+    """One QubitUnitary per wire and run of rotations gives the same values and gradients as the
+    five separate rotations, to 1e-12."""
+    from qnav.backends import Backend
+    from qnav.backends.pennylane import PennyLaneEngine
+
+    c, x0, w0 = _random_problem((3, 2, 10), batch=3)
+    merged = qnav.make_backend(**kwargs, seed=1)
+    assert merged.engine.merge_rotations
+    plain = Backend(
+        merged.name, PennyLaneEngine(merged.engine.noise, merge_rotations=False), gate_error=merged.gate_error, seed=1
+    )
+    for method in ("backprop", "parameter-shift"):
+        res = []
+        for b in (merged, plain):
+            b.rng = np.random.default_rng(1)
+            x, w = x0.clone().requires_grad_(), w0.clone().requires_grad_()
+            e = b.expvals(c, x, w, method)
+            res.append((e.detach(), *torch.autograd.grad((e * torch.tensor([1.0, -2.0, 0.5])).sum(), [x, w])))
+        for a, r in zip(*res, strict=True):
+            torch.testing.assert_close(a, r, atol=1e-12, rtol=0)
+
+
+def test_config_records_every_modifier():
+    b = qnav.make_backend(
+        "depolarizing",
+        shots=10,
+        gate_error=0.01,
+        readout_error=(0.01, 0.02),
+        amplitude_damping=3e-4,
+        phase_damping=1e-3,
+        t1=1e-4,
+        t2=1.5e-4,
+        seed=3,
+    )
+    cfg = b.config()
+    assert cfg["t1"] == 1e-4 and cfg["t2"] == 1.5e-4 and cfg["gate_times"] == list(qnav.noise.GATE_TIMES)
+    assert cfg["amplitude_damping"] == 3e-4 and cfg["phase_damping"] == 1e-3 and cfg["readout_error"] == [0.01, 0.02]
+    assert cfg["shots"] == 10 and cfg["gate_error"] == 0.01 and cfg["p2"] == 0.01
+    assert "readout_error=(0.01, 0.02)" in b.describe()
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(t1=1e-4, t2=3e-4), r"t2 must be <= 2 t1"),
+        (dict(t1=1e-4), "t1 and t2 set thermal relaxation together"),
+        (dict(t1=-1e-4, t2=1e-4), r"t1 must be a finite number in \[0, inf\]|t1 must be a finite number in >= 0"),
+        (dict(t1=0.0, t2=0.0), "t1 and t2 must be > 0"),
+        (dict(t1=math.nan, t2=1e-4), "t1 must be a finite number"),
+        (dict(gate_times=(1e-8, 2e-7)), "gate_times set the durations of thermal relaxation"),
+        (dict(t1=1e-4, t2=1e-4, gate_times=(1e-8,)), "gate_times must be"),
+        (dict(amplitude_damping=-0.1), r"amplitude_damping must be a finite number in \[0, 1\]"),
+        (dict(phase_damping=1.5), r"phase_damping must be a finite number in \[0, 1\]"),
+        (dict(readout_error=1.2), r"readout_error p01 must be a finite number in \[0, 1\]"),
+        (dict(readout_error=(0.1, -0.1)), "readout_error p10"),
+        (dict(readout_error=(0.1, 0.1, 0.1)), "readout_error must be p or \\(p01, p10\\): 1 or 2 numbers, got 3"),
+        (dict(readout_error=()), "1 or 2 numbers, got 0"),
+        (dict(device_noise=("gate",)), "device_noise applies only to backend 'device'"),
+        (
+            dict(name="device", device_noise=("gate", "cosmic")),
+            "device_noise part 'cosmic' is not one of gate, readout, thermal",
+        ),
+        (dict(name="device", amplitude_damping=0.01), "amplitude_damping does not apply to backend 'device'"),
+        (dict(name="device", t1=1e-4, t2=1e-4), "t1/t2 does not apply to backend 'device'"),
+    ],
+)
+def test_invalid_relaxation_and_readout(kwargs, match):
+    kwargs = {"name": "exact", **kwargs}
+    with pytest.raises(ValueError, match=match):
+        qnav.make_backend(**kwargs)

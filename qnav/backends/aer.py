@@ -13,14 +13,20 @@ not shot, noise; ``SamplerV2`` returns every shot as a bitstring.
 Results:
 
 - ``shots=None``: exact ``<Z_j>`` from the outcome probabilities (statevector;
-  density matrix under noise). For ``device`` the calibrated readout error is
-  folded into those probabilities, so the value is what infinitely many
-  measurements would average to.
+  density matrix under noise). Readout error (``readout_error``, and the
+  calibrated one of ``device``) is folded into those probabilities, so the value
+  is what infinitely many measurements would average to.
 - ``shots=N``, ``sampling="multinomial"`` (default): N samples per row drawn from
   those probabilities with the backend's ``rng``; statistically the same as
   sampling the circuit and far cheaper (see :mod:`qnav.backends.sampling`).
 - ``shots=N``, ``sampling="aer"``: Aer measures and samples itself (applying its
   own readout error): slower, useful to cross-check the multinomial path.
+
+Noise: depolarizing, thermal relaxation, amplitude and phase damping as Aer's
+``depolarizing_error``, ``thermal_relaxation_error``, ``amplitude_damping_error``
+and ``phase_damping_error``, composed in the order of :mod:`qnav.noise.model`
+and attached to every gate of the circuit; ``device`` uses
+``NoiseModel.from_backend`` with the chosen parts (:mod:`qnav.backends.snapshot`).
 
 Qubit order: PennyLane wire ``j`` is Qiskit qubit ``j`` (on a device, the
 physical qubit that logical qubit ``j`` ends on after routing).
@@ -30,19 +36,27 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from qiskit import ClassicalRegister, QuantumCircuit, transpile
-from qiskit.circuit import Parameter, ParameterExpression
+from qiskit import ClassicalRegister, QuantumCircuit
 from qiskit_aer import AerSimulator
-from qiskit_aer.noise import NoiseModel, depolarizing_error
+from qiskit_aer.noise import (
+    NoiseModel,
+    QuantumError,
+    ReadoutError,
+    amplitude_damping_error,
+    depolarizing_error,
+    phase_damping_error,
+    thermal_relaxation_error,
+)
 
 from ..circuit import QIDEP
 from ..noise import Noise
 from .engine import Engine
-from .sampling import expvals_from_probs, sample_expvals
-from .snapshot import load_snapshot
+from .sampling import apply_readout, expvals_from_probs, sample_expvals
+from .snapshot import device_noise_model, device_readout, load_snapshot
+from .transpiled import Compiled, build_circuit, check_fits
 
 SAMPLINGS = ("multinomial", "aer")
-# Gate names the QIDEP circuit is built from (and the depolarizing errors attach to).
+# Gate names the QIDEP circuit is built from (and the noise attaches to).
 ONE_QUBIT_GATES = ("rx", "ry", "rz")
 TWO_QUBIT_GATES = ("cz",)
 # Aer binds every row inside the simulator: about twice as fast as one circuit per row.
@@ -52,79 +66,45 @@ RUN_OPTIONS = {"runtime_parameter_bind_enable": True, "max_parallel_threads": 1}
 
 
 class _Program:
-    """One QIDEP circuit compiled for Aer, with the affine map from angle rows to binding values.
+    """One QIDEP circuit compiled for Aer (:class:`Compiled`) with its two endings: exact
+    probabilities (``qc``), or measurements for Aer to sample (``measured``)."""
 
-    Transpiling rewrites angles into expressions such as ``a[3] + pi``. Aer binds
-    a plain ``Parameter`` from an array directly but evaluates an expression row
-    by row in Python, so every parameterized slot gets its own fresh
-    ``Parameter`` whose values we compute in one matrix product:
-    ``values = angles @ coef.T + offset``.
-    """
-
-    def __init__(self, qc: QuantumCircuit, angle_params, qubits: list[int]):
-        column = {p: i for i, p in enumerate(angle_params)}
-        # Probabilities do not depend on the global phase, and a parameterized one
-        # would again be bound row by row.
-        out = qc.copy_empty_like()
-        out.global_phase = 0.0
-        self.params, coef, offset = [], [], []
-        for inst in qc.data:
-            op = inst.operation
-            if op.is_parameterized():
-                op = op.copy()
-                new_params = []
-                for value in op.params:
-                    if isinstance(value, ParameterExpression) and value.parameters:
-                        row, const = _affine(value, column)
-                        p = Parameter(f"_b{len(self.params)}")
-                        self.params.append(p)
-                        coef.append(row)
-                        offset.append(const)
-                        value = p
-                    new_params.append(value)
-                op.params = new_params
-            out.append(op, inst.qubits, inst.clbits, copy=False)
-        self.qubits = qubits  # qubit that carries wire j, in wire order
-        # Two endings of the same body: exact probabilities, or measurements for Aer to sample.
-        self.qc = out.copy()
-        self.qc.save_probabilities(qubits)
-        self.measured = out.copy()
-        self.measured.add_register(ClassicalRegister(len(qubits), "z"))
-        self.measured.measure(qubits, range(len(qubits)))
-        self.coef = np.array(coef, dtype=np.float64).reshape(len(coef), len(column))
-        self.offset = np.array(offset, dtype=np.float64)
+    def __init__(self, compiled: Compiled):
+        self.compiled = compiled
+        self.params = compiled.params
+        self.qubits = compiled.qubits  # qubit that carries wire j, in wire order
+        self.qc = compiled.qc.copy()
+        self.qc.save_probabilities(self.qubits)
+        self.measured = compiled.qc.copy()
+        self.measured.add_register(ClassicalRegister(len(self.qubits), "z"))
+        self.measured.measure(self.qubits, range(len(self.qubits)))
 
     def binds(self, angles: np.ndarray) -> list[dict]:
-        values = angles @ self.coef.T + self.offset
+        values = self.compiled.values(angles)
         return [{p: values[:, i] for i, p in enumerate(self.params)}]
 
 
-def _affine(expr: ParameterExpression, column: dict) -> tuple[np.ndarray, float]:
-    """``expr`` as ``row @ angles + const``; transpiling rotations only ever yields affine angles."""
-    row = np.zeros(len(column))
-    for p in expr.parameters:
-        grad = expr.gradient(p)
-        if isinstance(grad, ParameterExpression):
-            raise NotImplementedError(f"non-affine gate angle {expr} after transpiling")
-        row[column[p]] = float(grad)
-    const = float(expr.bind({p: 0.0 for p in expr.parameters}))
-    return row, const
+def gate_error(noise: Noise, num_wires: int) -> QuantumError | None:
+    """The error that follows every ``num_wires``-qubit gate: the channels of ``noise`` composed in order."""
+    error = None
 
+    def then(e):
+        nonlocal error
+        error = e if error is None else error.compose(e)  # compose: error first, then e
 
-def build_circuit(circuit: QIDEP) -> tuple[QuantumCircuit, list[Parameter]]:
-    """The QIDEP circuit as a ``QuantumCircuit`` with one ``Parameter`` per gate angle."""
-    params = [Parameter(f"a{i:03d}") for i in range(circuit.num_angles)]
-    qc = QuantumCircuit(circuit.n_qubits)
-    # A folded circuit (qnav.mitigation) marks where each copy ends: the transpiler must not cancel across.
-    barriers = set(getattr(circuit, "barriers", ()))
-    for i, g in enumerate(circuit.gates):
-        if i in barriers:
-            qc.barrier()
-        if g.is_rotation:
-            getattr(qc, g.name.lower())(params[g.angle], g.wires[0])
-        else:
-            qc.cz(*g.wires)
-    return qc, params
+    if noise.depolarizing is not None:
+        then(depolarizing_error(noise.depolarizing.lam(num_wires), num_wires))
+    per_qubit = []
+    if noise.thermal is not None:
+        t = noise.thermal
+        per_qubit.append(thermal_relaxation_error(t.t1, t.t2, t.duration(num_wires)))
+    if noise.amplitude_damping is not None:
+        per_qubit.append(amplitude_damping_error(noise.amplitude_damping.gamma))
+    if noise.phase_damping is not None:
+        per_qubit.append(phase_damping_error(noise.phase_damping.gamma))
+    for e in per_qubit:
+        then(e if num_wires == 1 else e.tensor(e))  # the same channel on each qubit of the gate
+    return error
 
 
 class AerEngine(Engine):
@@ -138,7 +118,6 @@ class AerEngine(Engine):
         self.depolarizing = self.noise.depolarizing
         # The IBM device snapshot (a qiskit FakeBackendV2) whose calibrated noise applies, if any.
         self.snapshot = load_snapshot(self.noise.device) if self.noise.device is not None else None
-        self.readout: dict[int, np.ndarray] = {}
         self._simulator = None
         self._programs: dict = {}
 
@@ -149,65 +128,81 @@ class AerEngine(Engine):
             noise = self._noise_model()
             # Noise as superoperators on a density matrix: exact, and for a few
             # qubits far cheaper than averaging stochastic statevector trajectories.
-            method = "statevector" if noise is None else "density_matrix"
+            method = "density_matrix" if self.noise.noisy else "statevector"
             self._simulator = AerSimulator(method=method, noise_model=noise)
         return self._simulator
 
     def _noise_model(self) -> NoiseModel | None:
+        """Gate noise, plus readout errors for Aer's own sampling (``sampling="aer"``); the
+        probabilities path folds readout in itself (:meth:`readout_matrices`)."""
+        noise = self.noise
         if self.snapshot is not None:
-            noise = NoiseModel.from_backend(self.snapshot)
-            for err in noise.to_dict()["errors"]:
-                if err["type"] == "roerror":
-                    # rows: prepared 0/1, columns: probability of reading 0/1
-                    ((qubit,),) = err["gate_qubits"]
-                    self.readout[qubit] = np.asarray(err["probabilities"], dtype=np.float64)
-            return noise
-        dep = self.depolarizing
-        if dep is None:
-            return None
-        noise = NoiseModel()
-        noise.add_all_qubit_quantum_error(depolarizing_error(dep.p1, 1), list(ONE_QUBIT_GATES))
-        noise.add_all_qubit_quantum_error(depolarizing_error(dep.p2, 2), list(TWO_QUBIT_GATES))
-        return noise
+            # Readout added below, composed with any readout_error modifier.
+            model = device_noise_model(self.snapshot, tuple(p for p in noise.device_noise if p != "readout"))
+        elif noise.channels:
+            model = NoiseModel()
+            model.add_all_qubit_quantum_error(gate_error(noise, 1), list(ONE_QUBIT_GATES))
+            model.add_all_qubit_quantum_error(gate_error(noise, 2), list(TWO_QUBIT_GATES))
+        else:
+            model = NoiseModel() if noise.readout is not None else None
+        if self.snapshot is not None:
+            table = device_readout(self.snapshot) if "readout" in noise.device_noise else {}
+            user = noise.readout.matrix if noise.readout is not None else None
+            for q in range(self.snapshot.num_qubits):
+                m = _compose(table.get(q), user)
+                if m is not None:
+                    model.add_readout_error(ReadoutError(m), [q])
+        elif noise.readout is not None:
+            model.add_all_qubit_readout_error(ReadoutError(noise.readout.matrix))
+        return model
 
-    def _check_noise_applies(self, qc: QuantumCircuit) -> None:
+    @property
+    def readout(self) -> dict[int, np.ndarray]:
+        """Per physical qubit of the device snapshot, the readout matrix ``M[prepared, read]`` applied
+        (device readout, then ``readout_error``); empty without a snapshot."""
+        if self.snapshot is None:
+            return {}
+        table = device_readout(self.snapshot) if "readout" in self.noise.device_noise else {}
+        user = self.noise.readout.matrix if self.noise.readout is not None else None
+        out = {q: _compose(table.get(q), user) for q in range(self.snapshot.num_qubits)}
+        return {q: m for q, m in out.items() if m is not None}
+
+    def readout_matrices(self, circuit: QIDEP) -> list:
+        """Per wire, the readout matrix ``M[prepared, read]`` (device readout, then ``readout_error``), or None."""
+        user = self.noise.readout.matrix if self.noise.readout is not None else None
+        if self.snapshot is None:
+            return [user] * circuit.n_qubits
+        table = device_readout(self.snapshot) if "readout" in self.noise.device_noise else {}
+        return [_compose(table.get(q), user) for q in self.layout(circuit)]
+
+    def _check_noise_applies(self, qc) -> None:
         """Aer attaches errors by gate name and silently skips gates it has no error for
         (the authors' ``u1, u2, u3`` pitfall): insist that every gate in the
-        executed circuit carries its depolarizing error."""
-        dep = self.depolarizing
-        if dep is None:
+        executed circuit carries its error."""
+        if self.snapshot is not None or not self.noise.channels:
             return
         noisy = set(self.simulator.options.noise_model.noise_instructions)
         for name in qc.count_ops():
             if name == "barrier":
                 continue
-            lam = dep.lam(1 if name in ONE_QUBIT_GATES else 2)
-            if lam > 0 and name not in noisy:
-                raise RuntimeError(f"gate {name!r} of the executed circuit has no depolarizing error attached")
+            error = gate_error(self.noise, 1 if name in ONE_QUBIT_GATES else 2)
+            if not error.ideal() and name not in noisy:
+                raise RuntimeError(f"gate {name!r} of the executed circuit has no noise attached")
 
     # -- compilation -----------------------------------------------------------------
     def check_circuit(self, circuit: QIDEP) -> None:
-        if self.snapshot is not None and circuit.n_qubits > self.snapshot.num_qubits:
-            raise ValueError(
-                f"circuit has {circuit.n_qubits} qubits but device {self.noise.device!r} "
-                f"has only {self.snapshot.num_qubits}"
-            )
+        if self.snapshot is not None:
+            check_fits(circuit, self.snapshot, self.noise.device)
 
     def program(self, circuit: QIDEP) -> _Program:
         """The compiled circuit (built and transpiled once, then bound many times)."""
         key = id(circuit)
         if key not in self._programs:
             self.check_circuit(circuit)
-            qc, params = build_circuit(circuit)
-            qubits = list(range(circuit.n_qubits))
-            if self.snapshot is not None:
-                # Fixed transpiler seed: the same device always gets the same qubits.
-                qc = transpile(qc, self.snapshot, optimization_level=1, seed_transpiler=0)
-                # Routing may move logical qubits; measure where each one ends up.
-                qubits = list(qc.layout.final_index_layout())
-            self._check_noise_applies(qc)
+            compiled = Compiled(circuit, self.noise.device)
+            self._check_noise_applies(compiled.qc)
             # Keep the circuit alive with its program so id() stays unique.
-            self._programs[key] = (_Program(qc, params, qubits), circuit)
+            self._programs[key] = (_Program(compiled), circuit)
         return self._programs[key][0]
 
     def layout(self, circuit: QIDEP) -> list[int]:
@@ -244,20 +239,23 @@ class AerEngine(Engine):
         return (prog.measured if measure else prog.qc), kwargs
 
     def probabilities(self, circuit: QIDEP, angles: np.ndarray) -> np.ndarray:
-        """``[B, 2^n]`` exact outcome probabilities (readout error included on a device),
-        indexed big-endian in wire order like ``qml.probs``."""
-        sim = self.simulator  # built first: it also fills the readout table
+        """``[B, 2^n]`` exact outcome probabilities (readout error included), indexed
+        big-endian in wire order like ``qml.probs``."""
+        sim = self.simulator
         qc, kwargs = self.aer_call(circuit, angles)
         result = sim.run(qc, **kwargs).result()
         probs = np.array([r.data.probabilities for r in _results(result, len(angles))], dtype=np.float64)
         n = circuit.n_qubits
         # Qiskit indexes outcomes little-endian (bit j = qubit j); reverse the axes to wire 0 first.
         probs = probs.reshape((-1,) + (2,) * n).transpose((0,) + tuple(range(n, 0, -1)))
-        for j, q in enumerate(self.program(circuit).qubits):
-            if q in self.readout:
-                # Read-out flips act on each measured qubit independently.
-                probs = np.moveaxis(np.tensordot(probs, self.readout[q], axes=([1 + j], [0])), -1, 1 + j)
-        return probs.reshape(-1, 2**n)
+        return apply_readout(probs.reshape(-1, 2**n), self.readout_matrices(circuit), n)
+
+
+def _compose(first, then):
+    """Readout matrices applied one after the other (None: no flips)."""
+    if first is None:
+        return then
+    return first if then is None else first @ then
 
 
 def _counts_expvals(result, batch: int, n: int, shots: int) -> np.ndarray:

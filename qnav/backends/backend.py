@@ -129,10 +129,17 @@ class Backend:
             "p2": dep.p2 if dep else None,
             "gate_error": ge.eps if ge else None,
             "gate_error_targets": ge.targets if ge else None,
+            "t1": noise.thermal.t1 if noise.thermal else None,
+            "t2": noise.thermal.t2 if noise.thermal else None,
+            "gate_times": list(noise.thermal.gate_times) if noise.thermal else None,
+            "amplitude_damping": noise.amplitude_damping.gamma if noise.amplitude_damping else None,
+            "phase_damping": noise.phase_damping.gamma if noise.phase_damping else None,
+            "readout_error": [noise.readout.p01, noise.readout.p10] if noise.readout else None,
             "seed": self.seed,
         }
         if noise.device is not None:
             config["device"] = noise.device
+            config["device_noise"] = list(noise.device_noise)
         return {**config, **self.engine.option_values}
 
     def describe(self) -> str:
@@ -141,6 +148,16 @@ class Backend:
             extras.append(f"shots={self.shots}")
         if self.gate_error is not None:
             extras.append(f"gate_error={self.gate_error.eps}")
+        noise = self.engine.noise
+        if noise.thermal is not None:
+            extras.append(f"t1={noise.thermal.t1:g}, t2={noise.thermal.t2:g}")
+        for label, channel in (("amplitude_damping", noise.amplitude_damping), ("phase_damping", noise.phase_damping)):
+            if channel is not None:
+                extras.append(f"{label}={channel.gamma:g}")
+        if noise.readout is not None:
+            extras.append(f"readout_error=({noise.readout.p01:g}, {noise.readout.p10:g})")
+        if noise.device is not None:
+            extras.append(f"device={noise.device}[{','.join(noise.device_noise)}]")
         return f"backend {self.name!r} on engine {self.engine.name!r}" + (f" ({', '.join(extras)})" if extras else "")
 
     def __repr__(self) -> str:

@@ -5,7 +5,12 @@ A backend is one base noise model plus modifiers, by one rule:
 - base: ``exact`` (no channel noise), ``depolarizing`` (``p1``, ``p2``) or
   ``device`` (an IBM device snapshot's calibrated noise, ``device=NAME``);
 - modifiers, on any base: ``shots=N`` (sample N shots per circuit instead of
-  exact expectation values) and ``gate_error=eps`` (the paper's over-rotation).
+  exact expectation values), ``gate_error=eps`` (the paper's over-rotation) and
+  ``readout_error=p`` or ``(p01, p10)`` (bit flips at measurement); on ``exact``
+  and ``depolarizing`` also relaxation after every gate: ``t1=, t2=`` (thermal
+  relaxation, seconds, with ``gate_times=``), ``amplitude_damping=gamma``,
+  ``phase_damping=gamma``. A device snapshot brings its own relaxation; choose
+  its parts with ``device_noise=("gate", "readout", "thermal")`` (all by default).
 
 ``shots`` and ``gate-error`` are accepted names for ``exact`` plus that
 modifier (``shots`` requires ``shots=N``; ``gate-error`` defaults to
@@ -21,7 +26,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..noise import Depolarizing, GateError, Noise
+from ..noise import (
+    DEVICE_NOISE,
+    GATE_TIMES,
+    AmplitudeDamping,
+    Depolarizing,
+    GateError,
+    Noise,
+    PhaseDamping,
+    ReadoutError,
+    ThermalRelaxation,
+    check_device_noise,
+)
 from .backend import Backend, method_reason
 from .engine import DIFF_METHODS, Engine
 from .snapshot import DEFAULT_SNAPSHOT, check_snapshot
@@ -30,7 +46,15 @@ BASES = ("exact", "depolarizing", "device")
 # Accepted names that mean a base plus a modifier.
 ALIASES = {"shots": "exact", "gate-error": "exact"}
 BACKENDS = ("exact", "shots", "depolarizing", "gate-error", "device")
-MODIFIERS = ("shots", "gate_error")
+# Modifiers beyond the base; "t1/t2" is thermal relaxation (t1= and t2= together).
+MODIFIERS = ("shots", "gate_error", "readout_error", "t1/t2", "amplitude_damping", "phase_damping")
+# Example strengths for the capability rows of the channel modifiers.
+_CAPABILITY_MODIFIERS = {
+    "readout_error": {"readout_error": 0.01},
+    "t1/t2": {"t1": 1e-4, "t2": 1e-4},
+    "amplitude_damping": {"amplitude_damping": 3e-4},
+    "phase_damping": {"phase_damping": 3e-4},
+}
 # Engine name -> (module, class); imported on first use (the Aer engine pulls in Qiskit).
 ENGINES = {"pennylane": ("qnav.backends.pennylane", "PennyLaneEngine"), "aer": ("qnav.backends.aer", "AerEngine")}
 # What `make_backend("shots")` samples when capabilities() describes it.
@@ -91,6 +115,13 @@ def check_backend(
     gate_error: float | None = None,
     gate_error_targets: str = "ansatz",
     device: str | None = None,
+    device_noise=DEVICE_NOISE,
+    t1: float | None = None,
+    t2: float | None = None,
+    gate_times: tuple[float, float] = GATE_TIMES,
+    amplitude_damping: float | None = None,
+    phase_damping: float | None = None,
+    readout_error=None,
     seed: int | None = None,
     **engine_options,
 ) -> BackendSpec:
@@ -130,13 +161,32 @@ def check_backend(
         raise ValueError(f"device={device!r} applies only to backend 'device', not {name!r}")
     if base == "device":
         device = check_snapshot(DEFAULT_SNAPSHOT if device is None else device)
+    device_noise = check_device_noise(device_noise)
+    if base != "device" and device_noise != DEVICE_NOISE:
+        raise ValueError(f"device_noise applies only to backend 'device', not {name!r}")
+    if (t1 is None) != (t2 is None):
+        raise ValueError(f"t1 and t2 set thermal relaxation together; got t1={t1!r}, t2={t2!r}")
+    relaxation = {"t1/t2": t1, "amplitude_damping": amplitude_damping, "phase_damping": phase_damping}
+    given = [k for k, v in relaxation.items() if v is not None]
+    if base == "device" and given:
+        raise ValueError(
+            f"{given[0]} does not apply to backend 'device': the snapshot brings its own relaxation "
+            f"(choose its parts with device_noise={DEVICE_NOISE})"
+        )
+    thermal = ThermalRelaxation(t1, t2, gate_times) if t1 is not None else None
+    if thermal is None and gate_times != GATE_TIMES:
+        raise ValueError("gate_times set the durations of thermal relaxation and need t1= and t2=")
+    damping = AmplitudeDamping(amplitude_damping) if amplitude_damping is not None else None
+    dephasing = PhaseDamping(phase_damping) if phase_damping is not None else None
+    readout = ReadoutError.of(readout_error) if readout_error is not None else None
     if name == "gate-error" and gate_error is None:
         gate_error = GateError().eps
     error = GateError(gate_error, gate_error_targets) if gate_error is not None else None
     if error is None and gate_error_targets not in GateError.TARGETS:
         raise ValueError(f"gate_error_targets must be one of {GateError.TARGETS}, got {gate_error_targets!r}")
 
-    spec = BackendSpec(name, base, engine, Noise(depolarizing, device), shots, error, seed, dict(engine_options))
+    noise = Noise(depolarizing, thermal, damping, dephasing, readout, device, device_noise)
+    spec = BackendSpec(name, base, engine, noise, shots, error, seed, dict(engine_options))
     if diff_method is not None:
         reason = spec.reason(diff_method)
         if reason is not None:
@@ -153,10 +203,12 @@ def make_backend(name: str, **settings) -> Backend:
     Settings (all keyword): ``engine="pennylane"`` (or ``"aer"``), ``shots=None``,
     ``p1``/``p2`` (``depolarizing``: 0.001 / 0.01 by default), ``gate_error``
     (``gate-error``: 0.01 by default), ``gate_error_targets="ansatz"``,
-    ``device="FakeManilaV2"`` (``device``), ``seed=None``, and engine options
-    (Aer: ``sampling``). Modifiers compose: ``make_backend("depolarizing",
-    shots=1000, gate_error=0.01)`` is depolarizing plus gate error, sampled with
-    1000 shots. Every rule is :func:`check_backend`'s.
+    ``readout_error`` (``p`` or ``(p01, p10)``), ``t1``/``t2`` (seconds) with
+    ``gate_times=(35.56e-9, 277.3e-9)``, ``amplitude_damping``, ``phase_damping``,
+    ``device="FakeManilaV2"`` and ``device_noise=("gate", "readout", "thermal")``
+    (``device``), ``seed=None``, and engine options (Aer: ``sampling``).
+    Modifiers compose: ``make_backend("depolarizing", shots=1000, gate_error=0.01)``
+    is depolarizing plus gate error, sampled with 1000 shots. Every rule is :func:`check_backend`'s.
     """
     spec = check_backend(name, **settings)
     engine = engine_class(spec.engine)(spec.noise, **spec.options)
@@ -166,20 +218,27 @@ def make_backend(name: str, **settings) -> Backend:
 def capabilities() -> list[dict]:
     """Every backend x installed engine x gradient method, with ``valid`` and, if not, ``reason``.
 
-    Backends are described with their default settings (``shots=1000`` for ``shots``);
-    no engine is built.
+    Backends are described with their default settings (``shots=1000`` for ``shots``),
+    and each channel modifier once on ``exact`` (``"exact+readout_error"``, ...: on
+    another base it keeps that base's methods, less adjoint for a relaxation channel);
+    ``settings`` are the :func:`make_backend` arguments the row describes. No engine is built.
     """
     rows = []
+    entries = [(name, name, {}) for name in BACKENDS]
+    entries += [(f"exact+{m}", "exact", kwargs) for m, kwargs in _CAPABILITY_MODIFIERS.items()]
     for engine, cls in installed_engines().items():
-        for name in BACKENDS:
+        for label, name, kwargs in entries:
             base = ALIASES.get(name, name)
             spec = None
+            settings = {"name": name, "engine": engine, **kwargs}
+            if name == "shots":
+                settings["shots"] = CAPABILITY_SHOTS
             if base in cls.bases:
-                spec = check_backend(name, engine=engine, shots=CAPABILITY_SHOTS if name == "shots" else None)
+                spec = check_backend(**settings)
             for method in DIFF_METHODS:
                 reason = spec.reason(method) if spec else f"backend {name!r} is not available on engine {engine!r}"
-                row = {"backend": name, "engine": engine, "diff_method": method}
-                rows.append({**row, "valid": reason is None, "reason": reason})
+                row = {"backend": label, "engine": engine, "diff_method": method}
+                rows.append({**row, "valid": reason is None, "reason": reason, "settings": settings})
     return rows
 
 

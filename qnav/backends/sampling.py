@@ -35,3 +35,34 @@ def sample_expvals(probs: torch.Tensor | np.ndarray, n_qubits: int, shots: int, 
     p /= p.sum(axis=1, keepdims=True)  # float round-off must not make multinomial refuse
     counts = rng.multinomial(shots, p)
     return counts @ z_signs(n_qubits) / shots
+
+
+def apply_readout(probs, matrices: list, n_qubits: int):
+    """Outcome probabilities ``[B, 2^n]`` after independent readout flips: wire ``j``'s bit goes
+    through the stochastic matrix ``matrices[j]`` (``M[prepared, read]``; None: no flip).
+
+    Works on numpy arrays and on torch tensors (differentiably, for backprop).
+    """
+    if all(m is None for m in matrices):
+        return probs
+    is_torch = isinstance(probs, torch.Tensor)
+    p = probs.reshape((-1,) + (2,) * n_qubits)
+    for j, m in enumerate(matrices):
+        if m is None:
+            continue
+        if is_torch:
+            m = torch.as_tensor(m, dtype=p.dtype, device=p.device)
+            p = torch.movedim(torch.tensordot(p, m, dims=([1 + j], [0])), -1, 1 + j)
+        else:
+            p = np.moveaxis(np.tensordot(p, m, axes=([1 + j], [0])), -1, 1 + j)
+    return p.reshape(-1, 2**n_qubits)
+
+
+def readout_expvals(z, matrices: list):
+    """``<Z_j>`` ``[B, n]`` after readout flips: ``(1 - p01 - p10) <Z_j> + (p10 - p01)`` per wire
+    (exact: ``<Z_j>`` depends only on wire j's marginal, which its own flips map affinely)."""
+    scale = [1.0 if m is None else 1 - m[0][1] - m[1][0] for m in matrices]
+    shift = [0.0 if m is None else m[1][0] - m[0][1] for m in matrices]
+    if isinstance(z, torch.Tensor):
+        return z * torch.tensor(scale, dtype=z.dtype) + torch.tensor(shift, dtype=z.dtype)
+    return z * np.array(scale) + np.array(shift)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import functools
 
+import numpy as np
+
 DEFAULT_SNAPSHOT = "FakeManilaV2"
 
 
@@ -47,4 +49,54 @@ def load_snapshot(name: str):
     return getattr(fake_provider, check_snapshot(name))()
 
 
-__all__ = ["DEFAULT_SNAPSHOT", "check_snapshot", "load_snapshot", "snapshot_names"]
+def device_noise_model(snapshot, parts: tuple[str, ...]):
+    """Qiskit Aer's noise model of ``snapshot`` with the chosen parts of :data:`qnav.noise.DEVICE_NOISE`.
+
+    ``NoiseModel.from_backend`` with its three flags: ``gate_error`` (each gate's
+    depolarizing part, the reported error less what relaxation explains),
+    ``thermal_relaxation`` (T1/T2 relaxation for each gate's duration) and
+    ``readout_error`` (each qubit's assignment error).
+    """
+    from qiskit_aer.noise import NoiseModel
+
+    return NoiseModel.from_backend(
+        snapshot,
+        gate_error="gate" in parts,
+        readout_error="readout" in parts,
+        thermal_relaxation="thermal" in parts,
+    )
+
+
+def device_readout(snapshot) -> dict[int, np.ndarray]:
+    """Per physical qubit, the snapshot's readout matrix ``M[prepared, read]`` (as ``from_backend`` builds it)."""
+    from qiskit_aer.noise.device import basic_device_readout_errors
+
+    return {
+        qubits[0]: np.asarray(error.probabilities, dtype=np.float64)
+        for qubits, error in basic_device_readout_errors(None, target=snapshot.target)
+    }
+
+
+def device_gate_errors(snapshot, parts: tuple[str, ...], qubits) -> list:
+    """``(gate name, qubits, QuantumError)`` of ``snapshot`` restricted to gates on ``qubits``: the
+    same errors ``device_noise_model`` attaches (both come from ``basic_device_gate_errors``)."""
+    from qiskit_aer.noise.device import basic_device_gate_errors
+
+    if "gate" not in parts and "thermal" not in parts:
+        return []
+    keep = set(qubits)
+    errors = basic_device_gate_errors(
+        None, gate_error="gate" in parts, thermal_relaxation="thermal" in parts, target=snapshot.target
+    )
+    return [(name, q, error) for name, q, error in errors if set(q) <= keep]
+
+
+__all__ = [
+    "DEFAULT_SNAPSHOT",
+    "check_snapshot",
+    "device_gate_errors",
+    "device_noise_model",
+    "device_readout",
+    "load_snapshot",
+    "snapshot_names",
+]

@@ -1,12 +1,30 @@
 """Noise models as data, independent of any engine.
 
 - :class:`Depolarizing`: depolarizing error after every gate (Qiskit's convention).
+- :class:`ThermalRelaxation`, :class:`AmplitudeDamping`, :class:`PhaseDamping`: relaxation after every gate.
+- :class:`ReadoutError`: independent bit flips at measurement, on the outcome probabilities.
 - :class:`GateError`: the Nav-Q paper's angle over-rotation, applied to the angle batch.
-- :class:`Noise`: the channel noise one backend carries, composed; what engines read.
+- :class:`Noise`: the noise one backend carries, composed; what engines read.
+
+Conventions and sources: ``docs/conventions.md`` section 2.
 """
 
 from .depolarizing import PAULIS, Depolarizing
 from .gate_error import GateError
-from .model import Noise
+from .model import DEVICE_NOISE, Noise, check_device_noise
+from .readout import ReadoutError
+from .relaxation import GATE_TIMES, AmplitudeDamping, PhaseDamping, ThermalRelaxation
 
-__all__ = ["PAULIS", "Depolarizing", "GateError", "Noise"]
+__all__ = [
+    "DEVICE_NOISE",
+    "GATE_TIMES",
+    "PAULIS",
+    "AmplitudeDamping",
+    "Depolarizing",
+    "GateError",
+    "Noise",
+    "PhaseDamping",
+    "ReadoutError",
+    "ThermalRelaxation",
+    "check_device_noise",
+]
