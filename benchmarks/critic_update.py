@@ -7,6 +7,11 @@ PennyLane QNode call per input with ``diff_method="parameter-shift"``
 (it refuses broadcast inputs that need gradients). It is measured on a few
 inputs and scaled to the batch size.
 
+Hardware-noise rows (thermal relaxation, readout error, ``device``) run on both
+engines and print the PennyLane row's ratio to the Aer row. The noisy row that
+merges each wire's rotations into one ``QubitUnitary`` (the PennyLane default on
+``default.mixed``) is also timed with one operation per rotation, in the same run.
+
     python benchmarks/critic_update.py [--inputs 500] [--baseline-inputs 10] [--repeats 3] [--json]
 """
 
@@ -26,6 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import critic_batch, median_time  # noqa: E402
 
 import qnav  # noqa: E402
+from qnav.backends import Backend  # noqa: E402
+from qnav.backends.pennylane import PennyLaneEngine  # noqa: E402
 from qnav.noise import Depolarizing  # noqa: E402
 
 warnings.filterwarnings("ignore")
@@ -36,12 +43,22 @@ SETTINGS = [
     ("shots=1000", dict(name="shots", shots=1000), 0.5, 50),
     ("depolarizing", dict(name="depolarizing"), 0.5, None),
     ("gate-error", dict(name="gate-error"), 0.5, None),
-    ("depolarizing+gate-error+shots=1000", dict(name="depolarizing", gate_error=0.01, shots=1000), 0.5, 50),
+    ("depolarizing+gate-error+shots=1000", dict(name="depolarizing", gate_error=0.01, shots=1000), 0.05, 50),
 ]
+# (label, make_backend kwargs): on both engines; targets: parameter-shift <= 0.3 s, device backprop <= 0.1 s.
+# T1 = T2 = 100 us is of the order of FakeManilaV2's qubits (T1 125-180 us, T2 25-100 us).
+NOISE_SETTINGS = [
+    ("thermal t1=t2=100us", dict(name="exact", t1=1e-4, t2=1e-4)),
+    ("readout 0.01", dict(name="exact", readout_error=0.01)),
+    ("device FakeManilaV2", dict(name="device")),
+    ("device FakeManilaV2 gate,readout", dict(name="device", device_noise=("gate", "readout"))),
+]
+NOISE_TARGETS = {"parameter-shift": 0.3, "backprop": None}
+DEVICE_BACKPROP_TARGET = 0.1
 
 
-def qnav_update(backend_kwargs, method, circuit, n_inputs, repeats):
-    backend = qnav.make_backend(**backend_kwargs, seed=0)
+def qnav_update(backend_kwargs, method, circuit, n_inputs, repeats, backend=None):
+    backend = backend or qnav.make_backend(**backend_kwargs, seed=0)
     x, w = critic_batch(circuit, n_inputs)
 
     def step():
@@ -95,6 +112,33 @@ def per_step_baseline(backend_kwargs, circuit, n_inputs, n_measured, repeats):
     return median_time(run, repeats) * n_inputs / n_measured
 
 
+def noise_rows(circuit, n_inputs, repeats, aer=True) -> list[dict]:
+    """Thermal relaxation, readout error and device rows on PennyLane (every valid method) and Aer."""
+    rows = []
+    for label, kwargs in NOISE_SETTINGS:
+        aer_seconds = None
+        if aer:
+            aer_seconds, _ = qnav_update({**kwargs, "engine": "aer"}, "parameter-shift", circuit, n_inputs, repeats)
+            rows.append({"engine": "aer", "backend": label, "diff_method": "parameter-shift", "seconds": aer_seconds})
+        for method in qnav.make_backend(**kwargs).diff_methods:
+            seconds, circuits = qnav_update(kwargs, method, circuit, n_inputs, repeats)
+            target = NOISE_TARGETS.get(method)
+            if method == "backprop" and kwargs["name"] == "device":
+                target = DEVICE_BACKPROP_TARGET
+            rows.append(
+                {
+                    "engine": "pennylane",
+                    "backend": label,
+                    "diff_method": method,
+                    "seconds": seconds,
+                    "circuits": circuits,
+                    "target_seconds": target,
+                    "vs_aer": seconds / aer_seconds if aer_seconds else None,
+                }
+            )
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--inputs", type=int, default=500)
@@ -130,6 +174,29 @@ def main(argv=None):
                     "target_speedup": target_x if method == "parameter-shift" else None,
                 }
             )
+    # The merged-rotation path against one operation per rotation, same settings, same run.
+    label, kwargs, _, _ = SETTINGS[-1]
+    merged = next(r for r in rows if r["backend"] == label and r["diff_method"] == "parameter-shift")
+    ref = qnav.make_backend(**kwargs, seed=0)
+    plain = Backend(
+        ref.name,
+        PennyLaneEngine(ref.engine.noise, merge_rotations=False),
+        shots=ref.shots,
+        gate_error=ref.gate_error,
+        seed=0,
+    )
+    seconds, circuits = qnav_update(kwargs, "parameter-shift", circuit, args.inputs, args.repeats, plain)
+    rows.append(
+        {
+            "engine": "pennylane",
+            "backend": label + " (one op per rotation)",
+            "diff_method": "parameter-shift",
+            "seconds": seconds,
+            "circuits": circuits,
+            "note": f"merged QubitUnitary path {seconds / merged['seconds']:.2f}x faster",
+        }
+    )
+    rows += noise_rows(circuit, args.inputs, args.repeats, aer=not args.no_aer)
     if not args.no_aer:
         try:
             from aer_rows import aer_rows
@@ -159,9 +226,13 @@ def main(argv=None):
             goals.append(f">={r['target_speedup']}x {'ok' if r['speedup'] >= r['target_speedup'] else 'MISSED'}")
         if r.get("over_floor") is not None:
             goals.append(f"{r['over_floor']:.2f}x Aer floor")
+        if r.get("vs_aer") is not None:
+            goals.append(f"{r['vs_aer']:.2f}x the Aer row")
+        if r.get("note"):
+            goals.append(r["note"])
         print(
             f"{r['engine']:<9} {r['backend']:<36} {r['diff_method']:<16} {r['seconds']:>8.3f} "
-            f"{base if base is None else format(base, '10.2f'):>10} "
+            f"{'-' if base is None else format(base, '10.2f'):>10} "
             f"{'' if base is None else format(r['speedup'], '8.0f') + 'x':>9}  {', '.join(goals)}"
         )
 
