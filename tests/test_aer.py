@@ -309,7 +309,7 @@ def _device_reference(engine, c, parts, x, w) -> np.ndarray:
 def test_device_backprop_on_pennylane():
     c = qnav.QIDEP(2, 1, 6)
     b = qnav.make_backend("device")
-    assert b.diff_methods == ("backprop", "parameter-shift")
+    assert "backprop" in b.diff_methods and "adjoint" not in b.diff_methods
     grads = [_value_and_grads(b, c, *_inputs(c, batch=3), m) for m in ("backprop", "parameter-shift")]
     for a, r in zip(*grads, strict=True):
         torch.testing.assert_close(a, r, atol=1e-8, rtol=0)

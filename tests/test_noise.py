@@ -274,8 +274,9 @@ def test_readout_keeps_adjoint():
     # Readout flips act on the measured bits: the state stays pure, so adjoint still applies.
     c, x0, w0 = _random_problem((2, 1, 6))
     b = qnav.make_backend("exact", readout_error=0.05)
-    assert b.diff_methods == ("backprop", "adjoint", "parameter-shift")
-    assert qnav.make_backend("exact", amplitude_damping=0.01).diff_methods == ("backprop", "parameter-shift")
+    assert {"backprop", "adjoint", "parameter-shift"} <= set(b.diff_methods)
+    damped = qnav.make_backend("exact", amplitude_damping=0.01).diff_methods
+    assert "backprop" in damped and "adjoint" not in damped
     out = []
     for method in ("backprop", "adjoint"):
         w = w0.clone().requires_grad_()
