@@ -271,8 +271,6 @@ class Yielding(Driver):
         self.min_ped_speed, self.bracket_points = float(min_ped_speed), int(bracket_points)
         self.assumed_delays = tuple(float(d) for d in assumed_delays)
         res_long, res_lat = spec.grid_resolution
-        rows = int(round(spec.grid_ahead / res_long)) + 1  # any row count works; only centres matter
-        self._row_centres = spec.grid_ahead - (np.arange(4 * rows) + 0.5) * res_long
         self._res = (res_long, res_lat)
         self._lat_err = _centre_error(res_lat, spec.ped_size)
         self._half_extent_long = CAR_LENGTH / 2 + spec.ped_size / 2 + margin_long
