@@ -86,3 +86,11 @@ def test_train_config_checks_its_env_before_anything_is_built():
     with pytest.raises(ValueError, match="max_ped_speed"):
         TrainConfig(env={**TrainConfig().env, "max_ped_speed": -1}).validate()
     TrainConfig().validate()
+
+
+def test_a_bad_config_at_reset_changes_nothing():
+    env = PedestrianCrossingEnv(config={"max_steps": 30})
+    with pytest.raises(ValueError, match="max_steps"):
+        env.reset(options={"config": {"max_steps": 0}})
+    assert env.config["max_steps"] == 30
+    env.reset(seed=0)  # still usable with its old config

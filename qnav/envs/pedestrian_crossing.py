@@ -483,9 +483,11 @@ class PedestrianCrossingEnv(AbstractEnv):
             )
         new_config = options.get("config")
         scene = None
+        # Validate against the config this episode will use, before changing any state.
+        cfg = {**self.config, **(new_config or {})}
+        if new_config:
+            check_full_config(cfg, self.default_config())
         if given:
-            # Validate against the config this episode will use, before changing any state.
-            cfg = {**self.config, **(new_config or {})}
             scene = validate_scene(
                 options["ped_speed"], options["ped_distance"], cfg["max_ped_speed"], cfg["ped_position"]
             )
