@@ -336,11 +336,12 @@ def _cmd_backends(args) -> int:
     table = {}
     for r in rows:
         table.setdefault((r["backend"], r["engine"]), {})[r["diff_method"]] = "yes" if r["valid"] else "-"
-    head = f"{'backend':<14} {'engine':<10} " + " ".join(f"{m:<16}" for m in DIFF_METHODS)
+    width = max(len(b) for b, _ in table)  # modifier rows ("exact+amplitude_damping") are long
+    head = f"{'backend':<{width}} {'engine':<10} " + " ".join(f"{m:<16}" for m in DIFF_METHODS)
     print(head)
     print("-" * len(head))
     for (backend, engine), cells in table.items():
-        print(f"{backend:<14} {engine:<10} " + " ".join(f"{cells[m]:<16}" for m in DIFF_METHODS))
+        print(f"{backend:<{width}} {engine:<10} " + " ".join(f"{cells[m]:<16}" for m in DIFF_METHODS))
     print("\n'-': invalid; `qnav backends --json` gives the reason for each cell.")
     return 0
 
