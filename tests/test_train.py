@@ -273,7 +273,7 @@ def test_resume_drops_a_half_written_row(tmp_path):
             ["train", "--model", "nava2c", "--diff-method", "parameter-shift", "--out", "X"],
             ["--diff-method", "--model navq"],
         ),
-        (["train", "--backend", "device", "--out", "X"], ["device", "engine"]),
+        (["train", "--backend", "device", "--device", "FakeNowhere", "--out", "X"], ["unknown device", "FakeManilaV2"]),
         (["train", "--out", "X", "--resume"], ["--resume", "no run"]),
         (["train"], ["--out"]),
         (["eval", "nowhere"], ["not a qnav run directory"]),
