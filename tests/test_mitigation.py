@@ -159,7 +159,7 @@ def test_device_noise_mitigation():
     c, x, w = _problem(batch=6, seed=1)
     device = qnav.make_backend("device", engine="aer")  # one engine: each folded circuit is transpiled once
     raw = _error(device, c, x, w)
-    ro = _error(mitigate(device, "readout"), c, x, w)
+    ro = _error(mitigate(device, "readout"), c, x, w)  # the snapshot's readout table, no calibration circuits
     zne = _error(mitigate(device, "zne"), c, x, w)
     both = _error(mitigate(device, "readout+zne"), c, x, w)
     assert raw > 0.02
@@ -279,3 +279,16 @@ def test_critic_takes_mitigation():
     assert critic.backend.mitigation == ("zne",) and critic.backend.config()["zne_scales"] == [1, 3, 5]
     critic(torch.randn(2, 6)).sum().backward()
     assert critic.backend.stats.calls == 3
+
+
+@pytest.mark.parametrize("engine", ["pennylane", "aer"])
+def test_readout_mitigation_of_the_readout_error_model(engine):
+    # the backend's own ReadoutError modifier, found through the engine's readout matrices ("auto")
+    if engine == "aer":
+        pytest.importorskip("qiskit_aer")
+    c, x, w = _problem(batch=4)
+    noisy = qnav.make_backend("exact", engine=engine, readout_error=(0.03, 0.1))
+    assert _error(noisy, c, x, w) > 0.05
+    b = mitigate(noisy, "readout")
+    assert b.readout.resolve(b) == "device" and _error(b, c, x, w) < 1e-9
+    assert b.mitigation_stats["calibration_circuits"] == 0

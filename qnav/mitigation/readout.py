@@ -14,8 +14,9 @@ many-qubit bitstring distributions, which qnav never needs, so it is not called 
 
 Where the flip probabilities come from (``source``):
 
-- ``"device"``: the device snapshot's calibrated readout errors (Aer ``device``
-  backend), for the physical qubits each executed circuit is measured on;
+- ``"device"``: the readout error the backend models (a device snapshot's calibrated
+  readout errors for the physical qubits each executed circuit is measured on, then any
+  ``readout_error`` modifier), from the engine's ``readout_matrices``;
 - ``"calibrate"``: two calibration circuits per qubit layout (all qubits in ``|0>``, and
   all flipped to ``|1>`` by ``RX(pi)``) run once on the backend itself, with its shots
   and noise, counted in ``backend.stats``: ``p01 = (1 - <Z_j>_0) / 2``,
@@ -38,10 +39,12 @@ from ..circuit import Gate
 SOURCES = ("auto", "device", "calibrate")
 
 
-def _device_engine(engine) -> bool:
-    """An engine running a device snapshot's noise, with its calibrated readout table (Aer ``device``)."""
-    noise = getattr(engine, "noise", None)
-    return getattr(noise, "device", None) is not None and hasattr(engine, "readout")
+def _model_readout(backend) -> bool:
+    """The backend models readout error: a device snapshot's (with its ``readout`` part) or a ``readout_error``."""
+    noise = getattr(backend.engine, "noise", None)
+    if getattr(noise, "readout", None) is not None:
+        return True
+    return getattr(noise, "device", None) is not None and "readout" in getattr(noise, "device_noise", ("readout",))
 
 
 class PrepCircuit:
@@ -89,7 +92,7 @@ class ReadoutMitigation:
         """The concrete source for ``backend``: ``auto`` picks the device snapshot where there is one."""
         if self.source != "auto":
             return self.source
-        if _device_engine(backend.engine):
+        if _model_readout(backend) and hasattr(backend.engine, "readout_matrices"):
             return "device"
         model = getattr(backend, "readout_error", None)
         if model is not None:
@@ -97,7 +100,7 @@ class ReadoutMitigation:
         return "calibrate"
 
     def has_readout_error(self, backend) -> bool:
-        if _device_engine(backend.engine) or getattr(backend, "readout_error", None) is not None:
+        if _model_readout(backend) or getattr(backend, "readout_error", None) is not None:
             return True
         return isinstance(self.source, tuple | list)
 
@@ -112,17 +115,16 @@ class ReadoutMitigation:
         key = (source, layout)
         if key not in self._cache:
             self._cache[key] = (
-                self._device(engine, layout) if source == "device" else self._calibrate(backend, n, layout)
+                self._device(engine, circuit) if source == "device" else self._calibrate(backend, n, layout)
             )
         return self._cache[key]
 
     @staticmethod
-    def _device(engine, layout) -> tuple[np.ndarray, np.ndarray]:
-        if not _device_engine(engine):
-            raise ValueError("readout source 'device' needs a device backend (make_backend('device', engine='aer'))")
-        engine.simulator  # noqa: B018 (building the simulator reads the snapshot's readout table)
+    def _device(engine, circuit) -> tuple[np.ndarray, np.ndarray]:
+        if not hasattr(engine, "readout_matrices"):
+            raise ValueError(f"readout source 'device' needs an engine that models readout, not {engine.name!r}")
         eye = np.eye(2)
-        tables = [engine.readout.get(q, eye) for q in layout]  # rows: prepared 0/1, columns: read 0/1
+        tables = [eye if m is None else np.asarray(m) for m in engine.readout_matrices(circuit)]  # [prepared, read]
         return np.array([t[0, 1] for t in tables]), np.array([t[1, 0] for t in tables])
 
     def _calibrate(self, backend, n: int, layout) -> tuple[np.ndarray, np.ndarray]:
