@@ -22,14 +22,13 @@ from pathlib import Path
 
 warnings.filterwarnings("ignore")
 
-from qnav.config import TRAINING_ENV, TrainConfig  # noqa: E402
+from qnav.config import TrainConfig  # noqa: E402
 from qnav.rundir import RunDir  # noqa: E402
 from qnav.trainer import train  # noqa: E402
 
 # every episode lasts max_steps decisions: no goal within reach, one scene whose pedestrian never
 # starts (grid entries: start, stop, step)
 FULL_LENGTH_ENV = {
-    **TRAINING_ENV,
     "goal_distance": 2000.0,
     "train_grid": {"ped_speed": [1.0, 1.0, 0.1], "ped_distance": [0.0, 0.0, 1.0]},
 }

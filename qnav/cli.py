@@ -11,25 +11,12 @@ import dataclasses
 import json
 import os
 import sys
-import warnings
+import typing
 
-from .config import MODELS, TrainConfig
+from .config import SEED_LIMIT, TRAINING_ENV, ConfigError, TrainConfig, field_type
 
 EXIT_USAGE = 2
-# Flags that only mean something for the quantum critic (Nav-Q).
-QUANTUM_FLAGS = (
-    "backend",
-    "engine",
-    "diff_method",
-    "shots",
-    "p1",
-    "p2",
-    "gate_error",
-    "gate_error_targets",
-    "device",
-    "qubits",
-    "layers",
-)
+RECORD_SCENE = (1.5, 30.0)  # default scene of eval --record: ped_speed [m/s], ped_distance [m]
 
 
 class UsageError(Exception):
@@ -38,97 +25,100 @@ class UsageError(Exception):
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line instead of usage + message
-        raise UsageError(f"{self.prog}: {message}")
+        raise UsageError(f"{self.prog}: error: {message}")
 
 
-def _int_at_least(minimum: int, what: str):
+def _int_at_least(minimum: int, what: str, limit: int | None = None):
     def parse(text):
         try:
             value = int(text)
         except ValueError:
             value = None
-        if value is None or value < minimum:
-            raise argparse.ArgumentTypeError(f"expected a {what} integer, got {text!r}")
+        if value is None or value < minimum or (limit is not None and value >= limit):
+            bound = f" below {limit}" if limit is not None else ""
+            raise argparse.ArgumentTypeError(f"expected a {what} integer{bound}, got {text!r}")
         return value
 
     return parse
 
 
 _positive_int = _int_at_least(1, "positive")
-_nonneg_int = _int_at_least(0, "non-negative")
+
+
+def _scalar(kind: type, optional: bool):
+    """argparse ``type`` of a config field: ``int`` / ``float`` / ``str``, plus ``none`` if optional.
+    Ranges are not checked here: :meth:`TrainConfig.validate` does that for flags and API alike."""
+
+    def parse(text):
+        if optional and text.lower() == "none":
+            return None
+        try:
+            return kind(text)
+        except ValueError:
+            what = {int: "an integer", float: "a number"}.get(kind, kind.__name__)
+            raise argparse.ArgumentTypeError(f"expected {what}{' or none' if optional else ''}, got {text!r}") from None
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
+
+
+def _env_item(text: str) -> tuple[str, object]:
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected KEY=JSON, got {text!r}")
+    try:
+        return key, json.loads(raw)
+    except json.JSONDecodeError:
+        return key, raw  # a bare string
+
+
+def _add_config_flags(parser: argparse.ArgumentParser) -> None:
+    """One flag per :class:`TrainConfig` field: name, type, choices, default and help from its declaration.
+
+    Every flag defaults to "not given" (``SUPPRESS``), so that ``--resume`` can tell which ones were given."""
+    hints = typing.get_type_hints(TrainConfig)
+    defaults = TrainConfig()
+    for f in dataclasses.fields(TrainConfig):
+        kind, optional = field_type(hints[f.name])
+        flag = "--" + f.name.replace("_", "-")
+        text = f.metadata["help"].replace("%", "%%")
+        if kind is dict:  # env: repeatable KEY=JSON overrides
+            parser.add_argument(
+                flag,
+                action="append",
+                type=_env_item,
+                default=argparse.SUPPRESS,
+                metavar="KEY=JSON",
+                help=f"{text}, e.g. --env max_steps=300 (repeatable; training defaults {TRAINING_ENV})",
+            )
+            continue
+        default = getattr(defaults, f.name)
+        parser.add_argument(
+            flag,
+            type=_scalar(kind, optional),
+            choices=f.metadata.get("choices"),
+            default=argparse.SUPPRESS,
+            metavar=None if "choices" in f.metadata else f.name.upper(),
+            help=f"{text} (default {'none' if default is None else default})",
+        )
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    from .backends import BACKENDS, DIFF_METHODS
-
     parser = _Parser(prog="qnav", description="Noise and hardware realism for quantum-supported RL (Nav-Q).")
     sub = parser.add_subparsers(dest="command", metavar="{train,eval,backends,budget}", parser_class=_Parser)
     sub.required = True
 
-    d = TrainConfig()
     t = sub.add_parser(
         "train",
         help="train Nav-Q or NavA2C on scenario 1",
         description="Train Nav-Q (quantum critic) or NavA2C (classical critic) on the "
         "pedestrian-crossing scenario. Backend flags compose like make_backend: "
-        "--backend depolarizing --gate-error 0.01 --shots 1000.",
+        "--backend depolarizing --gate-error 0.01 --shots 1000. Optional numbers take 'none'.",
     )
-    # Every flag defaults to None so that --resume can tell which ones were given.
-    t.add_argument("--model", choices=MODELS, default=None, help=f"default {d.model}")
-    t.add_argument("--backend", choices=BACKENDS, default=None, help=f"quantum backend (default {d.backend})")
-    t.add_argument("--engine", choices=("pennylane", "aer"), default=None, help=f"default {d.engine}")
-    t.add_argument("--diff-method", choices=DIFF_METHODS, default=None, help=f"default {d.diff_method}")
-    t.add_argument("--shots", type=_positive_int, default=None, help="shots per circuit (default exact)")
-    t.add_argument("--p1", type=float, default=None, help="one-qubit depolarizing strength (default 0.001)")
-    t.add_argument("--p2", type=float, default=None, help="two-qubit depolarizing strength (default 0.01)")
-    t.add_argument("--gate-error", type=float, default=None, metavar="EPS", help="over-rotation strength")
-    t.add_argument("--gate-error-targets", choices=("ansatz", "all"), default=None, help="default ansatz")
-    t.add_argument("--device", default=None, metavar="NAME", help="device snapshot for --backend device")
-    t.add_argument("--qubits", type=_positive_int, default=None, help=f"default {d.qubits}")
-    t.add_argument("--layers", type=_positive_int, default=None, help=f"default {d.layers}")
-    t.add_argument("--latent-dim", type=_positive_int, default=None, help=f"LSTM size (default {d.latent_dim})")
-    t.add_argument("--episodes", type=_positive_int, default=None, help=f"default {d.episodes}")
-    t.add_argument("--seed", type=_nonneg_int, default=None, help=f"default {d.seed}")
-    t.add_argument("--lr", type=float, default=None, help=f"Adam learning rate (default {d.lr})")
-    t.add_argument("--entropy-coef", type=float, default=None, help=f"default {d.entropy_coef}")
-    t.add_argument(
-        "--entropy-coef-final",
-        type=float,
-        default=None,
-        help=f"entropy bonus at the last episode, linear schedule (default {d.entropy_coef_final}; "
-        "equal to --entropy-coef for a constant bonus)",
-    )
-    t.add_argument(
-        "--return-normalization",
-        choices=("running", "episode", "none"),
-        default=None,
-        help=f"how returns are normalised (default {d.return_normalization})",
-    )
-    t.add_argument("--value-coef", type=float, default=None, help=f"value-loss weight (default {d.value_coef})")
-    t.add_argument(
-        "--gae-lambda",
-        type=float,
-        default=None,
-        help="generalised advantage estimation with this lambda (default: Monte Carlo returns)",
-    )
-    t.add_argument("--gamma", type=float, default=None, help=f"discount (default {d.gamma})")
-    t.add_argument("--checkpoint-every", type=_positive_int, default=None, help=f"default {d.checkpoint_every}")
-    t.add_argument(
-        "--env",
-        action="append",
-        default=None,
-        metavar="KEY=JSON",
-        help=f"override an env config key, e.g. --env max_steps=300 (repeatable; training defaults {d.env})",
-    )
+    _add_config_flags(t)
     t.add_argument("--out", required=True, metavar="DIR", help="run directory")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
-    t.add_argument(
-        "--threads",
-        type=_positive_int,
-        default=1,
-        help="torch threads (default 1: fastest per run; run seeds in parallel instead)",
-    )
 
     e = sub.add_parser(
         "eval",
@@ -140,7 +130,7 @@ def _build_parser() -> argparse.ArgumentParser:
     e.add_argument("--scenes", choices=("test", "train"), default="test", help="scene grid (default test)")
     e.add_argument("--deterministic", action="store_true", help="greedy actions instead of sampling")
     e.add_argument("--limit", type=_positive_int, default=None, help="evaluate an even spread of N scenes")
-    e.add_argument("--seed", type=_nonneg_int, default=0)
+    e.add_argument("--seed", type=_int_at_least(0, "non-negative", SEED_LIMIT), default=0, help="default 0")
     e.add_argument("--json", action="store_true", help="print the metrics as JSON")
     e.add_argument(
         "--record",
@@ -153,8 +143,8 @@ def _build_parser() -> argparse.ArgumentParser:
         nargs=2,
         type=float,
         metavar=("PED_SPEED", "PED_DISTANCE"),
-        default=(1.5, 30.0),
-        help="scene of --record (default 1.5 m/s, 30 m)",
+        default=None,
+        help=f"scene of --record (default {RECORD_SCENE[0]} m/s, {RECORD_SCENE[1]:g} m)",
     )
     e.add_argument("--no-progress", action="store_true")
 
@@ -197,90 +187,56 @@ def _add_budget_parser(sub) -> None:
     g.add_argument("--json", action="store_true", help="print the budget as JSON")
 
 
-def _config_from_args(args) -> tuple[TrainConfig, dict]:
-    given = {}
-    for f in dataclasses.fields(TrainConfig):
-        value = getattr(args, f.name, None)
-        if f.name == "env":
-            continue
-        if value is not None:
-            given[f.name] = value
-    if args.env:
-        env = dict(TrainConfig().env)  # flags add to the training defaults
-        for item in args.env:
-            key, sep, raw = item.partition("=")
-            if not sep or not key:
-                raise UsageError(f"qnav train: --env expects KEY=JSON, got {item!r}")
-            try:
-                env[key] = json.loads(raw)
-            except json.JSONDecodeError:
-                env[key] = raw
-        given["env"] = env
-    return TrainConfig(**given), given
+def _given_settings(args) -> dict:
+    """The :class:`TrainConfig` fields given on the command line (``--env`` items as one dict)."""
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    given = {k: v for k, v in vars(args).items() if k in names}
+    if "env" in given:
+        given["env"] = dict(given["env"])  # TrainConfig adds them to the training defaults
+    return given
 
 
 def _cmd_train(args) -> int:
     from .rundir import RunDir
-    from .trainer import train
+    from .trainer import TrainingDiverged, train
 
-    config, given = _config_from_args(args)
-    run = RunDir(args.out)
-    if args.resume:
-        if not run.exists():
-            raise UsageError(
-                f"qnav train: --resume: {args.out} holds no run (no config.json); drop --resume to start one"
-            )
-        saved = TrainConfig.from_dict(run.read_config())
-        conflicts = [k for k, v in given.items() if k != "episodes" and getattr(saved, k) != v]
-        if conflicts:
-            k = conflicts[0]
-            raise UsageError(
-                f"qnav train: --resume: the run was started with {k}={getattr(saved, k)!r}, not "
-                f"{given[k]!r}; drop the flag (only --episodes may change on resume)"
-            )
-        if "episodes" in given:
-            saved.episodes = given["episodes"]
-        config = saved
-    elif run.exists():
-        raise UsageError(
-            f"qnav train: {args.out} already holds a run; add --resume to continue it or choose another --out"
-        )
-    if config.model == "nava2c":
-        quantum = [k for k in QUANTUM_FLAGS if k in given]
-        if quantum:
-            flag = "--" + quantum[0].replace("_", "-")
-            raise UsageError(f"qnav train: {flag} configures the quantum critic and applies only to --model navq")
+    given = _given_settings(args)
+    if not args.out.strip():
+        raise UsageError("qnav train: error: --out must name a directory, got an empty string")
     try:
-        config.validate()
-        _check_backend(config)
+        run = RunDir(args.out)
         if args.resume:
-            checkpoint = run.load_checkpoint()
-            if checkpoint is not None and config.episodes < checkpoint["episode"]:
+            if not run.exists():
                 raise UsageError(
-                    f"qnav train: --episodes {config.episodes} is fewer than the {checkpoint['episode']} "
-                    "episodes this run already has"
+                    f"qnav train: --resume: {args.out} holds no run (no config.json); drop --resume to start one"
                 )
+            saved = TrainConfig.from_dict(run.read_config())
+            config = dataclasses.replace(saved, **given).validate()
+            checkpoint = run.load_checkpoint()
+            config.check_resume(saved, checkpoint["episode"] if checkpoint is not None else 0)
+        elif run.exists():
+            raise UsageError(
+                f"qnav train: {args.out} already holds a run; add --resume to continue it or choose another --out"
+            )
+        else:
+            config = TrainConfig(**given).validate()
         run.path.mkdir(parents=True, exist_ok=True)
+    except ConfigError as err:
+        raise UsageError(f"qnav train: error: --{err.field.replace('_', '-')}: {err}") from None
     except (ValueError, TypeError) as err:
-        raise UsageError(f"qnav: error: {err}") from None
+        raise UsageError(f"qnav train: error: {err}") from None
     except OSError as err:
         raise UsageError(f"qnav train: cannot use --out {args.out}: {err.strerror or err}") from None
-    # From here on a failure is not a usage error (traceback), except a locked or inconsistent run directory.
+    # From here on a failure is not a usage error (traceback), except a locked or inconsistent run
+    # directory, or a diverged run.
     from .rundir import RunDirError
 
     try:
-        path = train(config, args.out, resume=args.resume, progress=not args.no_progress, threads=args.threads)
-    except RunDirError as err:
+        path = train(config, args.out, resume=args.resume, progress=not args.no_progress)
+    except (RunDirError, TrainingDiverged) as err:
         raise UsageError(f"qnav train: {err}") from None
     print(f"run saved to {path}")
     return 0
-
-
-def _check_backend(config: TrainConfig) -> None:
-    """Build the critic once so that invalid backend combinations fail before any file is written."""
-    from .trainer import make_critic
-
-    make_critic(config)
 
 
 def _cmd_eval(args) -> int:
@@ -289,6 +245,8 @@ def _cmd_eval(args) -> int:
     from .evaluation import evaluate_run, format_metrics, format_split
     from .rundir import RunDir, RunDirError
 
+    if args.record_scene is not None and not args.record:
+        raise UsageError("qnav eval: --record-scene chooses the scene of --record; add --record PATH")
     torch.set_num_threads(1)
     run = RunDir(args.run_dir)
     if not run.exists():
@@ -298,10 +256,9 @@ def _cmd_eval(args) -> int:
     if args.record:
         from .evaluation import record_run_episode
 
+        speed, distance = args.record_scene or RECORD_SCENE
         try:
-            rec = record_run_episode(
-                args.run_dir, args.record, ped_speed=args.record_scene[0], ped_distance=args.record_scene[1]
-            )
+            rec = record_run_episode(args.run_dir, args.record, ped_speed=speed, ped_distance=distance)
         except ValueError as err:
             raise UsageError(f"qnav eval: --record: {err}") from None
         print(f"recorded {rec['steps']} steps to {args.record}", file=sys.stderr)
@@ -372,7 +329,6 @@ def _cmd_budget(args) -> int:
 
 def main(argv=None) -> int:
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-    warnings.filterwarnings("ignore", category=UserWarning)
     parser = _build_parser()
     args = argparse.Namespace(command=None)
     try:
@@ -387,6 +343,14 @@ def main(argv=None) -> int:
         hint = "; continue with the same command plus --resume" if args.command == "train" else ""
         print(f"qnav: interrupted{hint}", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader of stdout went away (`qnav eval RUN | head -3`): stop quietly. stdout is pointed
+        # at /dev/null so that the interpreter's final flush does not fail a second time.
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 141  # what a shell reports for a writer stopped by SIGPIPE (128 + 13)
 
 
 if __name__ == "__main__":

@@ -1,10 +1,24 @@
-"""Training configuration: every flag of ``qnav train`` with its default, in one place."""
+"""Training configuration: every setting of ``qnav train`` declared once, with its rules.
+
+Each field of :class:`TrainConfig` carries its default, its help text and its accepted values
+(``field(metadata=...)``); ``qnav train``'s flags are generated from these fields (the pattern of
+CleanRL's ``Args`` dataclass: one declaration gives flag, default and help), and
+:meth:`TrainConfig.validate` checks every rule, so the API and the command line accept exactly the
+same settings. Choices come from the modules that define them (``BACKENDS``, ``DIFF_METHODS``,
+``ENGINES``, ``GateError.TARGETS``), never re-typed here.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import types
+import typing
 from dataclasses import dataclass, field
+
+from .backends import BACKENDS, DIFF_METHODS
+from .backends.registry import ENGINES
+from .noise import GateError
 
 MODELS = ("navq", "nava2c")
 # The agent decides every 0.2 s (4 simulation steps of 0.05 s) for at most 125 decisions, i.e. the
@@ -12,121 +26,172 @@ MODELS = ("navq", "nava2c")
 # episode A2C was too noisy to learn within 2500 episodes here. The car's top speed is the 50 km/h
 # limit (a speed limiter): with targets up to 60 km/h a sampled policy cannot hold exactly 50, so it
 # either pays the over-speeding penalty or hovers at 30-45 km/h, where it meets more pedestrians in
-# its lane (README, "Learning check").
+# its lane (README, "Learning check"). ``TrainConfig.env`` always starts from these: the merge is
+# done in ``TrainConfig.__post_init__`` and nowhere else.
 TRAINING_ENV = {"policy_frequency": 5, "max_steps": 125, "max_speed_kmh": 50.0}
 RETURN_NORMALIZATIONS = ("running", "episode", "none")
+# torch.manual_seed accepts seeds in [0, 2**64)
+SEED_LIMIT = 2**64
+
+
+class ConfigError(ValueError):
+    """A setting that breaks a rule; ``field`` names it (the CLI turns it into its flag)."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
+
+
+def setting(default=None, help: str = "", *, factory=None, quantum: bool = False, **rules):
+    """A :class:`TrainConfig` field: default, help, and the rules ``validate`` checks.
+
+    Rules: ``choices`` (a tuple of accepted values), ``min`` / ``max`` (inclusive bounds),
+    ``above`` (exclusive lower bound). ``quantum=True`` marks a setting of the quantum critic,
+    which must keep its default for ``model="nava2c"``.
+    """
+    metadata = {"help": help, "quantum": quantum, **rules}
+    if factory is not None:
+        return field(default_factory=factory, metadata=metadata)
+    return field(default=default, metadata=metadata)
 
 
 @dataclass
 class TrainConfig:
     # model
-    model: str = "navq"  # navq (quantum critic) or nava2c (classical critic)
-    qubits: int = 2
-    layers: int = 1
-    latent_dim: int = 6  # LSTM hidden size = critic input size
-    feature_dim: int = 32  # CNN feature size
-    # quantum backend (navq only)
-    backend: str = "exact"
-    engine: str = "pennylane"
-    diff_method: str = "backprop"
-    shots: int | None = None
-    p1: float | None = None
-    p2: float | None = None
-    gate_error: float | None = None
-    gate_error_targets: str = "ansatz"
-    device: str | None = None
+    model: str = setting("navq", "navq: quantum critic (Nav-Q); nava2c: classical critic (NavA2C)", choices=MODELS)
+    qubits: int = setting(2, "qubits of the QIDEP circuit", quantum=True, min=1)
+    layers: int = setting(1, "variational layers of the QIDEP circuit", quantum=True, min=1)
+    latent_dim: int = setting(6, "LSTM hidden size = critic input size", min=1)
+    feature_dim: int = setting(32, "CNN feature size", min=1)
+    # quantum backend (navq only); the backend factory checks how they combine
+    backend: str = setting("exact", "quantum backend (base noise model)", quantum=True, choices=BACKENDS)
+    engine: str = setting("pennylane", "simulator that executes the circuit", quantum=True, choices=tuple(ENGINES))
+    diff_method: str = setting("backprop", "gradient method of the quantum critic", quantum=True, choices=DIFF_METHODS)
+    shots: int | None = setting(None, "shots per circuit (none: exact expectation values)", quantum=True, min=1)
+    p1: float | None = setting(None, "one-qubit depolarizing strength (none: 0.001)", quantum=True)
+    p2: float | None = setting(None, "two-qubit depolarizing strength (none: 0.01)", quantum=True)
+    gate_error: float | None = setting(None, "over-rotation strength (gate error)", quantum=True)
+    gate_error_targets: str = setting(
+        "ansatz", "gates the gate error perturbs", quantum=True, choices=GateError.TARGETS
+    )
+    device: str | None = setting(None, "device snapshot for --backend device", quantum=True)
     # training (paper and authors' code)
-    episodes: int = 2500
-    seed: int = 0
-    lr: float = 3e-3  # paper: 5e-4 (see README, "Learning check")
-    gamma: float = 0.99
-    value_coef: float = 1.0
-    entropy_coef: float = 0.001  # entropy bonus at the first episode
-    # linear schedule to this value at the last episode (None or = entropy_coef: constant). Decaying
-    # to 0 lets the sampled policy sharpen late in the run (README, "Learning check")
-    entropy_coef_final: float | None = 0.0
-    return_floor: float | None = -1.0  # authors' code clamps discounted returns at -1
+    episodes: int = setting(2500, "training episodes (the only setting --resume may change)", min=1)
+    seed: int = setting(0, "seed of every random stream", min=0, max=SEED_LIMIT - 1)
+    lr: float = setting(3e-3, "Adam learning rate (paper: 5e-4; see README, 'Learning check')", above=0)
+    gamma: float = setting(0.99, "discount", above=0, max=1)
+    value_coef: float = setting(1.0, "value-loss weight", min=0)
+    entropy_coef: float = setting(0.001, "entropy bonus at the first episode", min=0)
+    # Decaying to 0 lets the sampled policy sharpen late in the run (README, "Learning check").
+    entropy_coef_final: float | None = setting(
+        0.0, "entropy bonus at the last episode, linear schedule (none or = --entropy-coef: constant)", min=0
+    )
+    return_floor: float | None = setting(-1.0, "discounted returns are clamped at this floor (authors' code)")
     # "running": with the mean and variance of all returns seen so far, which keeps "this episode
     # went better than the last ones" in the advantage; "episode": zero mean / unit variance within
     # each episode (authors' code), which makes a timeout at standstill look like a reached goal
     # (README, "Learning check")
-    return_normalization: str = "running"
+    return_normalization: str = setting("running", "how returns are normalised", choices=RETURN_NORMALIZATIONS)
     # None: advantages from Monte Carlo returns (paper). A number in [0, 1]: generalised advantage
     # estimation with this lambda; the critic's values bootstrap the returns, and rewards are only
     # scaled (by the running std of returns, "running") because a shifted reward changes the task.
-    gae_lambda: float | None = None
-    max_grad_norm: float | None = None
+    gae_lambda: float | None = setting(
+        None, "generalised advantage estimation with this lambda (none: Monte Carlo returns)", min=0, max=1
+    )
+    max_grad_norm: float | None = setting(None, "clip the gradient norm at this value (none: no clipping)", above=0)
     # bookkeeping
-    checkpoint_every: int = 10  # episodes between resumable checkpoints
-    snapshot_every: int = 500  # episodes between kept copies under checkpoints/
-    # overrides of the env's default_config(); flags and studies add to these
-    env: dict = field(default_factory=lambda: dict(TRAINING_ENV))
+    checkpoint_every: int = setting(10, "episodes between resumable checkpoints", min=1)
+    snapshot_every: int = setting(500, "episodes between kept copies under checkpoints/", min=1)
+    # torch's intra-op threads change the floating-point reduction order, hence the results:
+    # recorded with the run and checked on resume. One is fastest for these tiny per-step tensors
+    # (more threads spin against each other, measured 40x slower per CNN step on 2 cores).
+    threads: int = setting(1, "torch threads (1 is fastest per run; run seeds in parallel instead)", min=1)
+    # overrides of the env's default_config(), on top of TRAINING_ENV (merged in __post_init__)
+    env: dict = setting(help="env config overrides on top of the training defaults", factory=lambda: {})
 
+    def __post_init__(self):
+        if isinstance(self.env, dict):  # anything else is reported by validate()
+            self.env = {**TRAINING_ENV, **self.env}
+
+    # -- rules -----------------------------------------------------------------------
     def validate(self) -> TrainConfig:
-        if self.model not in MODELS:
-            raise ValueError(f"model must be one of {', '.join(MODELS)}, got {self.model!r}")
-        for name in ("qubits", "layers", "latent_dim", "feature_dim", "episodes", "checkpoint_every", "snapshot_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
-        if self.return_normalization not in RETURN_NORMALIZATIONS:
-            raise ValueError(
-                f"return_normalization must be one of {', '.join(RETURN_NORMALIZATIONS)}, "
-                f"got {self.return_normalization!r}"
+        """Check every rule; raise :class:`ConfigError` (a ``ValueError``) naming the first broken one."""
+        hints = typing.get_type_hints(type(self))
+        for f in dataclasses.fields(self):
+            _check_field(f, hints[f.name], getattr(self, f.name))
+        if self.gae_lambda is not None and self.return_normalization == "episode":
+            raise ConfigError(
+                "gae_lambda",
+                "gae_lambda needs return_normalization 'running' or 'none': per-episode "
+                "normalisation would shift the rewards the critic bootstraps",
             )
-        for name in (
-            "lr",
-            "gamma",
-            "entropy_coef",
-            "value_coef",
-            "entropy_coef_final",
-            "return_floor",
-            "max_grad_norm",
-            "p1",
-            "p2",
-            "gate_error",
-            "gae_lambda",
-        ):
-            value = getattr(self, name)
-            if value is not None and not math.isfinite(value):
-                raise ValueError(f"{name} must be a finite number, got {value!r}")
-        if not self.lr > 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
-        if self.max_grad_norm is not None and not self.max_grad_norm > 0:
-            raise ValueError(f"max_grad_norm must be > 0 or None, got {self.max_grad_norm}")
-        if self.gae_lambda is not None:
-            if not 0 <= self.gae_lambda <= 1:
-                raise ValueError(f"gae_lambda must be in [0, 1] or None, got {self.gae_lambda}")
-            if self.return_normalization == "episode":
-                raise ValueError(
-                    "gae_lambda needs return_normalization 'running' or 'none': per-episode "
-                    "normalisation would shift the rewards the critic bootstraps"
-                )
-        if self.entropy_coef_final is not None and self.entropy_coef_final < 0:
-            raise ValueError(f"entropy_coef_final must be >= 0, got {self.entropy_coef_final}")
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
-        for name in ("entropy_coef", "value_coef"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.model == "nava2c":
-            quantum = {
-                k: getattr(self, k)
-                for k in ("shots", "p1", "p2", "gate_error", "device")
-                if getattr(self, k) is not None
-            }
-            if self.backend != "exact" or quantum:
-                raise ValueError(
-                    "--backend/--shots/--p1/--p2/--gate-error/--device configure the quantum critic "
-                    "and apply only to --model navq"
-                )
+            for f in dataclasses.fields(self):
+                if f.metadata["quantum"] and getattr(self, f.name) != f.default:
+                    raise ConfigError(
+                        f.name,
+                        f"{f.name}={getattr(self, f.name)!r} configures the quantum critic and applies only to "
+                        "model 'navq', not 'nava2c'",
+                    )
+        else:
+            self._check_backend()
         from .envs.env_config import validate_env_config  # unknown keys, types and ranges of the env
 
-        validate_env_config(self.env)
+        try:
+            validate_env_config(self.env)
+        except (ValueError, TypeError) as err:
+            raise ConfigError("env", str(err)) from None
         return self
 
+    def backend_options(self) -> dict:
+        """The keyword arguments of ``make_backend(self.backend, ...)`` for this run."""
+        device = {"device": self.device} if self.device is not None else {}
+        return dict(
+            engine=self.engine,
+            shots=self.shots,
+            p1=self.p1,
+            p2=self.p2,
+            gate_error=self.gate_error,
+            gate_error_targets=self.gate_error_targets,
+            seed=self.seed,
+            **device,
+        )
+
+    def _check_backend(self) -> None:
+        """The backend / engine / gradient-method combination, by the backend factory's own rules
+        (``check_backend``: nothing is built), and the circuit: its shape, and that it fits the device."""
+        from .backends import check_backend
+        from .circuit import QIDEP
+
+        spec = check_backend(self.backend, diff_method=self.diff_method, **self.backend_options())
+        circuit = QIDEP(self.qubits, self.layers, self.latent_dim)
+        if spec.noise.device is not None:
+            from .backends.snapshot import load_snapshot
+
+            available = load_snapshot(spec.noise.device).num_qubits
+            if circuit.n_qubits > available:
+                raise ConfigError(
+                    "qubits", f"qubits={circuit.n_qubits} do not fit device {spec.noise.device!r} ({available} qubits)"
+                )
+
+    def check_resume(self, saved: TrainConfig, episodes_done: int) -> None:
+        """Raise :class:`ConfigError` unless this config may continue the run ``saved`` after
+        ``episodes_done`` episodes: every setting but ``episodes`` unchanged, and no fewer
+        episodes than the run already has."""
+        a, b = saved.to_dict(), self.to_dict()
+        for key in a:
+            if key != "episodes" and a[key] != b[key]:
+                raise ConfigError(
+                    key,
+                    f"cannot resume: the run was started with {key}={a[key]!r}, not {b[key]!r} (only episodes "
+                    "may change on resume); start a new run directory for other settings",
+                )
+        if self.episodes < episodes_done:
+            raise ConfigError(
+                "episodes", f"episodes={self.episodes} is fewer than the {episodes_done} episodes this run already has"
+            )
+
+    # -- schedule and serialisation ----------------------------------------------------
     def entropy_coef_at(self, episode: int) -> float:
         if self.entropy_coef_final is None or self.episodes == 1:
             return self.entropy_coef
@@ -143,3 +208,44 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown config keys {unknown}; valid: {sorted(names)}")
         return cls(**data)
+
+
+def field_type(annotation) -> tuple[type, bool]:
+    """``(base type, optional)`` of a field's annotation, e.g. ``int | None`` -> ``(int, True)``."""
+    args = typing.get_args(annotation) if isinstance(annotation, types.UnionType) else ()
+    if args:
+        base = [a for a in args if a is not type(None)]
+        return base[0], type(None) in args
+    return annotation, False
+
+
+def _check_field(f: dataclasses.Field, annotation, value) -> None:
+    kind, optional = field_type(annotation)
+    name, rules = f.name, f.metadata
+    if value is None:
+        if optional:
+            return
+        raise ConfigError(name, f"{name} must not be None")
+    if kind is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(name, f"{name} must be a dict, got {value!r}")
+        return
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(name, f"{name} must be an integer, got {value!r}")
+    elif kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(name, f"{name} must be a finite number, got {value!r}")
+    elif kind is str and not isinstance(value, str):
+        raise ConfigError(name, f"{name} must be a string, got {value!r}")
+    if "choices" in rules and value not in rules["choices"]:
+        raise ConfigError(name, f"{name} must be one of {', '.join(rules['choices'])}, got {value!r}")
+    low, high, above = rules.get("min"), rules.get("max"), rules.get("above")
+    too_low = (low is not None and value < low) or (above is not None and value <= above)
+    if too_low or (high is not None and value > high):
+        if high is None:
+            bounds = f">= {low}" if low is not None else f"> {above}"
+        else:
+            bounds = f"in [{low}, {high}]" if low is not None else f"in ({above}, {high}]"
+        none = " or None" if optional else ""
+        raise ConfigError(name, f"{name} must be {bounds}{none}, got {value!r}")

@@ -53,17 +53,18 @@ class Preset:
 
 def run_is_finished(run_dir: Path, config: dict | None = None, eval_limit: int | None = None) -> bool:
     """True if the run was trained to the end and evaluated as the study asks. A run directory
-    that holds a different configuration raises ``ValueError`` rather than being reused."""
-    run_dir = Path(run_dir)
-    if config is not None and RunDir(run_dir).exists():
-        from .trainer import check_same_run
-
-        check_same_run(TrainConfig.from_dict(RunDir(run_dir).read_config()), TrainConfig.from_dict(config))
-        if RunDir(run_dir).read_config()["episodes"] != config["episodes"]:
+    that holds a different configuration (or more episodes than asked) raises ``ValueError``
+    rather than being reused (:meth:`TrainConfig.check_resume`)."""
+    run = RunDir(run_dir)
+    if config is not None and run.exists():
+        saved = TrainConfig.from_dict(run.read_config())
+        checkpoint = run.load_checkpoint()
+        TrainConfig.from_dict(config).check_resume(saved, checkpoint["episode"] if checkpoint is not None else 0)
+        if saved.episodes != config["episodes"]:
             return False
-    if not RunDir(run_dir).final_path.exists():
+    if not run.final_path.exists():
         return False
-    return _saved_eval(run_dir, eval_limit) is not None
+    return _saved_eval(run.path, eval_limit) is not None
 
 
 def _saved_eval(run_dir: Path, eval_limit: int | None, deterministic: bool = False) -> dict | None:
@@ -263,7 +264,7 @@ def run_study(
                     "episodes": preset.episodes,
                     "seed": seed,
                     "checkpoint_every": preset.checkpoint_every,
-                    "env": {**TrainConfig().env, **preset.env, **variant.config.get("env", {})},
+                    "env": {**preset.env, **variant.config.get("env", {})},
                 }
             ).validate()
             run_dir = run_dir_for(out_dir, variant, seed)
@@ -437,9 +438,7 @@ def study_main(name: str, presets: dict, body, results_root, argv=None) -> int:
     """Shared command line of the study scripts: one-line errors, exit status 2."""
     import argparse
     import sys
-    import warnings
 
-    warnings.filterwarnings("ignore")
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
     class Parser(argparse.ArgumentParser):
@@ -454,7 +453,13 @@ def study_main(name: str, presets: dict, body, results_root, argv=None) -> int:
         parser.error(f"--workers must be >= 1, got {args.workers}")
     if args.seeds is not None and args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    if args.out is not None and not args.out.strip():
+        parser.error("--out must name a folder, got an empty string")
     out = Path(args.out) if args.out else Path(results_root) / f"{name}-{args.preset}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:  # a file, or below one, or unwritable
+        parser.error(f"cannot use --out {out}: {err.strerror or err}")
     try:
         preset = presets[args.preset]
         if args.seeds is not None:
@@ -462,6 +467,9 @@ def study_main(name: str, presets: dict, body, results_root, argv=None) -> int:
         summary = body(preset, out, args)
     except ValueError as err:
         print(f"studies/{name}.py: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"studies/{name}.py: error: cannot write {err.filename or out}: {err.strerror or err}", file=sys.stderr)
         return 2
     print(f"results in {out}")
     if summary:

@@ -69,6 +69,20 @@ def obs_tensors(obs) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.from_numpy(obs["grid"])[None], torch.from_numpy(obs["scalars"])[None]
 
 
+class TrainingDiverged(RuntimeError):
+    """The loss, the weights or the actor's logits stopped being finite numbers (e.g. a far too
+    large ``lr``). Raised before anything non-finite reaches a checkpoint."""
+
+
+def check_finite(what: str, tensors, episode: int | None = None) -> None:
+    if not all(bool(torch.isfinite(t).all()) for t in tensors):
+        at = f" at episode {episode}" if episode is not None else ""
+        raise TrainingDiverged(
+            f"training diverged{at}: {what} are not finite (is --lr too large?); "
+            "the last checkpoint was written before and is intact"
+        )
+
+
 @dataclass
 class Episode:
     grids: torch.Tensor  # [T, C, H, W]
@@ -91,6 +105,7 @@ def collect_episode(
     while not done:
         grid, scalar = obs_tensors(obs)
         logits, _, state = agent.step(grid, scalar, state)
+        check_finite("the actor's logits", [logits])
         if deterministic:
             action = int(logits.argmax())
         else:
@@ -220,15 +235,10 @@ def _restore_backend(agent, state) -> None:
             setattr(backend.stats, key, value)
 
 
-def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool = True, threads: int = 1) -> Path:
-    """Train into ``out_dir`` (created), or continue the run there with ``resume=True``.
-
-    ``threads``: torch intra-op threads. One is fastest for these tiny per-step tensors (more
-    threads spin against each other, measured 40x slower per CNN step on 2 cores); run several
-    seeds in parallel instead.
-    """
+def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool = True) -> Path:
+    """Train into ``out_dir`` (created), or continue the run there with ``resume=True``."""
     config.validate()
-    torch.set_num_threads(threads)
+    torch.set_num_threads(config.threads)
     run = RunDir(out_dir)
     run.acquire_lock()  # one trainer per run directory (RunDirError names the holder)
     env = make_env(config)
@@ -246,11 +256,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
 
     checkpoint = run.load_checkpoint() if resume else None
     if checkpoint is not None:
-        check_same_run(TrainConfig.from_dict(checkpoint["config"]), config)
-        if config.episodes < checkpoint["episode"]:
-            raise ValueError(
-                f"episodes={config.episodes} is fewer than the {checkpoint['episode']} episodes this run already has"
-            )
+        config.check_resume(TrainConfig.from_dict(checkpoint["config"]), checkpoint["episode"])
         agent.load_state_dict(checkpoint["agent"])
         optimizer.load_state_dict(checkpoint["optimizer"])
         actions_gen.set_state(checkpoint["actions_rng"])
@@ -276,11 +282,13 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
             stats_before = _backend_counts(agent)
             rollout = collect_episode(env, agent, scene, actions_gen, seed=config.seed * 1_000_003 + episode)
             loss, parts = a2c_loss(agent, rollout, config, config.entropy_coef_at(episode), moments)
+            check_finite("the loss", [loss], episode)
             optimizer.zero_grad()
             loss.backward()
             if config.max_grad_norm is not None:
                 torch.nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
             optimizer.step()
+            check_finite("the updated weights", agent.parameters(), episode)
             circuits, shots = (a - b for a, b in zip(_backend_counts(agent), stats_before, strict=True))
             wall += time.perf_counter() - t0
 
@@ -333,17 +341,6 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     run.finish(config.episodes)
     run.release_lock()
     return run.path
-
-
-def check_same_run(saved: TrainConfig, requested: TrainConfig) -> None:
-    """A run may only be continued with the settings it was started with (``episodes`` aside)."""
-    a, b = saved.to_dict(), requested.to_dict()
-    for key in a:
-        if key != "episodes" and a[key] != b.get(key):
-            raise ValueError(
-                f"cannot resume: the run was started with {key}={a[key]!r}, not {b.get(key)!r}; "
-                "start a new run directory for other settings"
-            )
 
 
 def _backend_counts(agent) -> tuple[int, int]:

@@ -50,9 +50,7 @@ def gradient_variance(repeats: int, seed: int = 0, env: dict | None = None) -> l
     from qnav.trainer import collect_episode, make_agent, make_env
 
     torch.set_num_threads(1)
-    config = TrainConfig(
-        **{**REDUCED, "diff_method": "parameter-shift", "seed": seed, "env": {**TrainConfig().env, **(env or {})}}
-    )
+    config = TrainConfig(**{**REDUCED, "diff_method": "parameter-shift", "seed": seed, "env": env or {}})
     env_ = make_env(config)
     agent = make_agent(config, env_)
     episode = collect_episode(env_, agent, (1.2, 20.0), torch.Generator().manual_seed(seed), seed=seed)

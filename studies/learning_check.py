@@ -40,7 +40,7 @@ def reference_rows(preset: Preset) -> tuple[list[str], list[str], set, int]:
     from qnav.evaluation import driving_metrics, run_policy_episodes, split_metrics, spread
     from qnav.trainer import make_env
 
-    env = make_env(TrainConfig(env={**TrainConfig().env, **preset.env}))
+    env = make_env(TrainConfig(env=preset.env))
     dt = 1.0 / env.config["policy_frequency"]
     train_scenes = spread(env.train_scenes(), None if preset.episodes >= 100 else preset.eval_limit)
     test = spread(paper_test_scenes(), preset.eval_limit)

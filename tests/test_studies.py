@@ -93,9 +93,7 @@ def test_interrupted_study_resumes_without_rerunning(tmp_path):
     stamp = RunDir(done).final_path.stat().st_mtime_ns
     # seed 1 was interrupted after its episode-2 checkpoint: two CSV rows, no final checkpoint
     cut = run_dir_for(tmp_path, variant, 1)
-    config = dict(
-        model="nava2c", seed=1, checkpoint_every=2, entropy_coef_final=None, env={**TrainConfig().env, "max_steps": 20}
-    )
+    config = dict(model="nava2c", seed=1, checkpoint_every=2, entropy_coef_final=None, env={"max_steps": 20})
     train(TrainConfig(episodes=2, **config), cut, progress=False)
     RunDir(cut).final_path.unlink()
 
@@ -129,13 +127,27 @@ def test_bad_study_arguments_exit_2(tmp_path, capsys):
     assert len(err) == 1 and "--preset" in err[0] and "quick" in err[0]
 
 
+@pytest.mark.parametrize("out", ["file", "file/below", ""])
+def test_study_out_that_is_no_folder_exits_2_with_one_line(tmp_path, capsys, out):
+    # a file as --out was a FileExistsError traceback (issue 11, defect 9)
+    (tmp_path / "file").write_text("not a folder")
+    module = _load("noisy_training")
+    argv = ["--preset", "smoke", "--out", str(tmp_path / out) if out else "", "--no-progress"]
+    with pytest.raises(SystemExit) as exc:
+        module.study_main("noisy_training", module.PRESETS, module.noisy_training, tmp_path, argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out" in err[0] and "Traceback" not in err[0], err
+    assert (tmp_path / "file").read_text() == "not a folder" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
 def test_test_grid_evaluation_is_reused_only_with_the_same_settings(tmp_path):
     from qnav.config import TrainConfig
     from qnav.study import evaluate_on_test_grid
     from qnav.trainer import train
 
     run = train(
-        TrainConfig(model="nava2c", episodes=1, env={**TrainConfig().env, "max_steps": 10}),
+        TrainConfig(model="nava2c", episodes=1, env={"max_steps": 10}),
         tmp_path / "run",
         progress=False,
     )

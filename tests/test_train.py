@@ -267,11 +267,12 @@ def test_resume_drops_a_half_written_row(tmp_path):
             ["adjoint", "valid: backprop, parameter-shift"],
         ),
         (["train", "--backend", "shots", "--out", "X"], ["shots=N"]),
-        (["train", "--shots", "0", "--out", "X"], ["--shots", "positive integer"]),
-        (["train", "--model", "nava2c", "--backend", "depolarizing", "--out", "X"], ["--model navq"]),
+        (["train", "--shots", "0", "--out", "X"], ["--shots", ">= 1"]),
+        (["train", "--shots", "many", "--out", "X"], ["--shots", "expected an integer"]),
+        (["train", "--model", "nava2c", "--backend", "depolarizing", "--out", "X"], ["--backend", "navq"]),
         (
             ["train", "--model", "nava2c", "--diff-method", "parameter-shift", "--out", "X"],
-            ["--diff-method", "--model navq"],
+            ["--diff-method", "navq"],
         ),
         (["train", "--backend", "device", "--device", "FakeNowhere", "--out", "X"], ["unknown device", "FakeManilaV2"]),
         (["train", "--out", "X", "--resume"], ["--resume", "no run"]),
@@ -279,37 +280,108 @@ def test_resume_drops_a_half_written_row(tmp_path):
         (["eval", "nowhere"], ["not a qnav run directory"]),
         (["train", "--out", "/proc/qnav-cannot-write"], ["cannot use --out"]),
         (["train", "--lr", "nan", "--out", "X"], ["lr", "finite"]),
+        (["train", "--env", "max_steps", "--out", "X"], ["--env", "KEY=JSON"]),
         (
             ["train", "--gae-lambda", "0.9", "--return-normalization", "episode", "--out", "X"],
             ["gae_lambda", "running"],
         ),
         (["fly"], ["invalid choice", "train"]),
+        # defects found by an adversarial user (issue 11, item 9): each was a traceback or silently accepted
+        (["train", "--out", "X" * 300], ["cannot use --out", "too long"]),
+        (["train", "--seed", str(2**64), "--out", "X"], ["--seed", "in [0, 18446744073709551615]"]),
+        (["train", "--out", ""], ["--out", "empty"]),
+        (["eval", "nowhere", "--record-scene", "1.0", "20"], ["--record-scene", "--record"]),
+        (["eval", "nowhere", "--seed", str(2**64)], ["--seed", "below"]),
+        (["train", "--threads", "0", "--out", "X"], ["--threads", ">= 1"]),
     ],
 )
-def test_invalid_flags_exit_2_with_one_line(tmp_path, args, words):
+def test_invalid_flags_exit_2_with_one_line(tmp_path, monkeypatch, capsys, args, words):
+    monkeypatch.chdir(tmp_path)
     args = [str(tmp_path / a) if a in ("X", "nowhere") else a for a in args]
-    proc = _cli(*args, cwd=tmp_path)
-    out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 2, err
+    assert main(args) == 2
+    out, err = capsys.readouterr()
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and "Traceback" not in err, err
     for word in words:
         assert word in lines[0], lines[0]
-    assert not (tmp_path / "X").exists()  # nothing written for a rejected run
+    assert not (tmp_path / "X").exists() and list(tmp_path.iterdir()) == []  # nothing written for a rejected run
 
 
-def test_existing_run_needs_resume(tmp_path):
-    run = _train(tmp_path, "twice", "--model", "nava2c", episodes=1)
+def test_entry_point_survives_a_closed_pipe():
+    # the one subprocess case: `python -m qnav` stops quietly when the reader of its output goes
+    # away (`qnav eval RUN | head -3` was a BrokenPipeError traceback)
+    proc = _cli("backends")
+    proc.stdout.close()  # closed before qnav writes anything: its first write meets a broken pipe
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 141 and err == "", err
+
+
+def test_existing_run_needs_resume(tmp_path, capsys):
+    run = _train(tmp_path, "twice", "--model", "nava2c", episodes=2)
     assert main(["train", "--model", "nava2c", "--out", str(run)]) == 2
     assert main(["train", "--model", "navq", "--out", str(run), "--resume"]) == 2  # differs from the saved run
-    assert main(["train", "--out", str(run), "--resume", "--episodes", "1", "--no-progress"]) == 0  # nothing to add
+    assert "--model" in capsys.readouterr().err
+    # --threads changes the results (floating-point reduction order): recorded and checked on resume
+    assert json.loads((run / "config.json").read_text())["threads"] == 1
+    assert main(["train", "--out", str(run), "--resume", "--threads", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--threads" in err[0] and "threads=1" in err[0], err
+    assert main(["train", "--out", str(run), "--resume", "--episodes", "1"]) == 2  # fewer than it has
+    assert "fewer than the 2 episodes" in capsys.readouterr().err
+    assert main(["train", "--out", str(run), "--resume", "--episodes", "2", "--no-progress"]) == 0  # nothing to add
 
 
-def test_help_on_every_command():
+def test_diverging_run_stops_with_one_line_and_an_intact_checkpoint(tmp_path, capsys):
+    # --lr 1e30: the first update makes the weights huge, the next rollout's logits NaN; this was a
+    # multinomial traceback (issue 11, defect 9)
+    out = tmp_path / "diverged"
+    flags = ["--model", "nava2c", "--lr", "1e30", "--episodes", "4", "--checkpoint-every", "1", "--no-progress"]
+    assert main(["train", *flags, *SMALL_ENV, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "diverged" in err[0] and "--lr" in err[0], err
+    checkpoint = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert 1 <= checkpoint["episode"] < 4 and not (out / "final.pt").exists()
+    assert all(bool(torch.isfinite(v).all()) for v in checkpoint["agent"].values())
+
+
+def test_help_on_every_command(capsys):
     for cmd in (["--help"], ["train", "--help"], ["eval", "--help"], ["backends", "--help"]):
-        proc = _cli(*cmd)
-        out, err = proc.communicate(timeout=60)
-        assert proc.returncode == 0 and "usage: qnav" in out
+        with pytest.raises(SystemExit) as exit_:
+            main(cmd)
+        assert exit_.value.code == 0 and "usage: qnav" in capsys.readouterr().out
+
+
+def test_train_flags_are_the_config_fields(capsys):
+    # one declaration: every TrainConfig field is a flag whose help names its declared default
+    import dataclasses
+
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for f in dataclasses.fields(TrainConfig):
+        assert "--" + f.name.replace("_", "-") in text, f.name
+    assert "(default 0.003)" in text and "{navq,nava2c}" in text and "{running,episode,none}" in text
+
+
+def test_api_and_cli_accept_the_same_settings():
+    # the nava2c rule lives in TrainConfig.validate: the API refuses what the CLI refuses
+    with pytest.raises(ValueError, match="diff_method='parameter-shift' configures the quantum critic"):
+        TrainConfig(model="nava2c", diff_method="parameter-shift").validate()
+    TrainConfig(model="nava2c", diff_method="backprop").validate()  # the default: nothing configured
+    with pytest.raises(ValueError, match="shots must be >= 1"):
+        TrainConfig(shots=0).validate()
+    with pytest.raises(ValueError, match=r"seed must be in \[0, 18446744073709551615\]"):
+        TrainConfig(seed=2**64).validate()
+    TrainConfig(seed=2**64 - 1).validate()
+
+
+def test_training_env_defaults_are_merged_once():
+    from qnav.config import TRAINING_ENV
+
+    config = TrainConfig(env={"max_steps": 30})
+    assert config.env == {**TRAINING_ENV, "max_steps": 30}
+    assert TrainConfig.from_dict(config.to_dict()).env == config.env
+    assert make_env(config).config["policy_frequency"] == TRAINING_ENV["policy_frequency"]
 
 
 def test_backends_table(capsys):
