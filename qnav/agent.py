@@ -54,10 +54,12 @@ class Actor(nn.Module):
 
 
 class Agent(nn.Module):
-    def __init__(self, grid_shape, num_scalars: int, latent_dim: int, critic: nn.Module, feature_dim: int = 32):
+    """``critic=None`` builds the actor part only (evaluation drives with the actor alone)."""
+
+    def __init__(self, grid_shape, num_scalars: int, latent_dim: int, critic: nn.Module | None, feature_dim: int = 32):
         super().__init__()
-        if not isinstance(critic, (QuantumCritic, ClassicalCritic)):
-            raise TypeError(f"critic must be a QuantumCritic or ClassicalCritic, got {type(critic).__name__}")
+        if critic is not None and not isinstance(critic, (QuantumCritic, ClassicalCritic)):
+            raise TypeError(f"critic must be a QuantumCritic, ClassicalCritic or None, got {type(critic).__name__}")
         self.latent_dim = latent_dim
         self.encoder = FeatureEncoder(tuple(grid_shape), feature_dim)
         self.lstm = nn.LSTMCell(feature_dim + num_scalars, latent_dim)

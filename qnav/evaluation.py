@@ -89,7 +89,7 @@ def run_episodes(agent, env, scenes, *, deterministic: bool, seed: int = 0, prog
     """Play each scene once with the actor; per-episode outcomes."""
     from tqdm import tqdm
 
-    from .trainer import collect_episode
+    from .rollout import collect_episode
 
     generator = torch.Generator().manual_seed(seed)
     outcomes = []
@@ -164,13 +164,13 @@ def evaluate_run(
     ``scenes="test"``: the authors' test grid; ``"train"``: the run's own training grid (its
     env config's ``train_grid``).
     """
-    from .trainer import load_agent
+    from .factory import load_agent
 
     if scenes not in SCENE_GRIDS:
         raise ValueError(f"scenes must be one of {', '.join(SCENE_GRIDS)}, got {scenes!r}")
     if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
         raise ValueError(f"limit must be a positive integer, got {limit!r}")
-    agent, config, env = load_agent(run_dir)
+    agent, config, env = load_agent(run_dir, critic=False)  # driving needs the actor only
     grid = env.train_scenes() if scenes == "train" else paper_test_scenes()
     chosen = spread(grid, limit)  # an even spread over the grid, not just its first rows
     outcomes = run_episodes(agent, env, chosen, deterministic=deterministic, seed=seed, progress=progress)
@@ -194,7 +194,7 @@ def evaluate_run(
 
 def agent_policy(agent, *, deterministic: bool = True, seed: int = 0):
     """``policy(obs) -> action`` for one episode (it carries the LSTM state; make a new one per episode)."""
-    from .trainer import obs_tensors
+    from .factory import obs_tensors
 
     state = agent.initial_state()
     generator = torch.Generator().manual_seed(seed)
@@ -215,10 +215,10 @@ def record_run_episode(run_dir, path, *, ped_speed: float, ped_distance: float, 
 
     Raises ``ValueError`` before playing anything if ``path`` cannot be written."""
     from .envs import record_episode
-    from .trainer import load_agent, make_env
+    from .factory import load_agent, make_env
 
     check_writable(path)
-    agent, config, _ = load_agent(run_dir)
+    agent, config, _ = load_agent(run_dir, critic=False)
     env = make_env(config, render_mode="rgb_array")
     return record_episode(
         env,

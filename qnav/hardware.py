@@ -33,11 +33,12 @@ after PUB broadcasting), and no job runs longer than ``MAX_JOB_SECONDS`` = 3 hou
 An engine call (one batch of circuits) is split into as few jobs as respect both.
 
 Budget (:func:`budget`): circuits per episode are not a formula here: the real trainer's update
-(:func:`qnav.trainer.a2c_loss` and its backward pass) runs on a dummy episode of ``steps``
-decisions with a counting engine that records every engine call; ``backend.stats`` gives the
-circuits, and the recorded call sizes give the jobs. Every gradient method that can run on
-hardware (those a shot-based backend without autodiff accepts, :attr:`Backend.diff_methods`) is
-costed. The critic runs once per episode (training only; the rollout uses the actor alone).
+(the loop's replay, the critic's one batched call, :func:`qnav.trainer.a2c_loss` and its backward
+pass) runs on a dummy episode of ``steps`` decisions with a counting engine that records every
+engine call; ``backend.stats`` gives the circuits, and the recorded call sizes give the jobs.
+Every gradient method that can run on hardware (those a shot-based backend without autodiff
+accepts, :attr:`Backend.diff_methods`) is costed. The critic runs once per episode (training only;
+the rollout uses the actor alone).
 
 Local testing mode (checked against qiskit-ibm-runtime 0.45.1): ``SamplerV2(mode=FakeManilaV2())``
 runs through ``QiskitRuntimeLocalService`` on qiskit-aer's ``AerSimulator`` with the noise model
@@ -240,28 +241,34 @@ def episode_calls(diff_method: str, *, steps: int, shots: int, qubits: int, laye
     Returns ``(calls, stats)``: the circuits of each engine call and ``backend.stats``.
     """
     from .config import TrainConfig
-    from .trainer import Episode, RunningMoments, a2c_loss, make_agent, make_env
+    from .factory import make_agent, make_env
+    from .trainer import a2c_loss
 
     _check_positive_int("steps", steps)
     config = TrainConfig(
         qubits=qubits, layers=layers, latent_dim=latent_dim, backend="shots", shots=shots, diff_method=diff_method
     ).validate()
     env = make_env(config)
-    with torch.random.fork_rng():  # make_agent seeds torch's global generator; leave the caller's alone
-        agent = make_agent(config, env)
+    agent = make_agent(config, env)  # leaves torch's global generator alone
     env.close()
     backend = counting_backend(shots)
     agent.critic.backend = backend
     spaces = env.observation_space
-    episode = Episode(
-        grids=torch.zeros((steps, *spaces["grid"].shape)),
-        scalars=torch.zeros((steps, spaces["scalars"].shape[0])),
-        actions=torch.zeros(steps, dtype=torch.long),
-        rewards=torch.linspace(-0.01, 0.2, steps),
-        info={},
-        near_miss=False,
+    # the loop's replay of a dummy episode: the actor on every step, the critic in one backend call
+    logits, h = agent.unroll(
+        torch.zeros((steps, *spaces["grid"].shape)), torch.zeros((steps, spaces["scalars"].shape[0]))
     )
-    loss, _ = a2c_loss(agent, episode, config, config.entropy_coef_at(0), RunningMoments())
+    values = agent.critic(h).squeeze(1)
+    targets = torch.linspace(-0.01, 0.2, steps, dtype=values.dtype)
+    loss, _ = a2c_loss(
+        logits,
+        values,
+        torch.zeros(steps, dtype=torch.long),
+        targets - values.detach(),
+        targets,
+        value_coef=config.value_coef,
+        entropy_coef=config.entropy_coef_at(0),
+    )
     loss.backward()
     engine = backend.engine
     assert sum(engine.calls) == backend.stats.circuits and len(engine.calls) == backend.stats.calls

@@ -1,15 +1,16 @@
 """A2C training of Nav-Q (quantum critic) and NavA2C (classical critic) on scenario 1.
 
-Readable top to bottom, CleanRL style:
+:func:`train` reads top to bottom, CleanRL style. Per episode:
 
 1. roll out one episode step by step with the actor (no gradients);
 2. replay it: the encoder on all grids at once, the LSTM through time, the actor on every step,
    and the critic on every hidden state in ONE batched backend call;
-3. one A2C update: normalised discounted returns, advantage-weighted policy loss, smooth-L1
-   value loss, entropy bonus; Adam.
+3. advantages and value targets: discounted returns, clamped and normalised (or GAE);
+4. one A2C update: advantage-weighted policy loss, smooth-L1 value loss, entropy bonus; Adam.
 
-Every random stream (weights, actions, scenes, shots, gate error) derives from ``config.seed``
-and is checkpointed, so a resumed run continues exactly where it stopped.
+Every random stream (weights, actions, scenes, shots, gate error) derives from ``config.seed``;
+:class:`TrainState` holds all of them with the agent and optimizer, so a resumed run continues
+exactly where it stopped.
 """
 
 from __future__ import annotations
@@ -23,108 +24,13 @@ import torch
 import torch.nn.functional as F
 
 from .agent import Agent
-from .backends import make_backend
-from .circuit import QIDEP
 from .config import TrainConfig
-from .critic import ClassicalCritic, QuantumCritic
-from .envs import PedestrianCrossingEnv
 from .envs.scenes import scene_grid
+from .factory import load_agent, make_agent, make_critic, make_env, obs_tensors
+from .rollout import Episode, TrainingDiverged, check_finite, collect_episode
 from .rundir import RunDir
 
-# -- building blocks ---------------------------------------------------------------------
-
-
-def make_env(config: TrainConfig, render_mode: str | None = None) -> PedestrianCrossingEnv:
-    return PedestrianCrossingEnv(config=dict(config.env), render_mode=render_mode)
-
-
-def make_critic(config: TrainConfig):
-    if config.model == "nava2c":
-        return ClassicalCritic(config.latent_dim)
-    options = {"device": config.device} if config.device is not None else {}
-    backend = make_backend(
-        config.backend,
-        engine=config.engine,
-        shots=config.shots,
-        p1=config.p1,
-        p2=config.p2,
-        gate_error=config.gate_error,
-        gate_error_targets=config.gate_error_targets,
-        seed=config.seed,
-        **options,
-    )
-    circuit = QIDEP(config.qubits, config.layers, config.latent_dim)
-    return QuantumCritic(circuit, backend, config.diff_method)
-
-
-def make_agent(config: TrainConfig, env: PedestrianCrossingEnv) -> Agent:
-    torch.manual_seed(config.seed)
-    spaces = env.observation_space
-    return Agent(
-        spaces["grid"].shape, spaces["scalars"].shape[0], config.latent_dim, make_critic(config), config.feature_dim
-    )
-
-
-def obs_tensors(obs) -> tuple[torch.Tensor, torch.Tensor]:
-    return torch.from_numpy(obs["grid"])[None], torch.from_numpy(obs["scalars"])[None]
-
-
-class TrainingDiverged(RuntimeError):
-    """The loss, the weights or the actor's logits stopped being finite numbers (e.g. a far too
-    large ``lr``). Raised before anything non-finite reaches a checkpoint."""
-
-
-def check_finite(what: str, tensors, episode: int | None = None) -> None:
-    if not all(bool(torch.isfinite(t).all()) for t in tensors):
-        at = f" at episode {episode}" if episode is not None else ""
-        raise TrainingDiverged(
-            f"training diverged{at}: {what} are not finite (is --lr too large?); "
-            "the last checkpoint was written before and is intact"
-        )
-
-
-@dataclass
-class Episode:
-    grids: torch.Tensor  # [T, C, H, W]
-    scalars: torch.Tensor  # [T, S]
-    actions: torch.Tensor  # [T]
-    rewards: torch.Tensor  # [T]
-    info: dict  # the last step's info
-    near_miss: bool  # a near miss at any step
-
-
-@torch.no_grad()
-def collect_episode(
-    env, agent: Agent, scene, generator: torch.Generator, seed: int, deterministic: bool = False
-) -> Episode:
-    """Run one episode with the actor, step by step."""
-    obs, info = env.reset(seed=seed, options={"ped_speed": scene[0], "ped_distance": scene[1]})
-    state = agent.initial_state()
-    grids, scalars, actions, rewards = [], [], [], []
-    done = near_miss = False
-    while not done:
-        grid, scalar = obs_tensors(obs)
-        logits, _, state = agent.step(grid, scalar, state)
-        check_finite("the actor's logits", [logits])
-        if deterministic:
-            action = int(logits.argmax())
-        else:
-            action = int(torch.multinomial(torch.softmax(logits[0], -1), 1, generator=generator))
-        grids.append(grid)
-        scalars.append(scalar)
-        actions.append(action)
-        obs, reward, terminated, truncated, info = env.step(action)
-        rewards.append(reward)
-        near_miss |= bool(info["near_miss"])
-        done = terminated or truncated
-    return Episode(
-        torch.cat(grids),
-        torch.cat(scalars),
-        torch.tensor(actions),
-        torch.tensor(rewards, dtype=torch.float32),
-        info,
-        near_miss,
-    )
+# -- the maths -----------------------------------------------------------------------------
 
 
 def discounted_returns(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -165,123 +71,200 @@ class RunningMoments:
 
 
 def normalize_returns(returns: torch.Tensor, mode: str, moments: RunningMoments | None = None) -> torch.Tensor:
+    """``"episode"``: zero mean and unit variance within the episode; ``"running"``: with the
+    mean and std in ``moments`` (the caller updates them first); ``"none"``: unchanged."""
     if mode == "episode":
         return (returns - returns.mean()) / (returns.std(unbiased=False) + 1e-8)
     if mode == "running":
-        moments.update(returns)
+        if moments is None:
+            raise ValueError("return normalization 'running' needs the run's RunningMoments")
         return (returns - moments.mean) / (moments.std + 1e-8)
-    return returns
+    if mode == "none":
+        return returns
+    raise ValueError(f"unknown return normalization {mode!r}")
 
 
-def gae(
-    episode: Episode, values: torch.Tensor, config: TrainConfig, moments: RunningMoments, returns: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Generalised advantage estimation: ``(advantages, value targets)``.
+def gae(rewards: torch.Tensor, values: torch.Tensor, gamma: float, lam: float) -> torch.Tensor:
+    """Generalised advantage estimation: ``A_t = sum_l (gamma lam)^l delta_{t+l}``.
 
-    Rewards are divided by the running std of the discounted returns (``"running"``), never
-    shifted. The last step bootstraps nothing, also when the episode ran out of time: a timeout
-    fails the task, and the observation does not show the time left, so bootstrapping from a
-    car standing still would let the critic's guess keep it standing (measured: 0 % goal).
+    The last step bootstraps nothing, also when the episode ran out of time: a timeout fails the
+    task, and the observation does not show the time left, so bootstrapping from a car standing
+    still would let the critic's guess keep it standing (measured: 0 % goal).
     """
-    scale = 1.0
-    if config.return_normalization == "running":
-        moments.update(returns)
-        scale = moments.std + 1e-8
-    rewards = episode.rewards.to(values.dtype) / scale
     next_values = torch.cat([values[1:], values.new_zeros(1)])
-    deltas = rewards + config.gamma * next_values - values
+    deltas = rewards.to(values.dtype) + gamma * next_values - values
     # the advantage is the (gamma * lambda)-discounted sum of the TD errors that follow
-    advantages = discounted_returns(deltas, config.gamma * config.gae_lambda)
-    return advantages, advantages + values
+    return discounted_returns(deltas, gamma * lam)
 
 
 def a2c_loss(
-    agent: Agent, episode: Episode, config: TrainConfig, entropy_coef: float, moments: RunningMoments | None = None
-):
-    """The A2C loss of one episode and its parts."""
-    logits, h = agent.unroll(episode.grids, episode.scalars)
-    values = agent.critic(h).squeeze(1)  # the whole episode in one critic (backend) call
+    logits: torch.Tensor,
+    values: torch.Tensor,
+    actions: torch.Tensor,
+    advantages: torch.Tensor,
+    targets: torch.Tensor,
+    *,
+    value_coef: float,
+    entropy_coef: float,
+) -> tuple[torch.Tensor, dict]:
+    """The A2C loss of one episode and its parts: advantage-weighted policy loss, smooth-L1 value
+    loss towards ``targets``, entropy bonus. Pure: ``advantages`` and ``targets`` come in fixed."""
     dist = torch.distributions.Categorical(logits=logits)
-    log_probs = dist.log_prob(episode.actions)
+    log_probs = dist.log_prob(actions)  # before the entropy: keeps autograd's summation order of earlier runs
     entropy = dist.entropy().mean()
-
-    returns = discounted_returns(episode.rewards, config.gamma).to(values.dtype)
-    if config.return_floor is not None:
-        returns = returns.clamp(min=config.return_floor)
-    if config.gae_lambda is None:
-        returns = normalize_returns(returns, config.return_normalization, moments or RunningMoments())
-        advantage = returns - values.detach()
-    else:
-        advantage, returns = gae(episode, values.detach(), config, moments or RunningMoments(), returns)
-    policy_loss = -(log_probs * advantage).mean()
-    value_loss = F.smooth_l1_loss(values, returns)
-    loss = policy_loss + config.value_coef * value_loss - entropy_coef * entropy
+    policy_loss = -(log_probs * advantages).mean()
+    value_loss = F.smooth_l1_loss(values, targets)
+    loss = policy_loss + value_coef * value_loss - entropy_coef * entropy
     return loss, {"policy_loss": policy_loss.item(), "value_loss": value_loss.item(), "entropy": entropy.item()}
 
 
-# -- the run -----------------------------------------------------------------------------
+# -- the state a checkpoint restores --------------------------------------------------------
 
 
-def _rng_state(agent) -> dict | None:
-    backend = getattr(agent.critic, "backend", None)
-    return None if backend is None else {"rng": backend.rng.bit_generator.state, "stats": backend.stats.as_dict()}
+@dataclass
+class TrainState:
+    """Everything a checkpoint restores: agent, optimizer, the random streams (actions, scenes,
+    and the backend's shots and gate error with its counters), return moments, episode, wall time.
+    ``state_dict()`` is the checkpoint; ``load_state_dict()`` resumes from one."""
+
+    config: TrainConfig
+    agent: Agent
+    optimizer: torch.optim.Optimizer
+    actions_rng: torch.Generator
+    scene_rng: np.random.Generator
+    moments: RunningMoments
+    episode: int = 0  # episodes done
+    wall_seconds: float = 0.0
+
+    @classmethod
+    def start(cls, config: TrainConfig, env) -> TrainState:
+        """A fresh run. Independent streams from one seed: weights (``make_agent``), actions,
+        scenes; the backend's shots and gate error draw from ``default_rng(seed)`` itself."""
+        agent = make_agent(config, env)
+        action_seed, scene_seed = np.random.SeedSequence([config.seed, 1]).generate_state(2)
+        return cls(
+            config,
+            agent,
+            torch.optim.Adam(agent.parameters(), lr=config.lr),
+            torch.Generator().manual_seed(int(action_seed)),
+            np.random.default_rng(int(scene_seed)),
+            RunningMoments(),
+        )
+
+    @property
+    def backend(self):
+        return getattr(self.agent.critic, "backend", None)
+
+    def backend_counts(self) -> tuple[int, int]:
+        """Circuits and shots the backend has run so far."""
+        return (0, 0) if self.backend is None else (self.backend.stats.circuits, self.backend.stats.shots)
+
+    def state_dict(self) -> dict:
+        backend = self.backend
+        backend_state = (
+            None if backend is None else {"rng": backend.rng.bit_generator.state, "stats": backend.stats.as_dict()}
+        )
+        return {
+            "episode": self.episode,
+            "agent": self.agent.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "actions_rng": self.actions_rng.get_state(),
+            "scene_rng": self.scene_rng.bit_generator.state,
+            "backend": backend_state,
+            "return_moments": self.moments.state_dict(),
+            "wall_seconds": self.wall_seconds,
+            "config": self.config.to_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a checkpoint; its ``config`` is checked by :meth:`TrainConfig.check_resume`, not here."""
+        self.agent.load_state_dict(state["agent"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.actions_rng.set_state(state["actions_rng"])
+        self.scene_rng.bit_generator.state = state["scene_rng"]
+        if self.backend is not None and state["backend"] is not None:
+            self.backend.rng.bit_generator.state = state["backend"]["rng"]
+            for key, value in state["backend"]["stats"].items():
+                setattr(self.backend.stats, key, value)
+        self.moments.load_state_dict(state["return_moments"])
+        self.episode, self.wall_seconds = state["episode"], state["wall_seconds"]
 
 
-def _restore_backend(agent, state) -> None:
-    backend = getattr(agent.critic, "backend", None)
-    if backend is not None and state is not None:
-        backend.rng.bit_generator.state = state["rng"]
-        for key, value in state["stats"].items():
-            setattr(backend.stats, key, value)
+# -- the run -------------------------------------------------------------------------------
 
 
 def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool = True) -> Path:
-    """Train into ``out_dir`` (created), or continue the run there with ``resume=True``."""
+    """Train into ``out_dir`` (created), or continue the run there with ``resume=True``.
+
+    Raises :class:`TrainingDiverged` if the loss or the weights stop being finite; the last
+    checkpoint then holds the last finite state.
+    """
     config.validate()
     torch.set_num_threads(config.threads)
     run = RunDir(out_dir)
     run.acquire_lock()  # one trainer per run directory (RunDirError names the holder)
     env = make_env(config)
-    agent = make_agent(config, env)
-    optimizer = torch.optim.Adam(agent.parameters(), lr=config.lr)
-    # Independent streams from one seed: weights (torch global, in make_agent), actions, scenes;
-    # the backend's shots and gate error draw from default_rng(seed) itself.
-    action_seed, scene_seed = np.random.SeedSequence([config.seed, 1]).generate_state(2)
-    actions_gen = torch.Generator().manual_seed(int(action_seed))
-    scene_rng = np.random.default_rng(int(scene_seed))
-    moments = RunningMoments()
-    grid = env.config["train_grid"]  # the env's training scenes (615 by default)
-    scenes = scene_grid(grid["ped_speed"], grid["ped_distance"])
-    start, wall = 0, 0.0
-
+    state = TrainState.start(config, env)
     checkpoint = run.load_checkpoint() if resume else None
     if checkpoint is not None:
         config.check_resume(TrainConfig.from_dict(checkpoint["config"]), checkpoint["episode"])
-        agent.load_state_dict(checkpoint["agent"])
-        optimizer.load_state_dict(checkpoint["optimizer"])
-        actions_gen.set_state(checkpoint["actions_rng"])
-        scene_rng.bit_generator.state = checkpoint["scene_rng"]
-        _restore_backend(agent, checkpoint["backend"])
-        moments.load_state_dict(checkpoint["return_moments"])
-        start, wall = checkpoint["episode"], checkpoint["wall_seconds"]
+        state.load_state_dict(checkpoint)
+    agent, optimizer = state.agent, state.optimizer
+    grid = env.config["train_grid"]  # the env's training scenes (615 by default)
+    scenes = scene_grid(grid["ped_speed"], grid["ped_distance"])
+
     run.write_config(config.to_dict())
-    run.start_metrics(keep_episodes=start)
-    if start < config.episodes and run.final_path.exists():
+    run.start_metrics(keep_episodes=state.episode)
+    if state.episode < config.episodes and run.final_path.exists():
         run.final_path.unlink()  # a run being extended: the old final agent is no longer final
 
     from torch.utils.tensorboard import SummaryWriter
 
     # purge_step drops events a killed run wrote after its last checkpoint (they are replayed)
-    writer = SummaryWriter(str(run.tensorboard), purge_step=start if resume else None)
-    bar = _progress(progress, start, config.episodes)
+    writer = SummaryWriter(str(run.tensorboard), purge_step=state.episode if resume else None)
+    bar = _progress(progress, state.episode, config.episodes)
     smoothed = None
     try:
-        for episode in range(start, config.episodes):
+        for episode in range(state.episode, config.episodes):
             t0 = time.perf_counter()
-            scene = scenes[int(scene_rng.integers(len(scenes)))]
-            stats_before = _backend_counts(agent)
-            rollout = collect_episode(env, agent, scene, actions_gen, seed=config.seed * 1_000_003 + episode)
-            loss, parts = a2c_loss(agent, rollout, config, config.entropy_coef_at(episode), moments)
+            circuits_before, shots_before = state.backend_counts()
+
+            # 1. roll out one episode with the actor
+            scene = scenes[int(state.scene_rng.integers(len(scenes)))]
+            rollout = collect_episode(env, agent, scene, state.actions_rng, seed=config.seed * 1_000_003 + episode)
+
+            # 2. replay it: logits of every step, and the critic's values in one backend call
+            logits, h = agent.unroll(rollout.grids, rollout.scalars)
+            values = agent.critic(h).squeeze(1)
+
+            # 3. advantages and value targets. Monte Carlo: normalised discounted returns. GAE: the
+            # critic's values bootstrap every step but the last (see gae), and rewards are only scaled
+            # by the running std of the returns, never shifted (a shifted reward changes the task).
+            returns = discounted_returns(rollout.rewards, config.gamma).to(values.dtype)
+            if config.return_floor is not None:
+                returns = returns.clamp(min=config.return_floor)
+            if config.return_normalization == "running":
+                state.moments.update(returns)
+            if config.gae_lambda is None:
+                targets = normalize_returns(returns, config.return_normalization, state.moments)
+                advantages = targets - values.detach()
+            else:
+                scale = state.moments.std + 1e-8 if config.return_normalization == "running" else 1.0
+                advantages = gae(
+                    rollout.rewards.to(values.dtype) / scale, values.detach(), config.gamma, config.gae_lambda
+                )
+                targets = advantages + values.detach()
+
+            # 4. one A2C update
+            loss, parts = a2c_loss(
+                logits,
+                values,
+                rollout.actions,
+                advantages,
+                targets,
+                value_coef=config.value_coef,
+                entropy_coef=config.entropy_coef_at(episode),
+            )
             check_finite("the loss", [loss], episode)
             optimizer.zero_grad()
             loss.backward()
@@ -289,9 +272,11 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                 torch.nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
             optimizer.step()
             check_finite("the updated weights", agent.parameters(), episode)
-            circuits, shots = (a - b for a, b in zip(_backend_counts(agent), stats_before, strict=True))
-            wall += time.perf_counter() - t0
+            state.episode = episode + 1
+            state.wall_seconds += time.perf_counter() - t0
 
+            # 5. record the episode; checkpoint
+            circuits, shots = state.backend_counts()
             info = rollout.info
             row = {
                 "episode": episode,
@@ -303,36 +288,21 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                 "near_miss": int(rollout.near_miss),
                 "ped_speed": scene[0],
                 "ped_distance": scene[1],
-                "circuits": circuits,
-                "shots": shots,
-                "wall_seconds": round(wall, 4),
+                "circuits": circuits - circuits_before,
+                "shots": shots - shots_before,
+                "wall_seconds": round(state.wall_seconds, 4),
             }
             run.append_metrics(row)
             for key in ("return", "entropy", "policy_loss", "value_loss", "steps", "goal", "collision"):
                 writer.add_scalar(f"train/{key}", row[key], episode)
-
-            done = episode + 1
-            snapshot = done % config.snapshot_every == 0
-            if done % config.checkpoint_every == 0 or done == config.episodes or snapshot:
+            snapshot = state.episode % config.snapshot_every == 0
+            final = state.episode == config.episodes
+            if state.episode % config.checkpoint_every == 0 or final or snapshot:
                 writer.flush()  # the checkpoint must not cover scalars still in the writer's buffer
-                run.save_checkpoint(
-                    {
-                        "episode": done,
-                        "agent": agent.state_dict(),
-                        "optimizer": optimizer.state_dict(),
-                        "actions_rng": actions_gen.get_state(),
-                        "scene_rng": scene_rng.bit_generator.state,
-                        "backend": _rng_state(agent),
-                        "return_moments": moments.state_dict(),
-                        "wall_seconds": wall,
-                        "config": config.to_dict(),
-                    },
-                    snapshot=snapshot,
-                    final=done == config.episodes,
-                )
+                run.save_checkpoint(state.state_dict(), snapshot=snapshot, final=final)
+
             smoothed = row["return"] if smoothed is None else 0.95 * smoothed + 0.05 * row["return"]
-            total_circuits, total_shots = _backend_counts(agent)
-            bar.set_postfix_str(f"return {smoothed:+.3f}  circuits {total_circuits:,}  shots {total_shots:,}")
+            bar.set_postfix_str(f"return {smoothed:+.3f}  circuits {circuits:,}  shots {shots:,}")
             bar.update(1)
     finally:
         bar.close()
@@ -343,35 +313,17 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     return run.path
 
 
-def _backend_counts(agent) -> tuple[int, int]:
-    backend = getattr(agent.critic, "backend", None)
-    return (0, 0) if backend is None else (backend.stats.circuits, backend.stats.shots)
-
-
 def _progress(enabled: bool, start: int, total: int):
     from tqdm import tqdm
 
     return tqdm(total=total, initial=start, disable=not enabled, unit="ep", dynamic_ncols=True, desc="train")
 
 
-def load_agent(run_dir) -> tuple[Agent, TrainConfig, PedestrianCrossingEnv]:
-    """The trained agent of a run (final checkpoint, else the latest)."""
-    run = RunDir(run_dir)
-    if not run.exists():
-        raise ValueError(f"{run_dir} is not a qnav run directory (no config.json)")
-    checkpoint = run.load_checkpoint(final_first=True)
-    if checkpoint is None:
-        raise ValueError(f"{run_dir} has no checkpoint yet")
-    config = TrainConfig.from_dict(checkpoint["config"])
-    env = make_env(config)
-    agent = make_agent(config, env)
-    agent.load_state_dict(checkpoint["agent"])
-    agent.eval()
-    return agent, config, env
-
-
 __all__ = [
     "Episode",
+    "RunningMoments",
+    "TrainState",
+    "TrainingDiverged",
     "a2c_loss",
     "collect_episode",
     "discounted_returns",
@@ -380,5 +332,7 @@ __all__ = [
     "make_agent",
     "make_critic",
     "make_env",
+    "normalize_returns",
+    "obs_tensors",
     "train",
 ]

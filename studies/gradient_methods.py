@@ -47,7 +47,8 @@ def gradient_variance(repeats: int, seed: int = 0, env: dict | None = None) -> l
 
     from qnav import QuantumCritic, make_backend
     from qnav.config import TrainConfig
-    from qnav.trainer import collect_episode, make_agent, make_env
+    from qnav.factory import make_agent, make_env
+    from qnav.rollout import collect_episode
 
     torch.set_num_threads(1)
     config = TrainConfig(**{**REDUCED, "diff_method": "parameter-shift", "seed": seed, "env": env or {}})

@@ -38,7 +38,7 @@ def reference_rows(preset: Preset) -> tuple[list[str], list[str], set, int]:
     from qnav.config import TrainConfig
     from qnav.envs import cruise, paper_test_scenes, yield_required_scenes, yielding
     from qnav.evaluation import driving_metrics, run_policy_episodes, split_metrics, spread
-    from qnav.trainer import make_env
+    from qnav.factory import make_env
 
     env = make_env(TrainConfig(env=preset.env))
     dt = 1.0 / env.config["policy_frequency"]

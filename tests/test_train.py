@@ -17,7 +17,7 @@ from qnav.config import TrainConfig
 from qnav.envs import ACCELERATE
 from qnav.evaluation import driving_metrics, evaluate_run
 from qnav.rundir import METRICS, RunDir
-from qnav.trainer import a2c_loss, collect_episode, make_agent, make_env
+from qnav.trainer import a2c_loss, collect_episode, discounted_returns, make_agent, make_env, normalize_returns
 
 # Short episodes keep the suite fast; the loop is the same at 500 steps.
 SMALL_ENV = ["--env", "max_steps=40"]
@@ -88,7 +88,12 @@ def _first_update_grads(diff_method):
     episode = collect_episode(env, agent, (1.5, 20.0), torch.Generator().manual_seed(0), seed=0)
     agent.double()  # compare in float64 so that agreement is limited by the methods, not by rounding
     episode.grids, episode.scalars = episode.grids.double(), episode.scalars.double()
-    loss, _ = a2c_loss(agent, episode, config, config.entropy_coef)
+    logits, h = agent.unroll(episode.grids, episode.scalars)
+    values = agent.critic(h).squeeze(1)
+    targets = normalize_returns(discounted_returns(episode.rewards.double(), config.gamma), "episode")
+    loss, _ = a2c_loss(
+        logits, values, episode.actions, targets - values.detach(), targets, value_coef=1.0, entropy_coef=0.001
+    )
     loss.backward()
     return episode.actions, {n: p.grad.clone() for n, p in agent.named_parameters()}
 
@@ -131,17 +136,27 @@ def test_eval_metrics_from_known_outcomes():
         driving_metrics([], dt=0.05)
 
 
-def test_eval_on_a_run_with_known_outcomes(tmp_path):
+def test_eval_on_a_run_with_known_outcomes(tmp_path, monkeypatch):
     # Force the trained actor to always accelerate, then compare qnav eval with a scripted
     # always-accelerate drive through the same scenes.
-    run = _train(tmp_path, "forced", "--model", "nava2c", episodes=1)
+    run = _train(tmp_path, "forced", "--model", "navq", episodes=1)
     checkpoint = torch.load(run / "final.pt", weights_only=False)
     last = "actor.net.3"
     checkpoint["agent"][f"{last}.weight"].zero_()
     checkpoint["agent"][f"{last}.bias"].copy_(torch.tensor([0.0, -1e4, -1e4]))
     checkpoint["agent"][f"{last}.bias"][ACCELERATE] = 1e4
     torch.save(checkpoint, run / "final.pt")
+
+    # driving needs the actor only: evaluation builds no quantum backend and leaves torch's global RNG alone
+    def no_backend(*args, **kwargs):
+        raise AssertionError("evaluation built a quantum backend")
+
+    monkeypatch.setattr("qnav.factory.make_backend", no_backend)
+    torch.manual_seed(123)
+    expected_draw = torch.rand(3)
+    torch.manual_seed(123)
     result = evaluate_run(run, scenes="test", limit=6)
+    assert torch.equal(torch.rand(3), expected_draw)
     env = make_env(TrainConfig.from_dict(checkpoint["config"]))
     for outcome in result["episodes"]:
         env.reset(options={"ped_speed": outcome["ped_speed"], "ped_distance": outcome["ped_distance"]})
@@ -404,14 +419,6 @@ def test_eval_records_an_episode(tmp_path):
 # -- generalised advantage estimation --------------------------------------------------------
 
 
-def _episode(rewards, ended):
-    from qnav.trainer import Episode
-
-    return Episode(
-        None, None, None, torch.tensor(rewards, dtype=torch.float64), {"goal_reached": ended, "collision": False}, False
-    )
-
-
 def _gae_by_definition(rewards, values, gamma, lam, bootstrap):
     """A_t = sum_l (gamma lam)^l delta_{t+l}, written as the double sum of the definition."""
     v_next = list(values[1:]) + [bootstrap]
@@ -420,46 +427,60 @@ def _gae_by_definition(rewards, values, gamma, lam, bootstrap):
 
 
 @pytest.mark.parametrize("lam", [0.0, 0.7, 1.0])
-@pytest.mark.parametrize("ended", [True, False])
-def test_gae_matches_its_definition(lam, ended):
-    from qnav.trainer import RunningMoments, discounted_returns, gae
+def test_gae_matches_its_definition(lam):
+    from qnav.trainer import gae
 
     rewards, values = [0.1, -0.3, 0.0, 0.25, 0.2], [0.5, -0.1, 0.3, 0.05, -0.2]
-    config = TrainConfig(gae_lambda=lam, return_normalization="none", gamma=0.9)
-    episode = _episode(rewards, ended)
-    adv, target = gae(
-        episode,
-        torch.tensor(values, dtype=torch.float64),
-        config,
-        RunningMoments(),
-        discounted_returns(episode.rewards, 0.9),
-    )
+    adv = gae(torch.tensor(rewards, dtype=torch.float64), torch.tensor(values, dtype=torch.float64), 0.9, lam)
     # the last step bootstraps nothing, also for a timeout (it fails the task)
     expected = _gae_by_definition(rewards, values, 0.9, lam, 0.0)
     assert adv.tolist() == pytest.approx(expected, abs=1e-12)
-    assert target.tolist() == pytest.approx([a + v for a, v in zip(expected, values, strict=True)], abs=1e-12)
-    if lam == 1.0:  # lambda = 1 is the Monte Carlo return
-        assert target.tolist() == pytest.approx(discounted_returns(episode.rewards, 0.9).tolist(), abs=1e-12)
+    if lam == 1.0:  # lambda = 1: advantage + value is the Monte Carlo return
+        mc = discounted_returns(torch.tensor(rewards, dtype=torch.float64), 0.9)
+        assert (adv + torch.tensor(values, dtype=torch.float64)).tolist() == pytest.approx(mc.tolist(), abs=1e-12)
 
 
-def test_gae_running_scale_divides_rewards_by_the_return_std():
-    from qnav.trainer import RunningMoments, discounted_returns, gae
+@pytest.mark.parametrize("gae_lambda", [None, 0.9], ids=["monte-carlo", "gae"])
+def test_first_update_of_train_matches_the_a2c_definition(tmp_path, gae_lambda):
+    # One episode of train() against the loss written out by hand from the same rollout: running
+    # normalisation over the first episode's returns (its own mean and std), or GAE on rewards
+    # divided by that std; policy loss -mean(log pi(a) A), smooth-L1 value loss, entropy bonus.
+    import torch.nn.functional as F
 
-    rewards, values = [0.02, 0.0, -0.04, 0.2], [0.1, 0.3, -0.2, 0.4]
-    episode = _episode(rewards, True)
-    returns = discounted_returns(episode.rewards, 0.99)
-    moments = RunningMoments()
-    adv, _ = gae(
-        episode,
-        torch.tensor(values, dtype=torch.float64),
-        TrainConfig(gae_lambda=0.9, return_normalization="running"),
-        moments,
-        returns,
-    )
-    std = float(returns.std(unbiased=False))
-    assert moments.count == 4 and moments.std == pytest.approx(std)
-    expected = _gae_by_definition([r / std for r in rewards], values, 0.99, 0.9, 0.0)
-    assert adv.tolist() == pytest.approx(expected, rel=1e-6)
+    from qnav.envs.scenes import scene_grid
+    from qnav.trainer import TrainState, train
+
+    config = TrainConfig(model="nava2c", episodes=1, seed=5, gae_lambda=gae_lambda, env={"max_steps": 20})
+    train(config, tmp_path / "run", progress=False)
+    [row] = _rows(tmp_path / "run")
+
+    env = make_env(config)
+    state = TrainState.start(config, env)
+    grid = env.config["train_grid"]
+    scenes = scene_grid(grid["ped_speed"], grid["ped_distance"])
+    scene = scenes[int(state.scene_rng.integers(len(scenes)))]
+    episode = collect_episode(env, state.agent, scene, state.actions_rng, seed=config.seed * 1_000_003)
+    with torch.no_grad():
+        logits, h = state.agent.unroll(episode.grids, episode.scalars)
+        values = state.agent.critic(h).squeeze(1).double()
+    rewards = episode.rewards.double().tolist()
+    returns = [max(sum(0.99**k * r for k, r in enumerate(rewards[t:])), -1.0) for t in range(len(rewards))]
+    mean = sum(returns) / len(returns)
+    std = (sum((g - mean) ** 2 for g in returns) / len(returns)) ** 0.5
+    if gae_lambda is None:
+        targets = torch.tensor([(g - mean) / (std + 1e-8) for g in returns], dtype=torch.float64)
+        advantages = targets - values
+    else:
+        scaled = [r / (std + 1e-8) for r in rewards]
+        advantages = torch.tensor(_gae_by_definition(scaled, values.tolist(), 0.99, gae_lambda, 0.0))
+        targets = advantages + values
+    log_probs = torch.log_softmax(logits.double(), -1)
+    chosen = log_probs.gather(1, episode.actions[:, None]).squeeze(1)
+    assert int(row["steps"]) == len(rewards) and float(row["ped_speed"]) == scene[0]
+    assert float(row["policy_loss"]) == pytest.approx(float(-(chosen * advantages).mean()), rel=1e-4, abs=1e-6)
+    assert float(row["value_loss"]) == pytest.approx(float(F.smooth_l1_loss(values, targets)), rel=1e-4, abs=1e-6)
+    entropy = float(-(log_probs.exp() * log_probs).sum(-1).mean())
+    assert float(row["entropy"]) == pytest.approx(entropy, rel=1e-5)
 
 
 def test_running_normalisation_uses_every_return_seen_so_far():
@@ -473,6 +494,7 @@ def test_running_normalisation_uses_every_return_seen_so_far():
     ]
     moments = RunningMoments()
     for i, returns in enumerate(episodes):
+        moments.update(returns)
         out = normalize_returns(returns, "running", moments)
         pooled = torch.cat(episodes[: i + 1])
         mean, std = float(pooled.mean()), float(pooled.std(unbiased=False))
@@ -480,7 +502,10 @@ def test_running_normalisation_uses_every_return_seen_so_far():
         assert (moments.mean, moments.std) == pytest.approx((mean, std), rel=1e-12)
         assert out.tolist() == pytest.approx(((returns - mean) / (std + 1e-8)).tolist(), rel=1e-9)
     # unlike per-episode normalisation, a worse episode keeps a lower normalised return
+    moments.update(episodes[0] - 1.0)
     assert float(normalize_returns(episodes[0] - 1.0, "running", moments).mean()) < -1.0
+    with pytest.raises(ValueError, match="RunningMoments"):  # no silent per-call moments
+        normalize_returns(episodes[0], "running")
     assert float(normalize_returns(episodes[0] - 1.0, "episode").mean()) == pytest.approx(0.0, abs=1e-12)
 
 
