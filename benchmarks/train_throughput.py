@@ -17,14 +17,11 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
-import warnings
 from pathlib import Path
 
-warnings.filterwarnings("ignore")
-
-from qnav.config import TrainConfig  # noqa: E402
-from qnav.rundir import RunDir  # noqa: E402
-from qnav.trainer import train  # noqa: E402
+from qnav.config import TrainConfig
+from qnav.rundir import RunDir
+from qnav.trainer import train
 
 # every episode lasts max_steps decisions: no goal within reach, one scene whose pedestrian never
 # starts (grid entries: start, stop, step)
