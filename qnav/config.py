@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 from .backends import BACKENDS, DIFF_METHODS
 from .backends.registry import ENGINES
+from .gradients import DEFAULT_EPSILON
+from .mitigation import MITIGATION_CHOICES, parse_scales
 from .noise import GateError
 
 MODELS = ("navq", "nava2c")
@@ -75,6 +77,17 @@ class TrainConfig:
         "ansatz", "gates the gate error perturbs", quantum=True, choices=GateError.TARGETS
     )
     device: str | None = setting(None, "device snapshot for --backend device", quantum=True)
+    # hardware-frugal gradients and error mitigation (qnav.gradients, qnav.mitigation)
+    spsa_directions: int = setting(
+        1, "SPSA: random directions per input, 1 + 2K circuits per input (--diff-method spsa)", quantum=True, min=1
+    )
+    spsa_epsilon: float = setting(
+        DEFAULT_EPSILON, "SPSA: perturbation size in radians (--diff-method spsa)", quantum=True, above=0
+    )
+    mitigation: str = setting(
+        "none", "error mitigation of every critic circuit", quantum=True, choices=MITIGATION_CHOICES
+    )
+    zne_scales: str = setting("1,3,5", "ZNE noise scale factors, odd integers (--mitigation zne)", quantum=True)
     # training (paper and authors' code)
     episodes: int = setting(2500, "training episodes (the only setting --resume may change)", min=1)
     seed: int = setting(0, "seed of every random stream", min=0, max=SEED_LIMIT - 1)
@@ -135,6 +148,7 @@ class TrainConfig:
                     )
         else:
             self._check_backend()
+            self._check_frugal()
         from .envs.env_config import validate_env_config  # unknown keys, types and ranges of the env
 
         try:
@@ -156,6 +170,31 @@ class TrainConfig:
             seed=self.seed,
             **device,
         )
+
+    def _check_frugal(self) -> None:
+        """SPSA settings need ``diff_method="spsa"``, ZNE scales need ZNE, and the scales must parse."""
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        if self.diff_method != "spsa":
+            for name in ("spsa_directions", "spsa_epsilon"):
+                if getattr(self, name) != defaults[name]:
+                    raise ConfigError(name, f"{name} applies to diff_method 'spsa' only, not {self.diff_method!r}")
+        try:
+            parse_scales(self.zne_scales)
+        except ValueError as err:
+            raise ConfigError("zne_scales", str(err)) from None
+        if "zne" not in self.mitigation and self.zne_scales != defaults["zne_scales"]:
+            raise ConfigError("zne_scales", f"zne_scales applies to mitigation 'zne' only, not {self.mitigation!r}")
+
+    def critic_options(self) -> dict:
+        """Keyword arguments of :class:`qnav.QuantumCritic` beyond circuit, backend and diff_method."""
+        options = {}
+        if self.diff_method == "spsa":
+            options.update(spsa_directions=self.spsa_directions, spsa_epsilon=self.spsa_epsilon)
+        if self.mitigation != "none":
+            options["mitigation"] = self.mitigation
+            if "zne" in self.mitigation:
+                options["zne_scales"] = parse_scales(self.zne_scales)
+        return options
 
     def _check_backend(self) -> None:
         """The backend / engine / gradient-method combination, by the backend factory's own rules

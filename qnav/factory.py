@@ -26,7 +26,8 @@ def make_critic(config: TrainConfig) -> QuantumCritic | ClassicalCritic:
     if config.model == "nava2c":
         return ClassicalCritic(config.latent_dim)
     backend = make_backend(config.backend, **config.backend_options())
-    return QuantumCritic(QIDEP(config.qubits, config.layers, config.latent_dim), backend, config.diff_method)
+    circuit = QIDEP(config.qubits, config.layers, config.latent_dim)
+    return QuantumCritic(circuit, backend, config.diff_method, **config.critic_options())
 
 
 def make_agent(config: TrainConfig, env: PedestrianCrossingEnv, *, critic: bool = True) -> Agent:

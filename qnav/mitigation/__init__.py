@@ -5,12 +5,13 @@ backend whose every execution (forward and every gradient circuit) is mitigated.
 """
 
 from .folding import FoldedCircuit
-from .mitigated import MITIGATIONS, MitigatedBackend, mitigate, parse_mitigation
+from .mitigated import MITIGATION_CHOICES, MITIGATIONS, MitigatedBackend, mitigate, parse_mitigation
 from .readout import ReadoutMitigation
-from .zne import DEFAULT_SCALES, ZNE, extrapolation_weights
+from .zne import DEFAULT_SCALES, ZNE, extrapolation_weights, parse_scales
 
 __all__ = [
     "DEFAULT_SCALES",
+    "MITIGATION_CHOICES",
     "MITIGATIONS",
     "ZNE",
     "FoldedCircuit",
@@ -18,5 +19,6 @@ __all__ = [
     "ReadoutMitigation",
     "extrapolation_weights",
     "mitigate",
+    "parse_scales",
     "parse_mitigation",
 ]

@@ -25,6 +25,8 @@ from .readout import ReadoutMitigation
 from .zne import DEFAULT_SCALES, ZNE
 
 MITIGATIONS = ("readout", "zne")
+# what --mitigation accepts
+MITIGATION_CHOICES = ("none", "readout", "zne", "readout+zne")
 
 
 def parse_mitigation(mitigation) -> tuple[str, ...]:
@@ -115,4 +117,4 @@ def mitigate(backend: Backend, mitigation="readout+zne", *, zne_scales=None, zne
     return MitigatedBackend(backend, ro, zne)
 
 
-__all__ = ["MITIGATIONS", "MitigatedBackend", "mitigate", "parse_mitigation"]
+__all__ = ["MITIGATION_CHOICES", "MITIGATIONS", "MitigatedBackend", "mitigate", "parse_mitigation"]

@@ -29,6 +29,16 @@ def extrapolation_weights(scales, order: int | None = None) -> np.ndarray:
     return np.linalg.pinv(vander)[0]
 
 
+def parse_scales(text: str) -> tuple[int, ...]:
+    """``"1,3,5"`` -> ``(1, 3, 5)`` (the ``--zne-scales`` form), checked like :class:`ZNE` checks them."""
+    try:
+        scales = tuple(int(part) for part in str(text).split(","))
+    except ValueError:
+        raise ValueError(f"zne_scales must be odd integers >= 1 joined by commas (1,3,5), got {text!r}") from None
+    ZNE(scales)  # the same checks: odd, >= 1, at least 2 distinct
+    return scales
+
+
 class ZNE:
     """Zero-noise extrapolation by global folding at ``scales`` (odd integers >= 1, at least 2 distinct)."""
 
@@ -76,4 +86,4 @@ class ZNE:
         return f"ZNE(scales={self.scales}" + ("" if self.order is None else f", order={self.order}") + ")"
 
 
-__all__ = ["DEFAULT_SCALES", "ZNE", "extrapolation_weights"]
+__all__ = ["DEFAULT_SCALES", "ZNE", "extrapolation_weights", "parse_scales"]
