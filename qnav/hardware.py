@@ -130,8 +130,13 @@ class CircuitReport:
 def circuit_report(circuit: QIDEP, device) -> CircuitReport:
     """The resource report of ``circuit`` on ``device`` (a snapshot name or a ``BackendV2``)."""
     device = load_device(device)
-    target = device.target
     isa, _, qubits = transpile_for_device(circuit, device)
+    return report_from_isa(circuit, device, isa, qubits)
+
+
+def report_from_isa(circuit: QIDEP, device, isa, qubits: list[int]) -> CircuitReport:
+    """The report of an already transpiled ``isa`` circuit whose wires end on ``qubits``."""
+    target = device.target
     one_qubit: dict[int, dict] = {q: {} for q in qubits}
     two_qubit: dict[tuple, dict] = {}
     for inst in isa.data:
@@ -390,6 +395,7 @@ __all__ = [
     "format_budget",
     "hardware_diff_methods",
     "qpu_seconds",
+    "report_from_isa",
     "split_jobs",
     "transpile_for_device",
 ]

@@ -123,6 +123,7 @@ LAYERS = {
     "transpiled": {"snapshot"},
     "pennylane": {"engine", "sampling", "snapshot", "transpiled"},
     "aer": {"engine", "sampling", "snapshot", "transpiled"},
+    "runtime": {"engine", "snapshot"},
     "backend": {"engine"},
     "registry": {"engine", "backend", "snapshot"},
 }

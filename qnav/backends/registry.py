@@ -56,7 +56,11 @@ _CAPABILITY_MODIFIERS = {
     "phase_damping": {"phase_damping": 3e-4},
 }
 # Engine name -> (module, class); imported on first use (the Aer engine pulls in Qiskit).
-ENGINES = {"pennylane": ("qnav.backends.pennylane", "PennyLaneEngine"), "aer": ("qnav.backends.aer", "AerEngine")}
+ENGINES = {
+    "pennylane": ("qnav.backends.pennylane", "PennyLaneEngine"),
+    "aer": ("qnav.backends.aer", "AerEngine"),
+    "runtime": ("qnav.backends.runtime", "RuntimeEngine"),
+}
 # What `make_backend("shots")` samples when capabilities() describes it.
 CAPABILITY_SHOTS = 1000
 
@@ -160,7 +164,8 @@ def check_backend(
     if device is not None and base != "device":
         raise ValueError(f"device={device!r} applies only to backend 'device', not {name!r}")
     if base == "device":
-        device = check_snapshot(DEFAULT_SNAPSHOT if device is None else device)
+        # an engine may accept more than the offline snapshots (runtime: IBM backend names)
+        device = getattr(cls, "check_device", check_snapshot)(DEFAULT_SNAPSHOT if device is None else device)
     device_noise = check_device_noise(device_noise)
     if base != "device" and device_noise != DEVICE_NOISE:
         raise ValueError(f"device_noise applies only to backend 'device', not {name!r}")
