@@ -178,3 +178,39 @@ def test_runtime_needs_shots_and_parameter_shift():
         )
     with pytest.raises(ValueError, match="valid: parameter-shift"):
         qnav.QuantumCritic(qnav.QIDEP(2, 1, 6), runtime(), "backprop")
+
+
+def test_a_run_stopped_by_failing_jobs_resumes(tmp_path, monkeypatch):
+    """Jobs that keep failing stop training with the last checkpoint intact; --resume finishes the run."""
+    from qnav.backends.runtime import RuntimeEngine
+    from qnav.config import TrainConfig
+    from qnav.rundir import RunDir
+    from qnav.trainer import train
+
+    config = TrainConfig(
+        backend="device",
+        engine="runtime",
+        device="FakeManilaV2",
+        shots=100,
+        diff_method="parameter-shift",
+        episodes=3,
+        checkpoint_every=1,
+        env={"max_steps": 3},
+    )
+    real_sample = RuntimeEngine._sample
+    calls = {"n": 0}
+
+    def failing_after_two(self, *args):
+        calls["n"] += 1
+        if calls["n"] > 2:
+            raise RuntimeError("simulated QPU outage")
+        return real_sample(self, *args)
+
+    monkeypatch.setattr(RuntimeEngine, "_sample", failing_after_two)
+    with pytest.raises(RuntimeError, match="outage"):
+        train(config, tmp_path / "run", progress=False)
+    assert RunDir(tmp_path / "run").load_checkpoint()["episode"] == 2
+    monkeypatch.setattr(RuntimeEngine, "_sample", real_sample)
+    train(config, tmp_path / "run", resume=True, progress=False)
+    episodes = [line.split(",")[0] for line in (tmp_path / "run" / "metrics.csv").read_text().splitlines()[1:]]
+    assert episodes == ["0", "1", "2"]
