@@ -30,12 +30,14 @@ def exact(circuit):
     """
     backend = qnav.make_backend("device", engine="aer", device="FakeManilaV2")
     engine = backend.engine
-    assert engine.simulator is not None  # builds the noise model and its readout table
     props = engine.snapshot.properties()
-    for q in engine.layout(circuit):
+
+    def asymmetric(q):
         e01 = props.qubit_property(q, "prob_meas0_prep1")[0]
         e10 = props.qubit_property(q, "prob_meas1_prep0")[0]
-        engine.readout[q] = np.array([[1 - e10, e10], [e01, 1 - e01]])
+        return np.array([[1 - e10, e10], [e01, 1 - e01]])
+
+    engine.readout_matrices = lambda c: [asymmetric(q) for q in engine.layout(c)]
 
     def values(angles):
         return backend.engine.run(circuit, angles, shots=None, rng=None, diff_method=None).numpy()
