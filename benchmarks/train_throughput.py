@@ -38,6 +38,22 @@ VARIANTS = [
         "Nav-Q parameter-shift, depolarizing + gate error + 1000 shots",
         dict(model="navq", diff_method="parameter-shift", backend="depolarizing", gate_error=0.01, shots=1000),
     ),
+    # the same two parameter-shift runs without the per-update critic diagnostics: their overhead
+    (
+        "Nav-Q parameter-shift, exact, diagnostics off",
+        dict(model="navq", diff_method="parameter-shift", critic_diagnostics="off"),
+    ),
+    (
+        "Nav-Q parameter-shift, noisy as above, diagnostics off",
+        dict(
+            model="navq",
+            diff_method="parameter-shift",
+            backend="depolarizing",
+            gate_error=0.01,
+            shots=1000,
+            critic_diagnostics="off",
+        ),
+    ),
 ]
 
 
@@ -80,17 +96,29 @@ def main(argv=None):
         return
     print(
         f"training throughput, {args.episodes} episodes each from seed {args.seed} (random init), "
-        f"{FULL_LENGTH_ENV['max_steps']} decisions per episode"
+        f"{TrainConfig().env['max_steps']} decisions per episode"
     )
     head = f"{'variant':<62} {'ep/s':>6} {'s/ep':>6} {'ms/dec':>8} {'vs NavA2C':>10}"
     print(head)
     print("-" * len(head))
+    by_name = {r["variant"]: r for r in rows}
+    for on, off in (
+        ("exact", "exact, diagnostics off"),
+        ("depolarizing + gate error + 1000 shots", "noisy as above, diagnostics off"),
+    ):
+        r_on, r_off = by_name[f"Nav-Q parameter-shift, {on}"], by_name[f"Nav-Q parameter-shift, {off}"]
+        r_on["diagnostics_overhead"] = r_on["s_per_episode"] / r_off["s_per_episode"] - 1
     for r in rows:
         flag = "" if r["variant"] == "NavA2C" else ("  ok" if r["ratio_to_nava2c"] <= 1.5 else "  MISSED (target 1.5x)")
         print(
             f"{r['variant']:<62} {r['episodes_per_s']:>6.2f} {r['s_per_episode']:>6.2f} {r['ms_per_step']:>8.2f} "
             f"{r['ratio_to_nava2c']:>9.2f}x{flag}"
         )
+    for r in rows:
+        if "diagnostics_overhead" in r:
+            ok = "ok" if r["diagnostics_overhead"] <= 0.10 else "MISSED (target 10 %)"
+            overhead = 100 * r["diagnostics_overhead"]
+            print(f"critic diagnostics overhead, {r['variant']}: {overhead:+.1f} % per episode  {ok}")
 
 
 if __name__ == "__main__":

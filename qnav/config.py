@@ -119,6 +119,11 @@ class TrainConfig:
     # recorded with the run and checked on resume. One is fastest for these tiny per-step tensors
     # (more threads spin against each other, measured 40x slower per CNN step on 2 cores).
     threads: int = setting(1, "torch threads (1 is fastest per run; run seeds in parallel instead)", min=1)
+    # value and gradient fidelity against the noiseless critic, every update (qnav.diagnostics); no
+    # random draws, so the run's curve does not depend on it
+    critic_diagnostics: str = setting(
+        "on", "log the critic's value/gradient fidelity to its noiseless twin in metrics.csv", choices=("on", "off")
+    )
     # overrides of the env's default_config(), on top of TRAINING_ENV (merged in __post_init__)
     env: dict = setting(help="env config overrides on top of the training defaults", factory=lambda: {})
 

@@ -30,8 +30,6 @@ import math
 
 import torch
 
-from .critic import QuantumCritic
-
 PARTS = ("weights", "head", "hidden")
 COLUMNS = (
     "value_rmse",
@@ -52,7 +50,7 @@ def _exact_backend():
     return _EXACT["backend"]
 
 
-def noiseless_values(critic: QuantumCritic, h: torch.Tensor) -> torch.Tensor:
+def noiseless_values(critic, h: torch.Tensor) -> torch.Tensor:
     """The critic's values ``[B]`` on an exact statevector, differentiable (backprop) in ``h`` and in the
     critic's own parameter tensors."""
     z = _exact_backend().expvals(critic.circuit, h, critic.weights, "backprop")
@@ -84,6 +82,8 @@ def critic_diagnostics(critic, h: torch.Tensor, values: torch.Tensor, targets: t
     """
     out = dict.fromkeys(COLUMNS, math.nan)
     out["value_explained_variance"] = explained_variance(values, targets)
+    from .critic import QuantumCritic
+
     if not isinstance(critic, QuantumCritic) or not values.requires_grad:
         return out
     targets = targets.detach()

@@ -36,7 +36,9 @@ from pathlib import Path
 
 import torch
 
-METRICS = (
+from .diagnostics import COLUMNS as DIAGNOSTIC_COLUMNS
+
+BASE_METRICS = (
     "episode",
     "return",
     "entropy",
@@ -52,6 +54,9 @@ METRICS = (
     "shots",
     "wall_seconds",
 )
+# Critic diagnostics (qnav.diagnostics), after the columns above; NaN where they do not apply. Files
+# written before these columns existed resume with them left empty.
+METRICS = BASE_METRICS + DIAGNOSTIC_COLUMNS
 # Keys every checkpoint the trainer writes has; a file without them is not a qnav checkpoint.
 CHECKPOINT_KEYS = ("episode", "agent", "optimizer", "config")
 
@@ -197,7 +202,7 @@ class RunDir:
         after them, written after the checkpoint, are replayed and dropped)."""
         rows = self.read_metrics()
         for i, row in enumerate(rows[:keep_episodes]):
-            bad = next((k for k in METRICS if not _is_number(row[k])), None)
+            bad = next((k for k in BASE_METRICS if not _is_number(row[k])), None)
             if bad is not None or float(row["episode"]) != i:
                 what = f"has {bad}={row[bad]!r}" if bad is not None else f"is episode {row['episode']}"
                 raise RunDirError(
@@ -211,7 +216,7 @@ class RunDir:
                 f"{keep_episodes}; the run directory is inconsistent"
             )
         out = io.StringIO()
-        writer = csv.DictWriter(out, fieldnames=METRICS, lineterminator="\n")
+        writer = csv.DictWriter(out, fieldnames=METRICS, lineterminator="\n", extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows[:keep_episodes])
         atomic_write_bytes(self.metrics_path, out.getvalue().encode())
@@ -233,7 +238,7 @@ class RunDir:
         if lines and not lines[-1].endswith("\n"):
             lines = lines[:-1]
         rows = list(csv.DictReader(lines))
-        return [r for r in rows if None not in r.values() and len(r) == len(METRICS)]
+        return [r for r in rows if None not in r.values() and all(k in r for k in BASE_METRICS)]
 
     # -- checkpoints ---------------------------------------------------------------------------
     def save_checkpoint(self, state: dict, snapshot: bool = False, final: bool = False) -> None:

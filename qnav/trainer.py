@@ -25,10 +25,14 @@ import torch.nn.functional as F
 
 from .agent import Agent
 from .config import TrainConfig
+from .diagnostics import COLUMNS as DIAGNOSTIC_COLUMNS
+from .diagnostics import critic_diagnostics
 from .envs.scenes import scene_grid
 from .factory import load_agent, make_agent, make_critic, make_env, obs_tensors
 from .rollout import Episode, TrainingDiverged, check_finite, collect_episode
 from .rundir import RunDir
+
+VALUE_LOSS = F.smooth_l1_loss  # the critic's loss towards its value targets (authors' code)
 
 # -- the maths -----------------------------------------------------------------------------
 
@@ -113,7 +117,7 @@ def a2c_loss(
     log_probs = dist.log_prob(actions)  # before the entropy: keeps autograd's summation order of earlier runs
     entropy = dist.entropy().mean()
     policy_loss = -(log_probs * advantages).mean()
-    value_loss = F.smooth_l1_loss(values, targets)
+    value_loss = VALUE_LOSS(values, targets)
     loss = policy_loss + value_coef * value_loss - entropy_coef * entropy
     return loss, {"policy_loss": policy_loss.item(), "value_loss": value_loss.item(), "entropy": entropy.item()}
 
@@ -266,6 +270,13 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                 entropy_coef=config.entropy_coef_at(episode),
             )
             check_finite("the loss", [loss], episode)
+            # how far this update's values and critic gradients are from the noiseless critic's (no
+            # random draws: the run's curve is the same with or without it)
+            diagnostics = (
+                critic_diagnostics(agent.critic, h, values, targets, VALUE_LOSS)
+                if config.critic_diagnostics == "on"
+                else dict.fromkeys(DIAGNOSTIC_COLUMNS, float("nan"))
+            )
             optimizer.zero_grad()
             loss.backward()
             if config.max_grad_norm is not None:
@@ -291,10 +302,14 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                 "circuits": circuits - circuits_before,
                 "shots": shots - shots_before,
                 "wall_seconds": round(state.wall_seconds, 4),
+                **diagnostics,
             }
             run.append_metrics(row)
             for key in ("return", "entropy", "policy_loss", "value_loss", "steps", "goal", "collision"):
                 writer.add_scalar(f"train/{key}", row[key], episode)
+            for key, value in diagnostics.items():
+                if value == value:  # not NaN
+                    writer.add_scalar(f"critic/{key}", value, episode)
             snapshot = state.episode % config.snapshot_every == 0
             final = state.episode == config.episodes
             if state.episode % config.checkpoint_every == 0 or final or snapshot:

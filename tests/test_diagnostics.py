@@ -67,3 +67,46 @@ def test_classical_critic_gets_only_explained_variance():
     d = critic_diagnostics(critic, h, values, torch.randn(20, dtype=torch.float64), F.smooth_l1_loss)
     assert not math.isnan(d["value_explained_variance"])
     assert all(math.isnan(d[k]) for k in COLUMNS if k != "value_explained_variance")
+
+
+def test_training_logs_the_diagnostics_every_episode(tmp_path):
+    from qnav.config import TrainConfig
+    from qnav.rundir import RunDir
+    from qnav.trainer import train
+
+    short = {"max_steps": 12}
+    rows = {}
+    for name, extra in (("exact", {}), ("noisy", {"backend": "depolarizing", "p1": 0.02, "p2": 0.2})):
+        config = TrainConfig(episodes=2, diff_method="parameter-shift", env=short, **extra)
+        rows[name] = RunDir(train(config, tmp_path / name, progress=False)).read_metrics()
+    for row in rows["exact"]:
+        assert float(row["value_rmse"]) < 1e-6 and float(row["grad_cos_hidden"]) == pytest.approx(1, abs=1e-6)
+    for row in rows["noisy"]:
+        assert float(row["value_rmse"]) > 1e-3 and float(row["grad_cos_weights"]) < 1 - 1e-6
+    assert all(not math.isnan(float(r["value_explained_variance"])) for r in rows["exact"])
+
+
+def test_a_run_written_without_the_diagnostic_columns_resumes(tmp_path):
+    import csv
+
+    from qnav.config import TrainConfig
+    from qnav.rundir import BASE_METRICS, RunDir
+    from qnav.trainer import train
+
+    config = TrainConfig(model="nava2c", episodes=2, checkpoint_every=1, env={"max_steps": 8})
+    run = RunDir(train(config, tmp_path / "run", progress=False))
+    old = [{k: r[k] for k in BASE_METRICS} for r in run.read_metrics()]
+    with open(run.metrics_path, "w", newline="") as f:  # the file as qnav wrote it before the diagnostics
+        writer = csv.DictWriter(f, fieldnames=BASE_METRICS, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(old)
+    train(
+        TrainConfig(model="nava2c", episodes=3, checkpoint_every=1, env={"max_steps": 8}),
+        run.path,
+        resume=True,
+        progress=False,
+    )
+    rows = run.read_metrics()
+    assert [int(r["episode"]) for r in rows] == [0, 1, 2]
+    assert [r["return"] for r in rows[:2]] == [r["return"] for r in old]
+    assert rows[0]["value_explained_variance"] == "" and rows[2]["value_explained_variance"] != ""
