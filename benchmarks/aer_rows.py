@@ -29,7 +29,8 @@ from common import critic_batch, median_time  # noqa: E402
 import qnav  # noqa: E402
 from qnav.gradients import shifted_batch  # noqa: E402
 
-warnings.filterwarnings("ignore")
+# raised inside qiskit-ibm-runtime's own transpiler plugin, not by qnav; every other warning shows
+warnings.filterwarnings("ignore", "Since backends now support running jobs", DeprecationWarning)
 
 BASELINE = "authors' per-step qiskit.aer"
 # (label, make_backend kwargs); the last row is Aer sampling every shot itself.

@@ -35,7 +35,8 @@ from qnav.backends import Backend  # noqa: E402
 from qnav.backends.pennylane import PennyLaneEngine  # noqa: E402
 from qnav.noise import Depolarizing  # noqa: E402
 
-warnings.filterwarnings("ignore")
+# raised inside qiskit-ibm-runtime's own transpiler plugin, not by qnav; every other warning shows
+warnings.filterwarnings("ignore", "Since backends now support running jobs", DeprecationWarning)
 
 # (label, make_backend kwargs, target seconds, target speed-up over the per-step baseline)
 SETTINGS = [

@@ -29,7 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import qnav  # noqa: E402
 from qnav.analysis import fisher_samples, sample_weights  # noqa: E402
 
-warnings.filterwarnings("ignore")
+# raised inside qiskit-ibm-runtime's own transpiler plugin, not by qnav; every other warning shows
+warnings.filterwarnings("ignore", "Since backends now support running jobs", DeprecationWarning)
 
 
 def qnav_seconds(critic, x, weights, method):

@@ -26,7 +26,8 @@ from common import critic_batch, median_time  # noqa: E402
 
 import qnav  # noqa: E402
 
-warnings.filterwarnings("ignore")
+# raised inside qiskit-ibm-runtime's own transpiler plugin, not by qnav; every other warning shows
+warnings.filterwarnings("ignore", "Since backends now support running jobs", DeprecationWarning)
 
 
 def update_seconds(engine: str, circuit, n_inputs: int, shots: int, repeats: int) -> tuple[float, int]:
