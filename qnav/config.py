@@ -77,6 +77,15 @@ class TrainConfig:
         "ansatz", "gates the gate error perturbs", quantum=True, choices=GateError.TARGETS
     )
     device: str | None = setting(None, "device snapshot for --backend device", quantum=True)
+    device_noise: str = setting(
+        "gate,readout,thermal", "parts of the device snapshot's noise (--backend device)", quantum=True
+    )
+    # hardware noise as separable parts (qnav.noise), modifiers on any base
+    t1: float | None = setting(None, "thermal relaxation T1 in seconds after every gate (with --t2)", quantum=True)
+    t2: float | None = setting(None, "thermal relaxation T2 in seconds (T2 <= 2 T1)", quantum=True)
+    amplitude_damping: float | None = setting(None, "amplitude damping gamma after every gate", quantum=True)
+    phase_damping: float | None = setting(None, "phase damping gamma after every gate", quantum=True)
+    readout_error: str | None = setting(None, "readout bit flips: p, or p01,p10", quantum=True)
     # hardware-frugal gradients and error mitigation (qnav.gradients, qnav.mitigation)
     spsa_directions: int = setting(
         1, "SPSA: random directions per input, 1 + 2K circuits per input (--diff-method spsa)", quantum=True, min=1
@@ -166,6 +175,12 @@ class TrainConfig:
         """The keyword arguments of ``make_backend(self.backend, ...)`` for this run."""
         device = {"device": self.device} if self.device is not None else {}
         return dict(
+            device_noise=self.device_noise,
+            t1=self.t1,
+            t2=self.t2,
+            amplitude_damping=self.amplitude_damping,
+            phase_damping=self.phase_damping,
+            readout_error=_readout_error(self.readout_error),
             engine=self.engine,
             shots=self.shots,
             p1=self.p1,
@@ -252,6 +267,19 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown config keys {unknown}; valid: {sorted(names)}")
         return cls(**data)
+
+
+def _readout_error(text: str | None):
+    """``"p"`` -> ``p``, ``"p01,p10"`` -> ``(p01, p10)`` (``make_backend``'s ``readout_error``)."""
+    if text is None:
+        return None
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError("readout_error", f"readout_error must be p or p01,p10 (numbers), got {text!r}") from None
+    if len(values) not in (1, 2):
+        raise ConfigError("readout_error", f"readout_error must be p or p01,p10 (1 or 2 numbers), got {text!r}")
+    return values[0] if len(values) == 1 else values
 
 
 def field_type(annotation) -> tuple[type, bool]:
