@@ -412,6 +412,11 @@ def compare(result: StudyResult, a: str, b: str, key: str = "auc") -> str:
     return text
 
 
+def executor_options(args) -> dict:
+    """:func:`run_study`'s execution keywords from the shared study command line (:func:`add_study_arguments`)."""
+    return dict(executor=args.executor, workers=args.workers, address=args.address, progress=not args.no_progress)
+
+
 def add_study_arguments(parser, presets: dict) -> None:
     parser.add_argument(
         "--preset",

@@ -16,7 +16,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from qnav.study import Preset, Variant, compare, markdown_table, plot_curves, run_study, study_main, write_csv
+from qnav.study import (
+    Preset,
+    Variant,
+    compare,
+    executor_options,
+    markdown_table,
+    plot_curves,
+    run_study,
+    study_main,
+    write_csv,
+)
 
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
@@ -114,15 +124,7 @@ def plot_variance(rows, path):
 
 def gradient_methods(preset: Preset, out: Path, args) -> str:
     """Backprop vs adjoint vs parameter-shift on exact simulation, then parameter-shift with shots."""
-    result = run_study(
-        VARIANTS,
-        preset,
-        out,
-        executor=args.executor,
-        workers=args.workers,
-        address=args.address,
-        progress=not args.no_progress,
-    )
+    result = run_study(VARIANTS, preset, out, **executor_options(args))
     plot_curves(
         result,
         "return",

@@ -13,7 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
-from qnav.study import Preset, Variant, evaluate_on_test_grid, plot_curves, run_dir_for, run_study, study_main
+from qnav.study import (
+    Preset,
+    Variant,
+    evaluate_on_test_grid,
+    executor_options,
+    plot_curves,
+    run_dir_for,
+    run_study,
+    study_main,
+)
 
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
@@ -97,15 +106,7 @@ def scripted_scene_counts(run_dir: Path, scenes: set, last: int) -> dict:
 
 def learning_check(preset: Preset, out: Path, args) -> str:
     """Train NavA2C and Nav-Q (backprop) and check the learning criterion."""
-    result = run_study(
-        VARIANTS,
-        preset,
-        out,
-        executor=args.executor,
-        workers=args.workers,
-        address=args.address,
-        progress=not args.no_progress,
-    )
+    result = run_study(VARIANTS, preset, out, **executor_options(args))
     plot_curves(
         result,
         "return",

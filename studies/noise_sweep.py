@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from qnav.study import Preset, Variant, compare, markdown_table, run_study, study_main
+from qnav.study import Preset, Variant, compare, executor_options, markdown_table, run_study, study_main
 
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
@@ -87,15 +87,7 @@ def plot_sweep(result, path):
 
 def noise_sweep(preset: Preset, out: Path, args) -> str:
     """Sweep noise strengths and shots; plot final return, AUC and late entropy with error bars."""
-    result = run_study(
-        VARIANTS,
-        preset,
-        out,
-        executor=args.executor,
-        workers=args.workers,
-        address=args.address,
-        progress=not args.no_progress,
-    )
+    result = run_study(VARIANTS, preset, out, **executor_options(args))
     plot_sweep(result, out / "noise_sweep.png")
     strongest = {
         "depolarizing": f"depolarizing p2={DEPOLARIZING[-1]}",

@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from qnav.study import Preset, Variant, compare, markdown_table, plot_curves, run_study, study_main
+from qnav.study import Preset, Variant, compare, executor_options, markdown_table, plot_curves, run_study, study_main
 
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0, 1), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
@@ -40,15 +40,7 @@ VARIANTS = [
 
 def noisy_training(preset: Preset, out: Path, args) -> str:
     """Reproduce the paper's noisy-training experiment: return and entropy curves, AUC, driving metrics."""
-    result = run_study(
-        VARIANTS,
-        preset,
-        out,
-        executor=args.executor,
-        workers=args.workers,
-        address=args.address,
-        progress=not args.no_progress,
-    )
+    result = run_study(VARIANTS, preset, out, **executor_options(args))
     plot_curves(
         result,
         "return",
