@@ -26,3 +26,17 @@ def critic_batch(circuit, n_inputs: int, seed: int = 0):
     x = torch.randn(n_inputs, circuit.input_dim, generator=gen, requires_grad=True)
     w = (torch.rand(circuit.weight_shape, generator=gen) * 6.28).requires_grad_()
     return x, w
+
+
+def timed_update(backend, method, circuit, n_inputs: int, repeats: int) -> tuple[float, int]:
+    """``(median seconds, circuits)`` of one critic update (forward + backward of ``n_inputs`` inputs)."""
+    x, w = critic_batch(circuit, n_inputs)
+
+    def step():
+        x.grad = w.grad = None
+        backend.expvals(circuit, x, w, method).sum().backward()
+
+    seconds = median_time(step, repeats)
+    backend.stats.reset()
+    step()
+    return seconds, backend.stats.circuits

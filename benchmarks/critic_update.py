@@ -28,7 +28,7 @@ import pennylane as qml
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import critic_batch, median_time  # noqa: E402
+from common import critic_batch, median_time, timed_update  # noqa: E402
 
 import qnav  # noqa: E402
 from qnav.backends import Backend  # noqa: E402
@@ -59,17 +59,7 @@ DEVICE_BACKPROP_TARGET = 0.1
 
 
 def qnav_update(backend_kwargs, method, circuit, n_inputs, repeats, backend=None):
-    backend = backend or qnav.make_backend(**backend_kwargs, seed=0)
-    x, w = critic_batch(circuit, n_inputs)
-
-    def step():
-        x.grad = w.grad = None
-        backend.expvals(circuit, x, w, method).sum().backward()
-
-    seconds = median_time(step, repeats)
-    backend.stats.reset()
-    step()
-    return seconds, backend.stats.circuits
+    return timed_update(backend or qnav.make_backend(**backend_kwargs, seed=0), method, circuit, n_inputs, repeats)
 
 
 def per_step_baseline(backend_kwargs, circuit, n_inputs, n_measured, repeats):

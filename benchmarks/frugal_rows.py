@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import critic_batch, median_time  # noqa: E402
+from common import timed_update  # noqa: E402
 
 import qnav  # noqa: E402
 from qnav.gradients import SPSA, FiniteDiff  # noqa: E402
@@ -29,19 +29,6 @@ from qnav.mitigation import mitigate  # noqa: E402
 
 NOISY = ("depolarizing + gate-error + shots=1000", dict(name="depolarizing", gate_error=0.01, shots=1000))
 DEVICE = ("device FakeManilaV2 + shots=1000", dict(name="device", engine="aer", shots=1000))
-
-
-def _update(backend, method, circuit, n_inputs, repeats):
-    x, w = critic_batch(circuit, n_inputs)
-
-    def step():
-        x.grad = w.grad = None
-        backend.expvals(circuit, x, w, method).sum().backward()
-
-    seconds = median_time(step, repeats)
-    backend.stats.reset()
-    step()
-    return seconds, backend.stats.circuits
 
 
 def _row(engine, label, method, mitigation, result, base, base_name, target=None, circuit_target=None):
@@ -72,24 +59,24 @@ def frugal_rows(n_inputs: int = 500, repeats: int = 3, aer: bool = True) -> list
     circuit = qnav.QIDEP(2, 1, 6)
     label, kwargs = NOISY
     rows = []
-    ps = _update(qnav.make_backend(**kwargs, seed=0), "parameter-shift", circuit, n_inputs, repeats)
+    ps = timed_update(qnav.make_backend(**kwargs, seed=0), "parameter-shift", circuit, n_inputs, repeats)
     estimators = [("spsa K=1", SPSA(1), 1 / 3, 1 / 5), ("spsa K=4", SPSA(4), None, None)]
     estimators.append(("finite-diff", FiniteDiff(), None, None))
     for name, rule, target, circuit_target in estimators:
-        result = _update(qnav.make_backend(**kwargs, seed=0), rule, circuit, n_inputs, repeats)
+        result = timed_update(qnav.make_backend(**kwargs, seed=0), rule, circuit, n_inputs, repeats)
         rows.append(_row("pennylane", label, name, "none", result, ps, "parameter-shift", target, circuit_target))
     for method, base in (("parameter-shift", ps), (SPSA(1), None)):
         name = method if isinstance(method, str) else "spsa K=1"
         if base is None:
-            base = _update(qnav.make_backend(**kwargs, seed=0), method, circuit, n_inputs, repeats)
-        zne = _update(mitigate(qnav.make_backend(**kwargs, seed=0), "zne"), method, circuit, n_inputs, repeats)
+            base = timed_update(qnav.make_backend(**kwargs, seed=0), method, circuit, n_inputs, repeats)
+        zne = timed_update(mitigate(qnav.make_backend(**kwargs, seed=0), "zne"), method, circuit, n_inputs, repeats)
         rows.append(_row("pennylane", label, name, "zne 1,3,5", zne, base, "unmitigated", 3.5))
     if aer:
         label, kwargs = DEVICE
-        base = _update(qnav.make_backend(**kwargs, seed=0), "parameter-shift", circuit, n_inputs, repeats)
+        base = timed_update(qnav.make_backend(**kwargs, seed=0), "parameter-shift", circuit, n_inputs, repeats)
         for mitigation in ("readout", "zne", "readout+zne"):
             backend = mitigate(qnav.make_backend(**kwargs, seed=0), mitigation)
-            result = _update(backend, "parameter-shift", circuit, n_inputs, repeats)
+            result = timed_update(backend, "parameter-shift", circuit, n_inputs, repeats)
             target = 3.5 if mitigation == "zne" else None
             rows.append(_row("aer", label, "parameter-shift", mitigation, result, base, "unmitigated", target))
     return rows
