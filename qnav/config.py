@@ -21,6 +21,7 @@ from .backends.registry import ENGINES
 from .gradients import DEFAULT_EPSILON
 from .mitigation import MITIGATION_CHOICES, parse_scales
 from .noise import GateError
+from .scene_sampling import SCENE_SAMPLING
 
 MODELS = ("navq", "nava2c")
 # The agent decides every 0.2 s (4 simulation steps of 0.05 s) for at most 125 decisions, i.e. the
@@ -34,6 +35,10 @@ TRAINING_ENV = {"policy_frequency": 5, "max_steps": 125, "max_speed_kmh": 50.0}
 RETURN_NORMALIZATIONS = ("running", "episode", "none")
 # torch.manual_seed accepts seeds in [0, 2**64)
 SEED_LIMIT = 2**64
+
+
+def _default(name: str):
+    return next(f.default for f in dataclasses.fields(TrainConfig) if f.name == name)
 
 
 class ConfigError(ValueError):
@@ -121,6 +126,13 @@ class TrainConfig:
         None, "generalised advantage estimation with this lambda (none: Monte Carlo returns)", min=0, max=1
     )
     max_grad_norm: float | None = setting(None, "clip the gradient norm at this value (none: no clipping)", above=0)
+    # which training scene an episode plays (qnav.scene_sampling); evaluation always plays the full grids
+    scene_sampling: str = setting(
+        "uniform", "uniform over the training grid, or replay scenes whose last attempt failed", choices=SCENE_SAMPLING
+    )
+    failure_fraction: float = setting(
+        0.5, "share of episodes that replay a failed scene (--scene-sampling failures)", min=0, max=1
+    )
     # bookkeeping
     checkpoint_every: int = setting(10, "episodes between resumable checkpoints", min=1)
     snapshot_every: int = setting(500, "episodes between kept copies under checkpoints/", min=1)
@@ -163,6 +175,11 @@ class TrainConfig:
         else:
             self._check_backend()
             self._check_frugal()
+        if self.scene_sampling != "failures" and self.failure_fraction != _default("failure_fraction"):
+            raise ConfigError(
+                "failure_fraction",
+                f"failure_fraction applies to scene_sampling 'failures' only, not {self.scene_sampling!r}",
+            )
         from .envs.env_config import validate_env_config  # unknown keys, types and ranges of the env
 
         try:

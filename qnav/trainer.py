@@ -31,6 +31,7 @@ from .envs.scenes import scene_grid
 from .factory import load_agent, make_agent, make_critic, make_env, obs_tensors
 from .rollout import Episode, TrainingDiverged, check_finite, collect_episode
 from .rundir import RunDir
+from .scene_sampling import SceneSampler
 
 VALUE_LOSS = F.smooth_l1_loss  # the critic's loss towards its value targets (authors' code)
 
@@ -135,7 +136,7 @@ class TrainState:
     agent: Agent
     optimizer: torch.optim.Optimizer
     actions_rng: torch.Generator
-    scene_rng: np.random.Generator
+    scenes: SceneSampler
     moments: RunningMoments
     episode: int = 0  # episodes done
     wall_seconds: float = 0.0
@@ -151,7 +152,12 @@ class TrainState:
             agent,
             torch.optim.Adam(agent.parameters(), lr=config.lr),
             torch.Generator().manual_seed(int(action_seed)),
-            np.random.default_rng(int(scene_seed)),
+            SceneSampler(
+                len(scene_list(env)),
+                np.random.default_rng(int(scene_seed)),
+                config.scene_sampling,
+                config.failure_fraction,
+            ),
             RunningMoments(),
         )
 
@@ -173,7 +179,7 @@ class TrainState:
             "agent": self.agent.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "actions_rng": self.actions_rng.get_state(),
-            "scene_rng": self.scene_rng.bit_generator.state,
+            "scenes": self.scenes.state_dict(),
             "backend": backend_state,
             "return_moments": self.moments.state_dict(),
             "wall_seconds": self.wall_seconds,
@@ -185,13 +191,19 @@ class TrainState:
         self.agent.load_state_dict(state["agent"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.actions_rng.set_state(state["actions_rng"])
-        self.scene_rng.bit_generator.state = state["scene_rng"]
+        self.scenes.load_state_dict(state["scenes"] if "scenes" in state else state["scene_rng"])
         if self.backend is not None and state["backend"] is not None:
             self.backend.rng.bit_generator.state = state["backend"]["rng"]
             for key, value in state["backend"]["stats"].items():
                 setattr(self.backend.stats, key, value)
         self.moments.load_state_dict(state["return_moments"])
         self.episode, self.wall_seconds = state["episode"], state["wall_seconds"]
+
+
+def scene_list(env) -> list:
+    """The env's training scenes (615 by default), in the order the scene sampler indexes them."""
+    grid = env.config["train_grid"]
+    return scene_grid(grid["ped_speed"], grid["ped_distance"])
 
 
 # -- the run -------------------------------------------------------------------------------
@@ -214,8 +226,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
         config.check_resume(TrainConfig.from_dict(checkpoint["config"]), checkpoint["episode"])
         state.load_state_dict(checkpoint)
     agent, optimizer = state.agent, state.optimizer
-    grid = env.config["train_grid"]  # the env's training scenes (615 by default)
-    scenes = scene_grid(grid["ped_speed"], grid["ped_distance"])
+    scenes = scene_list(env)
 
     run.write_config(config.to_dict())
     run.start_metrics(keep_episodes=state.episode)
@@ -234,7 +245,8 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
             circuits_before, shots_before = state.backend_counts()
 
             # 1. roll out one episode with the actor
-            scene = scenes[int(state.scene_rng.integers(len(scenes)))]
+            index = state.scenes.draw()
+            scene = scenes[index]
             rollout = collect_episode(env, agent, scene, state.actions_rng, seed=config.seed * 1_000_003 + episode)
 
             # 2. replay it: logits of every step, and the critic's values in one backend call
@@ -283,6 +295,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                 torch.nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
             optimizer.step()
             check_finite("the updated weights", agent.parameters(), episode)
+            state.scenes.record(index, bool(rollout.info["goal_reached"]))
             state.episode = episode + 1
             state.wall_seconds += time.perf_counter() - t0
 

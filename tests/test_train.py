@@ -458,7 +458,7 @@ def test_first_update_of_train_matches_the_a2c_definition(tmp_path, gae_lambda):
     state = TrainState.start(config, env)
     grid = env.config["train_grid"]
     scenes = scene_grid(grid["ped_speed"], grid["ped_distance"])
-    scene = scenes[int(state.scene_rng.integers(len(scenes)))]
+    scene = scenes[state.scenes.draw()]
     episode = collect_episode(env, state.agent, scene, state.actions_rng, seed=config.seed * 1_000_003)
     with torch.no_grad():
         logits, h = state.agent.unroll(episode.grids, episode.scalars)
