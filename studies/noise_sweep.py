@@ -1,6 +1,8 @@
 """Noise sweep: final return, AUC and late-training entropy of Nav-Q (parameter-shift) as functions of
-depolarizing strength, gate-error strength and shots, and on a device-calibrated noise model (Qiskit
-Aer, FakeManilaV2). Tests the paper's claim that noise raises exploration (entropy).
+depolarizing strength, gate-error strength, shots, amplitude damping and readout error, and on a
+device-calibrated noise model (FakeManilaV2) with its parts (gate, readout, thermal) one at a time.
+Tests the paper's claim that noise raises exploration (entropy). Every variant runs the same seeds, so
+seed k of two variants shares scenes and initial weights and the comparisons are paired.
 
     python studies/noise_sweep.py --preset {smoke,quick,paper} [--executor ray] [--out DIR]
 """
@@ -25,6 +27,23 @@ BASE = {"model": "navq", "qubits": 2, "layers": 1, "latent_dim": 6, "diff_method
 DEPOLARIZING = (0.01, 0.05, 0.2)  # p2, with p1 = p2 / 10 (the authors' ratio)
 GATE_ERROR = (0.01, 0.05, 0.2)
 SHOTS = (100, 1000, 10000)
+# Hardware-noise parts (issue 13), each a modifier on the exact base, exact expectation values. Amplitude
+# damping after every gate on each of its qubits (3e-4 is the strength published QRL noise studies use);
+# readout: symmetric bit flips at measurement.
+AMPLITUDE_DAMPING = (3e-4, 3e-3, 3e-2)
+READOUT_ERROR = (0.01, 0.05, 0.2)
+# Device-noise ablation: FakeManilaV2's noise one part at a time, and all three, each with 1000 shots like
+# the device row; "1000 shots" (no channel noise) is its reference. PennyLane engine: the same noise as Aer's
+# NoiseModel.from_backend to 1e-9 (tests/test_noise.py), several times faster.
+DEVICE = "FakeManilaV2"
+DEVICE_PARTS = ("gate", "readout", "thermal", "gate,readout,thermal")
+DEVICE_ALL = f"device {DEVICE}, 1000 shots"
+
+
+def device_label(parts: str) -> str:
+    return DEVICE_ALL if parts == DEVICE_PARTS[-1] else f"device {DEVICE} {parts} only, 1000 shots"
+
+
 SWEEP = [("reference", "exact", 0.0, {})]
 SWEEP += [
     ("depolarizing", f"depolarizing p2={p}", p, {"backend": "depolarizing", "p1": p / 10, "p2": p})
@@ -33,15 +52,31 @@ SWEEP += [
 SWEEP += [("gate error", f"gate error eps={e}", e, {"backend": "gate-error", "gate_error": e}) for e in GATE_ERROR]
 SWEEP += [("shots", f"{s} shots", s, {"backend": "shots", "shots": s}) for s in SHOTS]
 SWEEP += [
+    ("amplitude damping", f"amplitude damping gamma={g:g}", g, {"backend": "exact", "amplitude_damping": g})
+    for g in AMPLITUDE_DAMPING
+]
+SWEEP += [
+    ("readout error", f"readout error p={p:g}", p, {"backend": "exact", "readout_error": str(p)}) for p in READOUT_ERROR
+]
+SWEEP += [
     (
         "device",
-        "device FakeManilaV2, 1000 shots",
-        1.0,
-        {"backend": "device", "engine": "aer", "device": "FakeManilaV2", "shots": 1000},
+        device_label(parts),
+        i,
+        {"backend": "device", "engine": "pennylane", "device": DEVICE, "device_noise": parts, "shots": 1000},
     )
+    for i, parts in enumerate(DEVICE_PARTS)
 ]
 VARIANTS = [Variant(label, {**BASE, **over}) for _, label, _, over in SWEEP]
 METRICS = (("final_return", "final return"), ("auc", "AUC (smoothed return)"), ("late_entropy", "late entropy"))
+# Swept axes drawn against strength (log x); the device ablation is drawn per part.
+STRENGTH_AXES = {
+    "depolarizing": "p2 (p1 = p2/10)",
+    "gate error": "eps",
+    "shots": "shots",
+    "amplitude damping": "gamma",
+    "readout error": "p (both flips)",
+}
 
 
 def plot_sweep(result, path):
@@ -51,37 +86,42 @@ def plot_sweep(result, path):
     import matplotlib.pyplot as plt
 
     rows = {r["variant"]: r for r in result.table}
-    ref = rows["exact"]
-    axes_names = ("depolarizing", "gate error", "shots")
-    fig, axes = plt.subplots(len(METRICS), len(axes_names), figsize=(11, 8), squeeze=False)
-    for j, axis in enumerate(axes_names):
+    columns = [*STRENGTH_AXES, "device"]
+    fig, axes = plt.subplots(len(METRICS), len(columns), figsize=(3.1 * len(columns), 8), squeeze=False)
+    for j, axis in enumerate(columns):
         points = [(s, label) for a, label, s, _ in SWEEP if a == axis]
         for i, (key, name) in enumerate(METRICS):
             ax = axes[i][j]
             xs = np.array([s for s, _ in points], dtype=float)
             ys = np.array([rows[label][f"{key}_mean"] for _, label in points])
             es = np.array([rows[label][f"{key}_std"] for _, label in points])
-            ax.errorbar(xs, ys, yerr=es, fmt="o-", capsize=3, label=axis)
-            ax.axhline(ref[f"{key}_mean"], color="k", lw=0.8, ls="--", label="noiseless exact")
+            # The device ablation is compared with the same sampling without channel noise.
+            ref = rows["1000 shots" if axis == "device" else "exact"]
+            ax.errorbar(xs, ys, yerr=es, fmt="o" if axis == "device" else "o-", capsize=3, label=axis)
+            ax.axhline(ref[f"{key}_mean"], color="k", lw=0.8, ls="--", label=ref["variant"] + " (noiseless)")
             ax.axhspan(
                 ref[f"{key}_mean"] - ref[f"{key}_std"], ref[f"{key}_mean"] + ref[f"{key}_std"], color="k", alpha=0.08
             )
-            dev = rows["device FakeManilaV2, 1000 shots"]
-            ax.axhline(dev[f"{key}_mean"], color="tab:red", lw=0.8, ls=":", label="device FakeManilaV2")
-            ax.set_xscale("log")
-            ax.set_xlabel({"depolarizing": "p2 (p1 = p2/10)", "gate error": "eps", "shots": "shots"}[axis])
+            if axis == "device":
+                ax.set_xticks(xs, ["gate", "readout", "thermal", "all"])
+                ax.set_xlabel(f"{DEVICE} part, 1000 shots")
+            else:
+                dev = rows[DEVICE_ALL]
+                ax.axhline(dev[f"{key}_mean"], color="tab:red", lw=0.8, ls=":", label=f"device {DEVICE}")
+                ax.set_xscale("log")
+                ax.set_xlabel(STRENGTH_AXES[axis])
             if j == 0:
                 ax.set_ylabel(name)
             ax.grid(alpha=0.3)
             if i == 0:
                 ax.set_title(axis, fontsize=10)
-                ax.legend(fontsize=7)
+                ax.legend(fontsize=6)
     fig.suptitle(
         f"Noise sweep (mean ± std over {len(result.table and result.runs) and result.table[0]['seeds']} seeds)",
         fontsize=11,
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
@@ -89,12 +129,15 @@ def noise_sweep(preset: Preset, out: Path, args) -> str:
     """Sweep noise strengths and shots; plot final return, AUC and late entropy with error bars."""
     result = run_study(VARIANTS, preset, out, **executor_options(args))
     plot_sweep(result, out / "noise_sweep.png")
-    strongest = {
-        "depolarizing": f"depolarizing p2={DEPOLARIZING[-1]}",
-        "gate error": f"gate error eps={GATE_ERROR[-1]}",
-        "shots": f"{SHOTS[0]} shots",
-        "device": "device FakeManilaV2, 1000 shots",
-    }
+    # (what, the variant, its noiseless reference): the device parts against the same 1000 shots.
+    strongest = [
+        ("Strongest depolarizing", f"depolarizing p2={DEPOLARIZING[-1]}", "exact"),
+        ("Strongest gate error", f"gate error eps={GATE_ERROR[-1]}", "exact"),
+        ("Fewest shots", f"{SHOTS[0]} shots", "exact"),
+        ("Strongest amplitude damping", f"amplitude damping gamma={AMPLITUDE_DAMPING[-1]:g}", "exact"),
+        ("Strongest readout error", f"readout error p={READOUT_ERROR[-1]:g}", "exact"),
+        (f"Device {DEVICE}, all noise", DEVICE_ALL, "exact"),
+    ] + [(f"Device part {parts}", device_label(parts), "1000 shots") for parts in DEVICE_PARTS]
     lines = (
         [
             "# Noise sweep",
@@ -110,16 +153,13 @@ def noise_sweep(preset: Preset, out: Path, args) -> str:
             "## Does noise raise exploration (entropy)?",
             "",
         ]
-        + [
-            f"- Strongest {axis}: " + compare(result, label, "exact", "late_entropy")
-            for axis, label in strongest.items()
-        ]
+        + [f"- {what}: " + compare(result, label, ref, "late_entropy") for what, label, ref in strongest]
         + [
             "",
             "## Does noise hurt trainability (AUC)?",
             "",
         ]
-        + [f"- Strongest {axis}: " + compare(result, label, "exact", "auc") for axis, label in strongest.items()]
+        + [f"- {what}: " + compare(result, label, ref, "auc") for what, label, ref in strongest]
     )
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     return "\n".join(lines[lines.index("## Does noise raise exploration (entropy)?") :])
