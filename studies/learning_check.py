@@ -1,49 +1,117 @@
-"""Learning check: do NavA2C and Nav-Q (backprop) learn scenario 1 within 2500 episodes?
+"""Learning check: do NavA2C and the reduced Nav-Q learn to yield to the pedestrian?
 
-Criterion (issue "training loop"): over the last 200 training episodes at least 80 % reach the goal
-and at most 10 % collide, and ``qnav eval`` on the test grid reports the same order of performance.
+Trains NavA2C, Nav-Q (2 qubits, 1 layer, latent 6, exact backend) and the paper's noisy Nav-Q
+(parameter-shift, depolarizing p1 0.001 / p2 0.01, gate error 0.01, 1000 shots) on the same seeds, then
+evaluates every FINAL agent greedily (the most likely action):
 
-    python studies/learning_check.py --preset {smoke,quick,paper} [--out DIR]
+- on all training scenes (615 by default), split into the yield-required scenes (those where a
+  cruise at 50 km/h collides, ``qnav.envs.yield_required``) and the rest;
+- on an even spread of the authors' test grid (``eval_limit`` scenes; all 1242 for ``paper``).
+
+Criterion (per model and seed): training scenes goal >= 97 % and collisions <= 3 %, yield-required
+training scenes goal >= 60 %, test crashes <= 10 % (the cruise: 22 %). Both scripted drivers (cruise
+and yielding, ``qnav.envs.scripted``) are evaluated on the same scenes as reference rows.
+
+Outputs in the study folder: ``summary.md``; ``summary.csv`` (one row per model and seed: ``model, seed,
+episodes, train_goal, train_collision, yield_goal, yield_collision, test_goal, test_crash,
+test_near_miss, ttg_s``, percentages and seconds, plus ``criterion``); ``variants.csv`` (the shared
+study table: training curves aggregated per variant); ``runs.csv``; the figures; and
+``agents/<model>-seed<k>/`` with ``config.json`` and ``final.pt`` (the trained weights without the
+optimizer state), which ``qnav eval DIR`` evaluates.
+
+    python studies/learning_check.py --preset {smoke,quick,paper} [--seeds N] [--executor ray] [--out DIR]
 """
 
 from __future__ import annotations
 
+import csv
+import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from qnav.study import (
-    Preset,
-    Variant,
-    evaluate_on_test_grid,
-    executor_options,
-    plot_curves,
-    run_dir_for,
-    run_study,
-    study_main,
-)
+from qnav.study import Preset, Variant, executor_options, plot_curves, run_dir_for, run_study, study_main
 
+# The training settings under test, on top of TrainConfig's defaults (every variant alike).
+TRAINING: dict = {"scene_sampling": "failures"}
 PRESETS = {
-    "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
-    "quick": Preset(episodes=2500, seeds=(0, 1, 2), window=100, eval_limit=200),
-    "paper": Preset(episodes=2500, seeds=(0, 1, 2), window=100, eval_limit=None),
+    "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=4, env={"max_steps": 25}, checkpoint_every=2),
+    "quick": Preset(episodes=5000, seeds=(0, 1, 2), window=100, eval_limit=414),
+    "paper": Preset(episodes=10000, seeds=(0, 1, 2), window=200, eval_limit=None),
 }
+REDUCED = {"qubits": 2, "layers": 1, "latent_dim": 6}
+NOISY = {"diff_method": "parameter-shift", "backend": "depolarizing", "p1": 0.001, "p2": 0.01}
+NOISY |= {"gate_error": 0.01, "shots": 1000}
 VARIANTS = [
-    Variant("NavA2C", {"model": "nava2c"}),
-    Variant("Nav-Q backprop", {"model": "navq", "diff_method": "backprop"}),
+    Variant("NavA2C", {"model": "nava2c", "latent_dim": 6, **TRAINING}),
+    Variant("Nav-Q", {"model": "navq", **REDUCED, **TRAINING}),
+    Variant("Nav-Q noisy", {"model": "navq", **REDUCED, **NOISY, **TRAINING}),
 ]
-LAST = 200
-SCENE_WINDOW = 500  # episodes over which collisions are matched to the scripted driver's scenes
+# column: (comparison, threshold) -- the issue's criterion, percentages
+CRITERION = {"train_goal": (">=", 97.0), "train_collision": ("<=", 3.0), "yield_goal": (">=", 60.0)}
+CRITERION["test_crash"] = ("<=", 10.0)
+COLUMNS = (
+    "model",
+    "seed",
+    "episodes",
+    "train_goal",
+    "train_collision",
+    "yield_goal",
+    "yield_collision",
+    "test_goal",
+    "test_crash",
+    "test_near_miss",
+    "ttg_s",
+)
 REFERENCE_SPEED_KMH = 50
 
 
-def reference_rows(preset: Preset) -> tuple[list[str], list[str], set, int]:
-    """Both scripted drivers (cruise at 50 km/h, which ignores the pedestrian, and the yielding driver) on
-    the training scenes (the distribution training draws from; an even spread of ``eval_limit`` of them
-    for presets under 100 episodes, to keep smoke runs short) and on the same test scenes as the agents:
-    their table rows, their split rows, the yield-required training scenes, and how many training scenes
-    were played."""
+def slug(name: str) -> str:
+    return name.lower().replace(" ", "-")
+
+
+def train_limit(preset: Preset) -> int | None:
+    """Training scenes evaluated: all of them, except in presets under 100 episodes (smoke runs),
+    which play an even spread of ``eval_limit``."""
+    return None if preset.episodes >= 100 else preset.eval_limit
+
+
+def meets(row: dict) -> bool:
+    return all(row[k] >= t if op == ">=" else row[k] <= t for k, (op, t) in CRITERION.items())
+
+
+def row_from(model: str, seed, episodes, train: dict, test: dict) -> dict:
+    """One summary.csv row from the train-grid and test-grid metrics (``driving_metrics`` + ``split``)."""
+    required = train["split"]["yield_required"]
+    return {
+        "model": model,
+        "seed": seed,
+        "episodes": episodes,
+        "train_goal": round(train["goal_rate_pct"], 2),
+        "train_collision": round(train["crash_rate_pct"], 2),
+        "yield_goal": round(required["goal_rate_pct"], 2),
+        "yield_collision": round(required["collision_rate_pct"], 2),
+        "test_goal": round(test["goal_rate_pct"], 2),
+        "test_crash": round(test["crash_rate_pct"], 2),
+        "test_near_miss": round(test["near_miss_rate_pct"], 2),
+        "ttg_s": round(test["time_to_goal_s"], 2),
+    }
+
+
+def greedy_evaluation(run_dir: Path, grid: str, limit: int | None) -> dict:
+    """``qnav eval RUN --deterministic`` metrics on a grid, reusing a saved evaluation."""
+    from qnav.evaluation import evaluate_run
+    from qnav.rundir import RunDir
+
+    path = RunDir(run_dir).eval_path(grid, deterministic=True, limit=limit)
+    if path.exists():
+        return json.loads(path.read_text())["metrics"]
+    return evaluate_run(run_dir, scenes=grid, deterministic=True, limit=limit, seed=0)["metrics"]
+
+
+def reference_rows(preset: Preset) -> list[dict]:
+    """Both scripted drivers on the same training and test scenes as the agents."""
     from qnav.config import TrainConfig
     from qnav.envs import cruise, paper_test_scenes, yield_required_scenes, yielding
     from qnav.evaluation import driving_metrics, run_policy_episodes, split_metrics, spread
@@ -51,71 +119,86 @@ def reference_rows(preset: Preset) -> tuple[list[str], list[str], set, int]:
 
     env = make_env(TrainConfig(env=preset.env))
     dt = 1.0 / env.config["policy_frequency"]
-    train_scenes = spread(env.train_scenes(), None if preset.episodes >= 100 else preset.eval_limit)
-    test = spread(paper_test_scenes(), preset.eval_limit)
-    required = {"train": set(yield_required_scenes(train_scenes, env.config))}
-    required["test"] = set(yield_required_scenes(test, env.config))
-    rows, split_rows = [], []
+    grids = {
+        "train": spread(env.train_scenes(), train_limit(preset)),
+        "test": spread(paper_test_scenes(), preset.eval_limit),
+    }
+    rows = []
     for name, driver in (
         (f"scripted: cruise {REFERENCE_SPEED_KMH:g} km/h", cruise(REFERENCE_SPEED_KMH, env.config)),
         ("scripted: yielding", yielding(env.config)),
     ):
-        grids = (("train", train_scenes), ("test", test))
-        outcomes = {grid: run_policy_episodes(driver, env, scenes) for grid, scenes in grids}
-        train, tst = (driving_metrics(outcomes[k], dt) for k in ("train", "test"))
-        rows.append(
-            f"| {name} | - | {train['goal_rate_pct']:.1f} | {train['crash_rate_pct']:.1f} | (reference) | "
-            f"{tst['goal_rate_pct']:.1f} | {tst['crash_rate_pct']:.1f} | {tst['near_miss_rate_pct']:.1f} | "
-            f"{tst['time_to_goal_s']:.2f} | - | - |"
-        )
-        for grid in ("train", "test"):
-            split_rows.append(split_row(name, "-", grid, split_metrics(outcomes[grid], required[grid], dt)))
+        metrics = {}
+        for grid, scenes in grids.items():
+            outcomes = run_policy_episodes(driver, env, scenes)
+            metrics[grid] = driving_metrics(outcomes, dt)
+            metrics[grid]["split"] = split_metrics(outcomes, set(yield_required_scenes(scenes, env.config)), dt)
+        rows.append(row_from(name, "-", "-", metrics["train"], metrics["test"]))
     env.close()
-    return rows, split_rows, required["train"], len(train_scenes)
+    return rows
 
 
-def split_row(name: str, seed, grid: str, split: dict) -> str:
-    """One row of the yield-required / other scenes table."""
-    cells = []
-    for part in ("yield_required", "rest"):
-        m = split[part]
-        cells += [
-            f"{m['episodes']}",
-            f"{m['goal_rate_pct']:.1f}",
-            f"{m['collision_rate_pct']:.1f}",
-            f"{m['near_miss_rate_pct']:.1f}",
-            f"{m['time_to_goal_s']:.2f}",
-        ]
-    return f"| {name} | {seed} | {grid} | " + " | ".join(cells) + " |"
+def copy_agent(run_dir: Path, target: Path) -> None:
+    """``config.json`` and a ``final.pt`` without optimizer state: what ``qnav eval`` needs, small."""
+    import torch
 
-
-def scripted_scene_counts(run_dir: Path, scenes: set, last: int) -> dict:
-    """Over a run's last ``last`` training episodes: collisions, those in ``scenes``, episodes
-    played in ``scenes`` and goals reached there."""
     from qnav.rundir import RunDir
 
-    rows = RunDir(run_dir).read_metrics()[-last:]
-    inside = [r for r in rows if (float(r["ped_speed"]), float(r["ped_distance"])) in scenes]
-    return {
-        "collisions": sum(int(r["collision"]) for r in rows),
-        "collisions_inside": sum(int(r["collision"]) for r in inside),
-        "inside": len(inside),
-        "goals_inside": sum(int(r["goal"]) for r in inside),
-    }
+    run = RunDir(run_dir)
+    state = run.load_checkpoint(final_first=True)
+    slim = {**state, "optimizer": None}  # evaluation only: the copy cannot resume training
+    target.mkdir(parents=True, exist_ok=True)
+    (target / RunDir.CONFIG).write_text(run.config_path.read_text())
+    torch.save(slim, target / RunDir.FINAL)
+
+
+def plot_final(rows: list[dict], path: Path) -> None:
+    """Greedy final-agent metrics per model (one dot per seed) against the criterion's thresholds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = (
+        ("train_goal", "training scenes: goal %"),
+        ("train_collision", "training scenes: collision %"),
+        ("yield_goal", "yield-required scenes: goal %"),
+        ("test_crash", "test scenes: crash %"),
+    )
+    models = list(dict.fromkeys(r["model"] for r in rows))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.6), squeeze=False)
+    for ax, (key, title) in zip(axes[0], panels, strict=True):
+        for i, model in enumerate(models):
+            ys = [r[key] for r in rows if r["model"] == model]
+            ax.plot(np.full(len(ys), i, dtype=float), ys, "o", alpha=0.7)
+        op, threshold = CRITERION[key]
+        ax.axhline(threshold, color="k", ls="--", lw=0.8, label=f"criterion {op} {threshold:g}")
+        ax.set_xticks(range(len(models)))
+        ax.set_xticklabels(models, rotation=30, ha="right", fontsize=8)
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("Learning check: greedy final agents (one dot per seed) and scripted references")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def markdown(rows: list[dict]) -> list[str]:
+    head = ["model", "seed", "episodes", "train goal %", "train collision %", "yield-required goal %"]
+    head += ["yield-required collision %", "test goal %", "test crash %", "test near miss %", "TTG s", "criterion"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        verdict = "reference" if r["seed"] == "-" else ("met" if meets(r) else "NOT met")
+        lines.append("| " + " | ".join(str(r[c]) for c in COLUMNS) + f" | {verdict} |")
+    return lines
 
 
 def learning_check(preset: Preset, out: Path, args) -> str:
-    """Train NavA2C and Nav-Q (backprop) and check the learning criterion."""
+    """Train NavA2C, Nav-Q and the noisy Nav-Q; evaluate the final agents greedily against the criterion."""
     result = run_study(VARIANTS, preset, out, **executor_options(args))
-    plot_curves(
-        result,
-        "return",
-        preset.window,
-        out / "return_vs_episodes.png",
-        "return (smoothed)",
-        f"Learning check: return, window {preset.window}",
-    )
-    for key, label in (("goal", "goal rate"), ("collision", "collision rate")):
+    (out / "summary.csv").replace(out / "variants.csv")  # the shared per-variant table; summary.csv is per run
+    for key, label in (("return", "return"), ("goal", "goal rate"), ("collision", "collision rate")):
         plot_curves(
             result,
             key,
@@ -124,74 +207,49 @@ def learning_check(preset: Preset, out: Path, args) -> str:
             f"{label} (smoothed)",
             f"Learning check: {label} of the training episodes, window {preset.window}",
         )
-    lines = [
-        "# Learning check",
-        "",
-        f"Scenario 1, {preset.episodes} episodes, seed(s) {list(preset.seeds)}, training defaults of "
-        f"`qnav train`. Criterion: over the last {LAST} training episodes >= 80 % goal and <= 10 % collisions.",
-        "",
-        "| variant | seed | last-200 goal % | last-200 collision % | criterion | eval goal % | eval crash % | "
-        "eval near-miss % | eval TTG s | greedy eval goal % | greedy eval crash % |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    met = {}
-    references, reference_splits, scripted_collisions, n_train = reference_rows(preset)
-    split_rows = []
-    counts = {"collisions": 0, "collisions_inside": 0, "inside": 0, "goals_inside": 0}
+    rows = []
     for variant in VARIANTS:
-        curves = result.curves[variant.name]
-        for i, seed in enumerate(preset.seeds):
-            goal = 100 * float(np.mean(curves["goal"][i][-LAST:]))
-            coll = 100 * float(np.mean(curves["collision"][i][-LAST:]))
-            ok = goal >= 80 and coll <= 10
-            met.setdefault(variant.name, []).append(ok)
+        for seed in preset.seeds:
             run_dir = run_dir_for(out, variant, seed)
-            for key, value in scripted_scene_counts(run_dir, scripted_collisions, SCENE_WINDOW).items():
-                counts[key] += value
-            e = evaluate_on_test_grid(run_dir, preset.eval_limit)
-            greedy = evaluate_on_test_grid(run_dir, preset.eval_limit, deterministic=True)
-            if "split" in greedy:  # evaluations saved before the split was reported have none
-                split_rows.append(split_row(variant.name, seed, "test (greedy)", greedy["split"]))
-            lines.append(
-                f"| {variant.name} | {seed} | {goal:.1f} | {coll:.1f} | {'met' if ok else 'NOT met'} | "
-                f"{e['goal_rate_pct']:.1f} | {e['crash_rate_pct']:.1f} | {e['near_miss_rate_pct']:.1f} | "
-                f"{e['time_to_goal_s']:.2f} | {greedy['goal_rate_pct']:.1f} | {greedy['crash_rate_pct']:.1f} |"
-            )
-    lines += references
-    table_end = len(lines)
-    scenes = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
-    lines += [
+            train = greedy_evaluation(run_dir, "train", train_limit(preset))
+            test = greedy_evaluation(run_dir, "test", preset.eval_limit)
+            rows.append(row_from(variant.name, seed, preset.episodes, train, test))
+            copy_agent(run_dir, out / "agents" / f"{slug(variant.name)}-seed{seed}")
+    references = reference_rows(preset)
+    with open(out / "summary.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=[*COLUMNS, "criterion"])
+        writer.writeheader()
+        for r in rows + references:
+            writer.writerow({**r, "criterion": "reference" if r["seed"] == "-" else meets(r)})
+    plot_final(rows + references, out / "final_agents.png")
+    met = {v.name: sum(meets(r) for r in rows if r["model"] == v.name) for v in VARIANTS}
+    n_train = "all" if train_limit(preset) is None else f"an even spread of {train_limit(preset)}"
+    n_test = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
+    settings = ", ".join(f"`{k}={v}`" for k, v in TRAINING.items()) or "none"
+    table = markdown(rows + references)
+    lines = [
+        "# Learning check: learning to yield",
         "",
-        "Criterion met: " + "; ".join(f"{name} {sum(oks)} of {len(oks)} seeds" for name, oks in met.items()) + ".",
+        f"Scenario 1, {preset.episodes} episodes, seeds {list(preset.seeds)}, `qnav train` defaults plus "
+        f"{settings}. Every final agent is evaluated greedily on {n_train} training scenes and on {n_test} "
+        "test scenes. Criterion: "
+        + ", ".join(f"{k} {op} {t:g} %" for k, (op, t) in CRITERION.items())
+        + ". Yield-required: the training scenes where a cruise at 50 km/h collides.",
         "",
-        f"Over the last {SCENE_WINDOW} training episodes of every run: {counts['collisions_inside']} of "
-        f"{counts['collisions']} collisions happened in the {len(scripted_collisions)} training scenes where "
-        f"the scripted cruise at {REFERENCE_SPEED_KMH:g} km/h collides too; the agents played those scenes "
-        f"{counts['inside']} times and reached the goal {counts['goals_inside']} times.",
+        *table,
         "",
-        f"Training columns: the last {LAST} training episodes (sampled actions, scenes drawn from the "
-        f"training grid); for the scripted row, all {n_train} training-grid scenes. Eval columns: `qnav eval` on "
-        f"{scenes} test scenes with sampled actions, and greedy (`--deterministic`: the most likely action). "
-        "The test grid is harder by construction: faster "
-        "pedestrians (up to 2.85 m/s, training 2.0) that start farther away (up to 49.75 m, beyond the "
-        "40 m the grid shows ahead), and no scene where the pedestrian stays put; the scripted driver "
-        "shows how much of the gap that alone explains.",
+        "Criterion met: " + "; ".join(f"{name} {n} of {len(preset.seeds)} seeds" for name, n in met.items()) + ".",
         "",
-        "Yield-required scenes (those where the cruise at 50 km/h collides, found by playing them in this "
-        "env) and the others: episodes, goal %, collision %, near-miss %, time to goal s.",
+        "Training curves (sampled actions; with `scene_sampling=failures` a share of the episodes replays "
+        "failed scenes, so training rates are lower than on the uniform grid):",
         "",
-        "| driver | seed | scenes | yield-required: n | goal % | collision % | near miss % | TTG s | "
-        "other: n | goal % | collision % | near miss % | TTG s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-        *split_rows,
-        *reference_splits,
-        "",
+        "![final agents](final_agents.png)",
         "![goal rate](goal_vs_episodes.png)",
         "![collision rate](collision_vs_episodes.png)",
         "![return](return_vs_episodes.png)",
     ]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
-    return "\n".join(lines[4:table_end])
+    return "\n".join(table)
 
 
 if __name__ == "__main__":

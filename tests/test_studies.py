@@ -37,7 +37,10 @@ def test_smoothing_and_auc_by_hand():
         ("noisy_training", ["return_vs_episodes.png", "entropy_vs_episodes.png"]),
         ("gradient_methods", ["return_vs_episodes.png", "entropy_vs_episodes.png", "gradient_variance.png"]),
         ("noise_sweep", ["noise_sweep.png"]),
-        ("learning_check", ["return_vs_episodes.png", "goal_vs_episodes.png", "collision_vs_episodes.png"]),
+        (
+            "learning_check",
+            ["return_vs_episodes.png", "goal_vs_episodes.png", "collision_vs_episodes.png", "final_agents.png"],
+        ),
     ],
 )
 def test_smoke_preset_end_to_end(tmp_path, study, figures):
@@ -164,32 +167,39 @@ def test_test_grid_evaluation_is_reused_only_with_the_same_settings(tmp_path):
     assert saved.stat().st_mtime_ns == stamp
 
 
-def test_learning_check_counts_collisions_in_the_scripted_drivers_scenes(tmp_path):
-    from qnav.rundir import METRICS
+def test_learning_check_rows_and_criterion():
+    module = _load("learning_check")
+
+    def metrics(goal, crash, near, ttg, yield_goal, yield_collision):
+        split = {"yield_required": {"goal_rate_pct": yield_goal, "collision_rate_pct": yield_collision}}
+        return {
+            "goal_rate_pct": goal,
+            "crash_rate_pct": crash,
+            "near_miss_rate_pct": near,
+            "time_to_goal_s": ttg,
+            "split": split,
+        }
+
+    row = module.row_from("Nav-Q", 1, 500, metrics(97.0, 3.0, 1.0, 12.0, 60.0, 40.0), metrics(80, 10.0, 2, 12.3, 0, 0))
+    assert [row[c] for c in module.COLUMNS] == ["Nav-Q", 1, 500, 97.0, 3.0, 60.0, 40.0, 80, 10.0, 2, 12.3]
+    assert module.meets(row)  # every threshold is inclusive
+    for key, worse in (("train_goal", 96.9), ("train_collision", 3.1), ("yield_goal", 59.9), ("test_crash", 10.1)):
+        assert not module.meets({**row, key: worse}), key
+
+
+def test_learning_check_agent_copy_is_small_and_evaluable(tmp_path):
+    from qnav.cli import main
 
     module = _load("learning_check")
-    run = RunDir(tmp_path / "run")
-    run.write_config({})
-    run.start_metrics(keep_episodes=0)
-    # (scene, goal, collision): the first row falls outside the window of the last 5 episodes
-    played = [
-        ((2.0, 40.0), 0, 1),
-        ((2.0, 40.0), 0, 1),
-        ((1.0, 10.0), 0, 1),
-        ((2.0, 40.0), 1, 0),
-        ((1.0, 20.0), 1, 0),
-        ((1.9, 35.0), 0, 1),
-    ]
-    for i, ((speed, distance), goal, collision) in enumerate(played):
-        run.append_metrics(
-            {
-                **dict.fromkeys(METRICS, 0),
-                "episode": i,
-                "ped_speed": speed,
-                "ped_distance": distance,
-                "goal": goal,
-                "collision": collision,
-            }
-        )
-    counts = module.scripted_scene_counts(run.path, {(2.0, 40.0), (1.9, 35.0)}, last=5)
-    assert counts == {"collisions": 3, "collisions_inside": 2, "inside": 3, "goals_inside": 1}
+    run = tmp_path / "run"
+    flags = ["train", "--model", "nava2c", "--episodes", "2", "--env", "max_steps=10", "--no-progress"]
+    assert main([*flags, "--out", str(run)]) == 0
+    copy = tmp_path / "agents" / "nava2c-seed0"
+    module.copy_agent(run, copy)
+    assert sorted(p.name for p in copy.iterdir()) == ["config.json", "final.pt"]
+    assert (copy / "final.pt").stat().st_size < (run / "final.pt").stat().st_size  # no optimizer state
+    assert main(["eval", str(copy), "--limit", "2", "--deterministic"]) == 0
+    assert main(["eval", str(run), "--limit", "2", "--deterministic"]) == 0
+    ours = json.loads((copy / "eval_test_deterministic_limit2.json").read_text())["episodes"]
+    theirs = json.loads((run / "eval_test_deterministic_limit2.json").read_text())["episodes"]
+    assert ours == theirs
