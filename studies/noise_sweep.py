@@ -19,7 +19,8 @@ from qnav.study import Preset, Variant, compare, executor_options, markdown_tabl
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
     "quick": Preset(episodes=500, seeds=(0, 1), window=30, eval_limit=40),
-    "paper": Preset(episodes=2500, seeds=(0, 1, 2, 3, 4, 5), window=100, eval_limit=None),
+    # issue 17: >= 1000 episodes and >= 5 seeds per variant (about 30 variants)
+    "paper": Preset(episodes=1000, seeds=(0, 1, 2, 3, 4), window=50, eval_limit=None),
 }
 
 BASE = {"model": "navq", "qubits": 2, "layers": 1, "latent_dim": 6, "diff_method": "parameter-shift"}

@@ -16,7 +16,8 @@ from qnav.study import Preset, Variant, compare, executor_options, markdown_tabl
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0, 1), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
     "quick": Preset(episodes=500, seeds=(0, 1, 2), window=50, eval_limit=50),
-    "paper": Preset(episodes=2500, seeds=(0, 1, 2, 3, 4, 5), window=100, eval_limit=None),
+    # the paper's main experiments used 6 seeds; 10 give intervals that separate the variants or say they do not
+    "paper": Preset(episodes=2500, seeds=tuple(range(10)), window=100, eval_limit=None),
 }
 
 REDUCED = {"qubits": 2, "layers": 1, "latent_dim": 6}
