@@ -77,13 +77,24 @@ class Agent(nn.Module):
         return self.actor(h), h, (h, c)
 
     def unroll(self, grids: torch.Tensor, scalars: torch.Tensor):
-        """Replay one episode ``[T, ...]``: the encoder runs on all T grids in one batch, the
-        LSTM steps through time. Returns ``(logits [T, 3], h [T, latent])``."""
-        features = torch.cat([self.encoder(grids), scalars], dim=1)
-        state = self.initial_state(1)
+        """Replay one episode ``[T, ...]``: ``(logits [T, 3], h [T, latent])`` (see :meth:`unroll_episodes`)."""
+        return self.unroll_episodes([grids], [scalars])
+
+    def unroll_episodes(self, grids: list[torch.Tensor], scalars: list[torch.Tensor]):
+        """Replay episodes ``grids[i] [T_i, ...]``: the encoder runs on all their grids in one batch,
+        the LSTM steps through time once for all episodes (batch = episodes; an episode that has
+        ended is padded with zeros, and its padded steps are dropped). Returns ``(logits, h)`` with
+        the steps of all episodes concatenated in order: ``[sum T_i, 3]`` and ``[sum T_i, latent]``."""
+        lengths = [len(g) for g in grids]
+        features = torch.cat([self.encoder(torch.cat(grids)), torch.cat(scalars)], dim=1)
+        per_episode = features.split(lengths)
+        # time-major and padded: [T_max, episodes, features]
+        padded = torch.nn.utils.rnn.pad_sequence(per_episode) if len(lengths) > 1 else per_episode[0][:, None]
+        state = self.initial_state(len(lengths))
         hs = []
-        for t in range(features.shape[0]):
-            state = self.lstm(features[t : t + 1], state)
+        for t in range(padded.shape[0]):
+            state = self.lstm(padded[t], state)
             hs.append(state[0])
-        h = torch.cat(hs)
+        steps = torch.stack(hs)  # [T_max, episodes, latent]
+        h = torch.cat([steps[:n, i] for i, n in enumerate(lengths)])
         return self.actor(h), h

@@ -1,13 +1,17 @@
-"""Playing one episode with an agent's actor: the rollout of training and of evaluation."""
+"""Playing episodes with an agent's actor: the rollout of training and of evaluation.
+
+:func:`collect_episodes` steps several envs in lockstep with one batched actor forward per step;
+:func:`collect_episode` is the one-env case.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from .agent import Agent
-from .factory import obs_tensors
 
 
 class TrainingDiverged(RuntimeError):
@@ -35,37 +39,70 @@ class Episode:
 
 
 @torch.no_grad()
+def collect_episodes(
+    envs, agent: Agent, scenes, generator: torch.Generator, seeds, deterministic: bool = False
+) -> list[Episode]:
+    """Play one episode per scene, ``scenes[i]`` in ``envs[i]`` reset with ``seeds[i]``, all in lockstep.
+
+    Every step runs the actor once on the batch of the envs still playing (an env whose episode
+    ended drops out of the batch), and draws their actions in one ``torch.multinomial`` call on
+    ``generator``, one draw per playing env in the order of ``scenes`` (or greedy). With one env
+    this is the draw sequence of playing the episodes one after the other.
+    """
+    n = len(scenes)
+    if n == 0 or len(seeds) != n or len(envs) < n:
+        raise ValueError(f"need one seed and one env per scene: {n} scenes, {len(seeds)} seeds, {len(envs)} envs")
+    obs = [
+        env.reset(seed=seed, options={"ped_speed": scene[0], "ped_distance": scene[1]})[0]
+        for env, scene, seed in zip(envs, scenes, seeds, strict=False)
+    ]
+    state = agent.initial_state(n)
+    record = [{"grids": [], "scalars": [], "actions": [], "rewards": [], "near_miss": False} for _ in range(n)]
+    infos: list[dict | None] = [None] * n
+    playing = list(range(n))  # envs whose episode goes on, in scene order; row j of the batch is playing[j]
+    while playing:
+        grid = torch.from_numpy(np.stack([obs[i]["grid"] for i in playing]))
+        scalar = torch.from_numpy(np.stack([obs[i]["scalars"] for i in playing]))
+        logits, _, state = agent.step(grid, scalar, state)
+        check_finite("the actor's logits", [logits])
+        if deterministic:
+            actions = logits.argmax(-1)
+        else:
+            actions = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator)[:, 0]
+        still = []
+        for j, i in enumerate(playing):
+            action = int(actions[j])
+            r = record[i]
+            r["grids"].append(grid[j : j + 1])
+            r["scalars"].append(scalar[j : j + 1])
+            r["actions"].append(action)
+            obs[i], reward, terminated, truncated, infos[i] = envs[i].step(action)
+            r["rewards"].append(reward)
+            r["near_miss"] |= bool(infos[i]["near_miss"])
+            if not (terminated or truncated):
+                still.append(j)
+        if len(still) < len(playing):  # drop the finished envs' rows from the batch and the LSTM state
+            keep = torch.tensor(still, dtype=torch.long)
+            state = (state[0][keep], state[1][keep])
+            playing = [playing[j] for j in still]
+    return [
+        Episode(
+            torch.cat(r["grids"]),
+            torch.cat(r["scalars"]),
+            torch.tensor(r["actions"]),
+            torch.tensor(r["rewards"], dtype=torch.float32),
+            info,
+            r["near_miss"],
+        )
+        for r, info in zip(record, infos, strict=True)
+    ]
+
+
 def collect_episode(
     env, agent: Agent, scene, generator: torch.Generator, seed: int, deterministic: bool = False
 ) -> Episode:
     """Run one episode with the actor, step by step (actions sampled with ``generator``, or greedy)."""
-    obs, info = env.reset(seed=seed, options={"ped_speed": scene[0], "ped_distance": scene[1]})
-    state = agent.initial_state()
-    grids, scalars, actions, rewards = [], [], [], []
-    done = near_miss = False
-    while not done:
-        grid, scalar = obs_tensors(obs)
-        logits, _, state = agent.step(grid, scalar, state)
-        check_finite("the actor's logits", [logits])
-        if deterministic:
-            action = int(logits.argmax())
-        else:
-            action = int(torch.multinomial(torch.softmax(logits[0], -1), 1, generator=generator))
-        grids.append(grid)
-        scalars.append(scalar)
-        actions.append(action)
-        obs, reward, terminated, truncated, info = env.step(action)
-        rewards.append(reward)
-        near_miss |= bool(info["near_miss"])
-        done = terminated or truncated
-    return Episode(
-        torch.cat(grids),
-        torch.cat(scalars),
-        torch.tensor(actions),
-        torch.tensor(rewards, dtype=torch.float32),
-        info,
-        near_miss,
-    )
+    return collect_episodes([env], agent, [scene], generator, [seed], deterministic)[0]
 
 
-__all__ = ["Episode", "TrainingDiverged", "check_finite", "collect_episode"]
+__all__ = ["Episode", "TrainingDiverged", "check_finite", "collect_episode", "collect_episodes"]

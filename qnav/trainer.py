@@ -29,7 +29,7 @@ from .diagnostics import COLUMNS as DIAGNOSTIC_COLUMNS
 from .diagnostics import critic_diagnostics
 from .envs.scenes import scene_grid
 from .factory import load_agent, make_agent, make_critic, make_env, obs_tensors
-from .rollout import Episode, TrainingDiverged, check_finite, collect_episode
+from .rollout import Episode, TrainingDiverged, check_finite, collect_episode, collect_episodes
 from .rundir import RunDir
 from .scene_sampling import SceneSampler
 
@@ -219,7 +219,9 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     torch.set_num_threads(config.threads)
     run = RunDir(out_dir)
     run.acquire_lock()  # one trainer per run directory (RunDirError names the holder)
-    env = make_env(config)
+    num_envs = 1
+    envs = [make_env(config) for _ in range(num_envs)]
+    env = envs[0]
     state = TrainState.start(config, env)
     checkpoint = run.load_checkpoint() if resume else None
     if checkpoint is not None:
@@ -240,52 +242,71 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     bar = _progress(progress, state.episode, config.episodes)
     smoothed = None
     try:
-        for episode in range(state.episode, config.episodes):
+        while state.episode < config.episodes:
             t0 = time.perf_counter()
             circuits_before, shots_before = state.backend_counts()
+            first = state.episode
+            batch = range(first, min(first + num_envs, config.episodes))  # the episodes of this update
 
-            # 1. roll out one episode with the actor
-            index = state.scenes.draw()
-            scene = scenes[index]
-            rollout = collect_episode(env, agent, scene, state.actions_rng, seed=config.seed * 1_000_003 + episode)
+            # 1. roll out the update's episodes with the actor, in lockstep; their scenes are drawn in episode
+            # order before any of them plays (so with scene_sampling "failures" they see the outcomes of earlier
+            # updates only)
+            indices = [state.scenes.draw() for _ in batch]
+            picks = [scenes[index] for index in indices]
+            seeds = [config.seed * 1_000_003 + episode for episode in batch]
+            rollouts = collect_episodes(envs, agent, picks, state.actions_rng, seeds)
+            lengths = [len(r.actions) for r in rollouts]
 
-            # 2. replay it: logits of every step, and the critic's values in one backend call
-            logits, h = agent.unroll(rollout.grids, rollout.scalars)
+            # 2. replay them: logits of every step, and the critic's values of all episodes in one backend call
+            logits, h = agent.unroll_episodes([r.grids for r in rollouts], [r.scalars for r in rollouts])
             values = agent.critic(h).squeeze(1)
 
-            # 3. advantages and value targets. Monte Carlo: normalised discounted returns. GAE: the
-            # critic's values bootstrap every step but the last (see gae), and rewards are only scaled
-            # by the running std of the returns, never shifted (a shifted reward changes the task).
-            returns = discounted_returns(rollout.rewards, config.gamma).to(values.dtype)
-            if config.return_floor is not None:
-                returns = returns.clamp(min=config.return_floor)
-            if config.return_normalization == "running":
-                state.moments.update(returns)
-            if config.gae_lambda is None:
-                targets = normalize_returns(returns, config.return_normalization, state.moments)
-                advantages = targets - values.detach()
-            else:
-                scale = state.moments.std + 1e-8 if config.return_normalization == "running" else 1.0
-                advantages = gae(
-                    rollout.rewards.to(values.dtype) / scale, values.detach(), config.gamma, config.gae_lambda
+            # 3. advantages and value targets, episode by episode in episode order. Monte Carlo: normalised
+            # discounted returns. GAE: the critic's values bootstrap every step but the last (see gae), and
+            # rewards are only scaled by the running std of the returns, never shifted (a shifted reward
+            # changes the task).
+            losses, parts, all_targets = [], [], []
+            for episode, rollout, episode_logits, episode_values in zip(
+                batch, rollouts, logits.split(lengths), values.split(lengths), strict=True
+            ):
+                returns = discounted_returns(rollout.rewards, config.gamma).to(values.dtype)
+                if config.return_floor is not None:
+                    returns = returns.clamp(min=config.return_floor)
+                if config.return_normalization == "running":
+                    state.moments.update(returns)
+                if config.gae_lambda is None:
+                    targets = normalize_returns(returns, config.return_normalization, state.moments)
+                    advantages = targets - episode_values.detach()
+                else:
+                    scale = state.moments.std + 1e-8 if config.return_normalization == "running" else 1.0
+                    advantages = gae(
+                        rollout.rewards.to(values.dtype) / scale,
+                        episode_values.detach(),
+                        config.gamma,
+                        config.gae_lambda,
+                    )
+                    targets = advantages + episode_values.detach()
+                loss, episode_parts = a2c_loss(
+                    episode_logits,
+                    episode_values,
+                    rollout.actions,
+                    advantages,
+                    targets,
+                    value_coef=config.value_coef,
+                    entropy_coef=config.entropy_coef_at(episode),
                 )
-                targets = advantages + values.detach()
+                losses.append(loss)
+                parts.append(episode_parts)
+                all_targets.append(targets)
 
-            # 4. one A2C update
-            loss, parts = a2c_loss(
-                logits,
-                values,
-                rollout.actions,
-                advantages,
-                targets,
-                value_coef=config.value_coef,
-                entropy_coef=config.entropy_coef_at(episode),
-            )
-            check_finite("the loss", [loss], episode)
+            # 4. one A2C update: the mean of the episodes' losses (each episode weighs the same, as one
+            # episode does with one env)
+            loss = torch.stack(losses).mean()
+            check_finite("the loss", [loss], first)
             # how far this update's values and critic gradients are from the noiseless critic's (no
             # random draws: the run's curve is the same with or without it)
             diagnostics = (
-                critic_diagnostics(agent.critic, h, values, targets, VALUE_LOSS)
+                critic_diagnostics(agent.critic, h, values, torch.cat(all_targets), VALUE_LOSS)
                 if config.critic_diagnostics == "on"
                 else dict.fromkeys(DIAGNOSTIC_COLUMNS, float("nan"))
             )
@@ -294,44 +315,50 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
             if config.max_grad_norm is not None:
                 torch.nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
             optimizer.step()
-            check_finite("the updated weights", agent.parameters(), episode)
-            state.scenes.record(index, bool(rollout.info["goal_reached"]))
-            state.episode = episode + 1
+            check_finite("the updated weights", agent.parameters(), first)
+            for index, rollout in zip(indices, rollouts, strict=True):
+                state.scenes.record(index, bool(rollout.info["goal_reached"]))
+            state.episode = batch.stop
             state.wall_seconds += time.perf_counter() - t0
 
-            # 5. record the episode; checkpoint
+            # 5. record the episodes (one row each); checkpoint at the update's end
             circuits, shots = state.backend_counts()
-            info = rollout.info
-            row = {
-                "episode": episode,
-                "return": float(rollout.rewards.sum()),
-                **parts,
-                "steps": len(rollout.actions),
-                "goal": int(info["goal_reached"]),
-                "collision": int(info["collision"]),
-                "near_miss": int(rollout.near_miss),
-                "ped_speed": scene[0],
-                "ped_distance": scene[1],
-                "circuits": circuits - circuits_before,
-                "shots": shots - shots_before,
-                "wall_seconds": round(state.wall_seconds, 4),
-                **diagnostics,
-            }
-            run.append_metrics(row)
-            for key in ("return", "entropy", "policy_loss", "value_loss", "steps", "goal", "collision"):
-                writer.add_scalar(f"train/{key}", row[key], episode)
-            for key, value in diagnostics.items():
-                if value == value:  # not NaN
-                    writer.add_scalar(f"critic/{key}", value, episode)
-            snapshot = state.episode % config.snapshot_every == 0
+            update_circuits = _split(circuits - circuits_before, lengths)
+            update_shots = _split(shots - shots_before, lengths)
+            for i, (episode, rollout, scene) in enumerate(zip(batch, rollouts, picks, strict=True)):
+                info = rollout.info
+                row = {
+                    "episode": episode,
+                    "return": float(rollout.rewards.sum()),
+                    **parts[i],
+                    "steps": lengths[i],
+                    "goal": int(info["goal_reached"]),
+                    "collision": int(info["collision"]),
+                    "near_miss": int(rollout.near_miss),
+                    "ped_speed": scene[0],
+                    "ped_distance": scene[1],
+                    "circuits": update_circuits[i],
+                    "shots": update_shots[i],
+                    "wall_seconds": round(state.wall_seconds, 4),
+                    **diagnostics,
+                }
+                run.append_metrics(row)
+                for key in ("return", "entropy", "policy_loss", "value_loss", "steps", "goal", "collision"):
+                    writer.add_scalar(f"train/{key}", row[key], episode)
+                for key, value in diagnostics.items():
+                    if value == value:  # not NaN
+                        writer.add_scalar(f"critic/{key}", value, episode)
+                smoothed = row["return"] if smoothed is None else 0.95 * smoothed + 0.05 * row["return"]
+
+            # an update may step over a multiple of checkpoint_every: checkpoint when it crosses one
+            snapshot = _crosses(first, state.episode, config.snapshot_every)
             final = state.episode == config.episodes
-            if state.episode % config.checkpoint_every == 0 or final or snapshot:
+            if _crosses(first, state.episode, config.checkpoint_every) or final or snapshot:
                 writer.flush()  # the checkpoint must not cover scalars still in the writer's buffer
                 run.save_checkpoint(state.state_dict(), snapshot=snapshot, final=final)
 
-            smoothed = row["return"] if smoothed is None else 0.95 * smoothed + 0.05 * row["return"]
             bar.set_postfix_str(f"return {smoothed:+.3f}  circuits {circuits:,}  shots {shots:,}")
-            bar.update(1)
+            bar.update(len(batch))
     finally:
         bar.close()
         writer.close()
@@ -339,6 +366,22 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     run.finish(config.episodes)
     run.release_lock()
     return run.path
+
+
+def _crosses(start: int, stop: int, every: int) -> bool:
+    """Whether the episodes ``start .. stop - 1`` of an update finish a multiple of ``every``."""
+    return stop // every > start // every
+
+
+def _split(total: int, lengths: list[int]) -> list[int]:
+    """An update's circuit (or shot) count over its episodes in proportion to their steps: exact, as
+    every gradient method's circuits are a fixed number per input (the remainder, if any, goes to the
+    first episodes), and the parts add up to ``total``."""
+    steps = sum(lengths)
+    parts = [total * n // steps for n in lengths]
+    for i in range(total - sum(parts)):
+        parts[i] += 1
+    return parts
 
 
 def _progress(enabled: bool, start: int, total: int):
@@ -354,6 +397,7 @@ __all__ = [
     "TrainingDiverged",
     "a2c_loss",
     "collect_episode",
+    "collect_episodes",
     "discounted_returns",
     "gae",
     "load_agent",
