@@ -417,6 +417,32 @@ def test_grid_channels(env):
     assert path_rows.min() == 40 - 10 and path_rows.max() == car_row
 
 
+def test_ped_speed_channel_is_off_by_default_and_shows_the_walk():
+    plain, with_speed = make(), make(config={"ped_speed_channel": True})
+    assert plain.observation_space["grid"].shape == (4, 48, 32)
+    assert with_speed.observation_space["grid"].shape == (5, 48, 32)
+    scene = {"ped_speed": 1.5, "ped_distance": 30.0}
+    a, _ = plain.reset(seed=1, options=scene)
+    b, _ = with_speed.reset(seed=1, options=scene)
+    for e in (plain, with_speed):  # 35 m before the pedestrian at 10 m/s: seen standing, then walking
+        e.vehicle.position[0] = 70.0 - 35.0
+        e.vehicle.speed = e.vehicle.target_speed = 10.0
+    seen_walking = seen_standing = False
+    for _ in range(40):
+        assert np.array_equal(a["grid"], b["grid"][:4])  # channels 0-3 unchanged
+        ped = with_speed.pedestrian
+        expected = b["grid"][1] * (1.5 / 5.0 if ped.walking else 0.0)  # speed / max_ped_speed on its cells
+        assert np.array_equal(b["grid"][4], expected.astype(np.float32))
+        seen_walking |= bool(ped.walking and b["grid"][1].any())
+        seen_standing |= bool(not ped.walking and b["grid"][1].any())
+        a, *_ = plain.step(MAINTAIN)
+        b, *_ = with_speed.step(MAINTAIN)
+    assert seen_walking and seen_standing
+    assert with_speed.observation_space["grid"].contains(b["grid"])
+    with pytest.raises(TypeError, match="ped_speed_channel"):
+        make(config={"ped_speed_channel": "yes"})
+
+
 def test_scalars_previous_action(env):
     env.reset(seed=0)
     for action, value in [(ACCELERATE, 1.0), (MAINTAIN, 0.0), (DECELERATE, -1.0)]:

@@ -75,6 +75,7 @@ RULES: dict[str, tuple[str, float | None, float | None]] = {
     "grid_ahead": ("number", 0, None),
     "grid_behind": ("number", 0, None),
     "grid_side": ("number", None, None),  # > 0
+    "ped_speed_channel": ("bool", None, None),
 }
 POSITIVE = (
     "policy_frequency",

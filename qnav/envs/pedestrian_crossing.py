@@ -43,7 +43,11 @@ Defaults: ``grid_resolution = (1.0, 0.5)`` m, 40 m ahead, 8 m behind, 8 m to eac
 0. road: 1 on the road, 0.5 on the sidewalks (``sidewalk_width``), 0 elsewhere;
 1. pedestrian: 1 on cells overlapping its footprint;
 2. planned path: 1 along the lane centre from the car to the goal (ends at the goal);
-3. travelled path: 1 on cells holding one of the car's past positions (one per step).
+3. travelled path: 1 on cells holding one of the car's past positions (one per step);
+4. only with ``ped_speed_channel=True`` (qnav's option; the paper's grid has channels 0-3): the
+   pedestrian's walking speed / ``max_ped_speed`` on its cells, 0 while it stands. One frame then shows
+   that it walks, as highway-env's ``OccupancyGridObservation`` velocity features would; without it the
+   agent infers the motion from successive frames in its LSTM.
 
 ``"scalars"``: float32 ``(3,)``:
 
@@ -217,7 +221,8 @@ class CarIntentionObservation(ObservationType):
         self.res_long, self.res_lat = (float(r) for r in cfg["grid_resolution"])
         self.ahead, self.behind = float(cfg["grid_ahead"]), float(cfg["grid_behind"])
         self.side = float(cfg["grid_side"])
-        self.shape = (len(GRID_CHANNELS), *grid_shape(cfg))
+        self.speed_channel = bool(cfg["ped_speed_channel"])
+        self.shape = (len(GRID_CHANNELS) + self.speed_channel, *grid_shape(cfg))
         rows_idx, cols_idx = np.arange(self.shape[1]), np.arange(self.shape[2])
         # Cell centres and edges relative to the car: ahead (rows), to the right (columns).
         self._a = self.ahead - (rows_idx + 0.5) * self.res_long
@@ -260,6 +265,10 @@ class CarIntentionObservation(ObservationType):
         rows = np.abs(x0 + self._a - ped.position[0]) <= half + self.res_long / 2
         cols = np.abs(y0 + self._l - ped.position[1]) <= half + self.res_lat / 2
         grid[1] = rows[:, None] & cols[None, :]
+        if self.speed_channel:
+            # its walking speed on its cells, as highway-env's OccupancyGrid "vx"/"vy" features give
+            # an object's velocity; the walk is always towards the far side, so the magnitude suffices
+            grid[4] = grid[1] * (ped.speed / env.config["max_ped_speed"])
 
         # Planned path: the lane centre from the car to the goal (rows overlapping [0, goal]).
         j = int(np.floor((env.lane.start[1] - y0 + self.side) / self.res_lat))
@@ -406,6 +415,8 @@ class PedestrianCrossingEnv(AbstractEnv):
                 "grid_ahead": 40.0,  # [m]
                 "grid_behind": 8.0,  # [m]
                 "grid_side": 8.0,  # [m] each side
+                # a fifth channel (qnav's option, off in the paper's grid): ped speed / max_ped_speed
+                "ped_speed_channel": False,
                 # Rendering
                 "screen_width": 600,  # [px]
                 "screen_height": 200,  # [px]
