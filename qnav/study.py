@@ -439,8 +439,9 @@ def add_study_arguments(parser, presets: dict) -> None:
     parser.add_argument("--no-progress", action="store_true")
 
 
-def study_main(name: str, presets: dict, body, results_root, argv=None) -> int:
-    """Shared command line of the study scripts: one-line errors, exit status 2."""
+def study_main(name: str, presets: dict, body, results_root, argv=None, add_arguments=None) -> int:
+    """Shared command line of the study scripts: one-line errors, exit status 2. ``add_arguments(parser)``
+    adds a study's own flags (the body reads them from ``args``)."""
     import argparse
     import sys
 
@@ -453,6 +454,8 @@ def study_main(name: str, presets: dict, body, results_root, argv=None) -> int:
 
     parser = Parser(prog=f"studies/{name}.py", description=(body.__doc__ or "").strip())
     add_study_arguments(parser, presets)
+    if add_arguments is not None:
+        add_arguments(parser)
     args = parser.parse_args(argv)
     if args.workers is not None and args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")

@@ -19,6 +19,7 @@ The Fisher is the regression Fisher over all critic parameters (:mod:`qnav.analy
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -42,6 +43,14 @@ PAPER = {
 INPUT_DIM = 32
 
 
+# The agents section 5 trains when --agents names none: the reduced Nav-Q critic (2 qubits, 1 layer,
+# latent 6, the training default) and a 4-qubit critic on the paper's p = 32 latent (the table's 4q 1L).
+AGENTS = (
+    ("Nav-Q 2q 1L latent 6", {"model": "navq", "qubits": 2, "layers": 1, "latent_dim": 6}),
+    ("Nav-Q 4q 1L latent 32", {"model": "navq", "qubits": 4, "layers": 1, "latent_dim": 32}),
+)
+
+
 @dataclass(frozen=True)
 class LearnPreset:
     critics: tuple  # (qubits, layers); (0, 0) is NavA2C
@@ -58,6 +67,11 @@ class LearnPreset:
     grad_layers: tuple
     grad_noise: tuple  # p2 values
     grad_samples: int
+    # trained critics (section 5): agents trained here when --agents names none
+    agents: tuple = ()  # (name, TrainConfig overrides)
+    agent_episodes: int = 0  # training episodes of each agent
+    agent_env: tuple = ()  # env overrides of the agents' training, as (key, value) pairs
+    trained_episodes: int = 0  # episodes played to collect the hidden states
 
 
 PRESETS = {
@@ -76,6 +90,10 @@ PRESETS = {
         grad_layers=(1, 2, 3),
         grad_noise=(0.05,),
         grad_samples=10,
+        agents=AGENTS[:1],
+        agent_episodes=2,
+        agent_env=(("max_steps", 10),),
+        trained_episodes=2,
     ),
     "quick": LearnPreset(
         critics=tuple(PAPER),
@@ -85,13 +103,16 @@ PRESETS = {
         depolarizing=(0.01, 0.05, 0.2),
         shots=(100, 1000),
         device=((4, 1),),
-        device_weight_samples=2,
+        device_weight_samples=4,
         sensitivity_inputs=(),
         grad_qubits=(2, 3, 4, 5, 6, 7, 8),
         grad_noisy_qubits=(2, 3, 4, 5),
         grad_layers=(1, 2, 3, 4, 5, 6, 7, 8),
         grad_noise=(0.01, 0.05),
         grad_samples=100,
+        agents=AGENTS,
+        agent_episodes=300,
+        trained_episodes=20,
     ),
     "paper": LearnPreset(
         critics=tuple(PAPER),
@@ -108,6 +129,9 @@ PRESETS = {
         grad_layers=(1, 2, 3, 4, 5, 6, 7, 8),
         grad_noise=(0.01, 0.05),
         grad_samples=500,
+        agents=AGENTS,
+        agent_episodes=2500,
+        trained_episodes=100,
     ),
 }
 N_GRID = np.unique(np.round(np.logspace(2, 6, 33)))  # data-set sizes n searched
@@ -128,11 +152,11 @@ def make_critic(key, noise: dict | None = None):
     return qnav.QuantumCritic(qnav.QIDEP(*key, INPUT_DIM), backend, backend.diff_methods[0])
 
 
-def draw_inputs(n: int, dist: str, seed: int = 0) -> torch.Tensor:
+def draw_inputs(n: int, dist: str, seed: int = 0, dim: int = INPUT_DIM) -> torch.Tensor:
     gen = torch.Generator().manual_seed(seed)
     if dist == "normal":
-        return torch.randn(n, INPUT_DIM, generator=gen, dtype=torch.float64)
-    return torch.rand(n, INPUT_DIM, generator=gen, dtype=torch.float64) * 2 - 1
+        return torch.randn(n, dim, generator=gen, dtype=torch.float64)
+    return torch.rand(n, dim, generator=gen, dtype=torch.float64) * 2 - 1
 
 
 def fisher_for(key, x, m, noise=None):
@@ -342,6 +366,141 @@ def gradient_study(preset: LearnPreset):
     return rows, fits
 
 
+def train_agents(preset: LearnPreset, out: Path) -> list[Path]:
+    """The preset's agents, trained under ``out/agents/`` (resumed if interrupted, reused if finished)."""
+    import re
+
+    from qnav.config import TrainConfig
+    from qnav.rundir import RunDir
+    from qnav.trainer import train
+
+    dirs = []
+    for name, overrides in preset.agents:
+        config = TrainConfig(**overrides, episodes=preset.agent_episodes, seed=0, env=dict(preset.agent_env)).validate()
+        run_dir = out / "agents" / re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
+        run = RunDir(run_dir)
+        if run.exists():  # another configuration in this folder is refused, not silently reused
+            checkpoint = run.load_checkpoint()
+            config.check_resume(TrainConfig.from_dict(run.read_config()), checkpoint["episode"] if checkpoint else 0)
+        if not run.final_path.exists() or TrainConfig.from_dict(run.read_config()).episodes != config.episodes:
+            train(config, run_dir, resume=run.exists(), progress=False)
+        dirs.append(run_dir)
+    return dirs
+
+
+def single_point_eds(fs, n, gamma) -> np.ndarray:
+    """ED of each weight sample alone (its Fisher normalised by its own trace, M = 1): the numbers a single
+    trained parameter vector is compared with."""
+    from qnav.analysis import effective_dimension_from_eigenvalues
+
+    lam = fs.eigenvalues * fs.d / np.maximum(fs.eigenvalues.sum(1, keepdims=True), 1e-300)
+    return np.array([effective_dimension_from_eigenvalues(row[None], n, gamma) for row in lam])
+
+
+def trained_study(run_dirs, preset: LearnPreset, n, gamma):
+    """Fisher and ED of each trained critic over its agent's hidden states, beside random inputs and
+    random weights (2 x 2: inputs random/trained x weights random/trained)."""
+    from qnav.analysis import fisher_samples, sample_weights
+    from qnav.analysis.trained import agent_inputs, trained_parameters
+    from qnav.rundir import RunDir
+
+    rows, spectra = [], {}
+    for run_dir in run_dirs:
+        collected = agent_inputs(run_dir, preset.trained_episodes, seed=0)
+        critic, config = collected.critic, collected.config
+        x_trained = collected.sample(preset.inputs, seed=0)
+        x_random = draw_inputs(len(x_trained), "normal", seed=0, dim=config.latent_dim)
+        ws = sample_weights(critic, preset.weight_samples, seed=0)
+        theta = trained_parameters(critic)
+        metrics = RunDir(run_dir).read_metrics()
+        late = metrics[-min(50, len(metrics)) :]
+        label = Path(run_dir).name
+        for inputs_label, x in (("normal(0,1)", x_random), ("agent hidden states", x_trained)):
+            random_fs = fisher_samples(critic, x, ws)
+            trained_fs = fisher_samples(critic, x, theta)
+            single = single_point_eds(random_fs, n, gamma)
+            trained_ed = trained_fs.effective_dimension(n, gamma)
+            spectra[label, inputs_label] = {"random weights": random_fs.spectrum(), "trained": trained_fs.spectrum()}
+            rows.append(
+                {
+                    "agent": label,
+                    "model": config.model,
+                    "qubits": config.qubits if config.model == "navq" else "",
+                    "layers": config.layers if config.model == "navq" else "",
+                    "latent_dim": config.latent_dim,
+                    "backend": critic.backend.describe() if hasattr(critic, "backend") else "classical",
+                    "d": random_fs.d,
+                    "trained_episodes": len(metrics),
+                    "late_return": round(float(np.mean([float(r["return"]) for r in late])), 3),
+                    "late_goal_rate": round(float(np.mean([float(r["goal"]) for r in late])), 3),
+                    "inputs": inputs_label,
+                    "N": len(x),
+                    "pooled_states": len(collected.inputs),
+                    "input_std": round(float(x.std(0).mean()), 4),
+                    "M": len(ws),
+                    "n": n,
+                    "gamma": gamma,
+                    "ed_random_weights": round(random_fs.effective_dimension(n, gamma), 3),
+                    "ed_random_weights_se": round(ed_se(random_fs, n, gamma), 3),
+                    "single_point_ed_mean": round(float(single.mean()), 3),
+                    "single_point_ed_sd": round(float(single.std(ddof=1)), 3) if len(single) > 1 else float("nan"),
+                    "ed_trained": round(trained_ed, 3),
+                    "trained_percentile": round(float(np.mean(single < trained_ed)) * 100, 1),
+                    "normalised_random": round(random_fs.effective_dimension(n, gamma) / random_fs.d, 4),
+                    "normalised_trained": round(trained_ed / random_fs.d, 4),
+                    "fisher_trace_random": float(random_fs.trace),
+                    "fisher_trace_trained": float(trained_fs.trace),
+                }
+            )
+    return rows, spectra
+
+
+def load_average() -> str:
+    try:
+        return ", ".join(f"{v:.1f}" for v in os.getloadavg()) + " (1, 5, 15 min)"
+    except OSError:
+        return "unknown"
+
+
+def trained_section(rows, preset: LearnPreset, args) -> list[str]:
+    if not rows:
+        return []
+    given = bool(getattr(args, "agents", None))
+    source = (
+        "the runs named by --agents"
+        if given
+        else f"{preset.agent_episodes} training episodes each (seed 0, training defaults), trained by this study"
+    )
+    lines = [
+        "## Trained critics: the agent's hidden states as inputs",
+        "",
+        f"Agents: {source}. Inputs: N = {preset.inputs} LSTM hidden states drawn from all states of "
+        f"{preset.trained_episodes} episodes the trained actor played on training scenes (the states the "
+        "critic is trained on), beside N standard-normal inputs of the same size. `random weights`: ED over "
+        f"M = {preset.weight_samples} weight samples (+- bootstrap SE); `single-point`: the ED of each weight "
+        "sample alone (its Fisher normalised by its own trace), mean +- sd over the M samples; `trained`: the "
+        "single-point ED at the trained parameters, and the share of random single-point EDs below it.",
+        "",
+    ]
+    lines += md_table(
+        rows,
+        [
+            ("agent", lambda r: r["agent"]),
+            ("d", lambda r: str(r["d"])),
+            ("late return / goal", lambda r: f"{r['late_return']:.2f} / {r['late_goal_rate']:.2f}"),
+            ("inputs", lambda r: r["inputs"]),
+            ("input std", lambda r: f"{r['input_std']:.3f}"),
+            ("random weights", lambda r: f"{r['ed_random_weights']:.2f} +- {r['ed_random_weights_se']:.2f}"),
+            ("single-point", lambda r: f"{r['single_point_ed_mean']:.2f} +- {r['single_point_ed_sd']:.2f}"),
+            ("trained", lambda r: f"{r['ed_trained']:.2f}"),
+            ("trained above", lambda r: f"{r['trained_percentile']:.0f} %"),
+            ("tr F random / trained", lambda r: f"{r['fisher_trace_random']:.3g} / {r['fisher_trace_trained']:.3g}"),
+        ],
+    )
+    note = "`late return / goal`: mean over the last 50 training episodes. Rows in trained_critics.csv."
+    return lines + ["", note, ""]
+
+
 def md_table(rows, cols) -> list[str]:
     lines = ["| " + " | ".join(c for c, _ in cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
@@ -349,10 +508,32 @@ def md_table(rows, cols) -> list[str]:
     return lines
 
 
+def add_arguments(parser) -> None:
+    parser.add_argument(
+        "--agents",
+        nargs="+",
+        metavar="DIR",
+        default=None,
+        help="trained run directories whose critics are analysed over their agents' hidden states "
+        "(default: train the preset's agents under OUT/agents/)",
+    )
+
+
+def check_agents(dirs) -> None:
+    """Refuse --agents folders that hold no trained run before any computing starts."""
+    from qnav.rundir import RunDir
+
+    for d in dirs or ():
+        run = RunDir(d)
+        if not run.exists() or run.load_checkpoint(final_first=True) is None:
+            raise ValueError(f"--agents {d}: not a qnav run directory with a checkpoint")
+
+
 def learnability(preset: LearnPreset, out: Path, args) -> str:
     """Effective dimension (the paper's table, exact and noisy), Fisher spectra, gradient variance."""
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
+    check_agents(getattr(args, "agents", None))
     start = time.perf_counter()
     x = draw_inputs(preset.inputs, "normal")
 
@@ -360,6 +541,7 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
     exact, times = {}, {}
     for key in preset.critics:
         exact[key], times[key] = fisher_for(key, x, preset.weight_samples)
+    exact_seconds = time.perf_counter() - start
     n, gamma, rms = fit_n_gamma(exact)
     main_rows = table_rows(exact, times, "exact", n, gamma, preset.inputs, "normal", preset.weight_samples)
 
@@ -395,6 +577,7 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
     # 2. noisy tables at the fitted n, gamma (quantum critics; NavA2C has no noise)
     spectra = {key: {"exact": fs.spectrum()} for key, fs in exact.items()}
     noisy_rows = []
+    noisy_start = time.perf_counter()
     quantum = [k for k in preset.critics if k != (0, 0)]
     for label, noise in noise_settings(preset):
         device = noise["name"] == "device"
@@ -406,6 +589,7 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
             if noise["name"] == "depolarizing":
                 spectra[key][label] = fsn[key].spectrum()
         noisy_rows += table_rows(fsn, tn, label, n, gamma, preset.inputs, "normal", m)
+    noisy_seconds = time.perf_counter() - noisy_start
     # the exact values on the noisy rows' M (the first M of the same weight samples), for a paired comparison
     paired = {}
     for key in quantum:
@@ -429,6 +613,15 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
     write_csv(out / "fisher_spectra.csv", spec_rows)
     plot_spectra(spectra, list(preset.critics), out / "fisher_spectra.png")
     ed_seconds = time.perf_counter() - start
+
+    # 3. trained critics over their agents' hidden states (agents trained here unless --agents names them)
+    agents_start = time.perf_counter()
+    run_dirs = [Path(d) for d in args.agents] if getattr(args, "agents", None) else train_agents(preset, out)
+    agents_seconds = time.perf_counter() - agents_start
+    trained_start = time.perf_counter()
+    trained_rows, _ = trained_study(run_dirs, preset, n, gamma) if run_dirs and preset.trained_episodes else ([], {})
+    write_csv(out / "trained_critics.csv", trained_rows)
+    trained_seconds = time.perf_counter() - trained_start
 
     # 3. gradient statistics
     grad_rows, fits = gradient_study(preset)
@@ -489,7 +682,9 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
             ("seconds", lambda r: fmt(r["seconds"], 1)),
         ],
     )
-    lines += ["", "![spectra](fisher_spectra.png)", "", "## Gradient variance", ""]
+    lines += ["", "![spectra](fisher_spectra.png)", ""]
+    lines += trained_section(trained_rows, preset, args)
+    lines += ["## Gradient variance", ""]
     lines += md_table(
         fits,
         [
@@ -508,11 +703,17 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
         "",
         "![gradients](gradient_variance.png)",
         "",
-        f"Wall time: {ed_seconds:.0f} s for the ED tables and spectra, {total:.0f} s in all.",
+        f"Wall time: the table of the {len(preset.critics)} critics x {1 + len(noise_settings(preset))} settings "
+        f"{exact_seconds + noisy_seconds:.0f} s (exact {exact_seconds:.0f} s, noisy {noisy_seconds:.0f} s), "
+        f"{ed_seconds:.0f} s with sensitivity and spectra; training the agents {agents_seconds:.0f} s (0 when "
+        f"reused), trained critics {trained_seconds:.0f} s; {total:.0f} s in all. Load average at the end: "
+        f"{load_average()}.",
     ]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     return "\n".join(lines[:8] + lines[8 : 8 + len(main_rows) + 4])
 
 
+RESULTS = Path(__file__).resolve().parent / "results"
+
 if __name__ == "__main__":
-    sys.exit(study_main("learnability", PRESETS, learnability, Path(__file__).resolve().parent / "results"))
+    sys.exit(study_main("learnability", PRESETS, learnability, RESULTS, add_arguments=add_arguments))

@@ -85,6 +85,30 @@ def test_parameter_shift_jacobian_is_one_engine_call_per_chunk():
     assert critic.backend.stats.calls == 3
 
 
+@pytest.mark.parametrize("name, kwargs", [("exact", {}), ("depolarizing", {"p2": 0.05})])
+def test_grouped_weight_samples_share_engine_calls_and_match_one_sample_per_call(name, kwargs):
+    """Grouping the weight samples into one engine call changes nothing but the number of calls: the same
+    Fisher as one sample per call (the default path of a single parameter vector, value_jacobian)."""
+    critic = _critic(name, **kwargs)
+    x = torch.randn(4, 5, generator=torch.Generator().manual_seed(3))
+    ws = sample_weights(critic, 5, seed=2)
+    one = np.stack([fisher_information(critic, x, t, method="parameter-shift").numpy() for t in ws])
+    for method in ("parameter-shift", "simulator"):
+        critic.backend.stats.reset()
+        fs = fisher_samples(critic, x, ws, method=method, group=2)
+        if method == "parameter-shift":
+            assert critic.backend.stats.calls == 3  # ceil(5 / 2)
+        expected = np.sort(np.linalg.eigvalsh(one), axis=1)[:, ::-1][:, : fs.eigenvalues.shape[1]]
+        np.testing.assert_allclose(fs.eigenvalues, expected, atol=1e-10)
+        np.testing.assert_allclose(fs.mean_fisher, one.mean(0), atol=1e-10)
+    classical = qnav.ClassicalCritic(5, width=4)
+    cws = sample_weights(classical, 3, seed=1)
+    fs = fisher_samples(classical, x, cws, group=2)
+    np.testing.assert_allclose(
+        fs.mean_fisher, np.mean([fisher_information(classical, x, t).numpy() for t in cws], 0), atol=1e-10
+    )
+
+
 def test_classical_critic_jacobian_matches_finite_differences():
     torch.manual_seed(0)
     critic = qnav.ClassicalCritic(4, width=5).double()
@@ -257,10 +281,58 @@ def test_learnability_study_smoke(tmp_path, monkeypatch):
     spec.loader.exec_module(study)
     out = tmp_path / "smoke"
     argv = ["--preset", "smoke", "--out", str(out), "--no-progress"]
-    assert study.study_main("learnability", study.PRESETS, study.learnability, tmp_path, argv) == 0
+    main = lambda argv: study.study_main(  # noqa: E731
+        "learnability", study.PRESETS, study.learnability, tmp_path, argv, add_arguments=study.add_arguments
+    )
+    assert main(argv) == 0
     for f in ("ed_table.csv", "fisher_spectra.csv", "fisher_spectra.png", "gradient_variance.png", "summary.md"):
         assert (out / f).stat().st_size > 0, f
     table = (out / "ed_table.csv").read_text().splitlines()
     assert table[0].startswith("critic,qubits,layers,d,noise")
     assert any(line.startswith("NavA2C,,,2305,exact") for line in table)
-    assert "every Nav-Q above NavA2C" in (out / "summary.md").read_text()
+    summary = (out / "summary.md").read_text()
+    assert "every Nav-Q above NavA2C" in summary and "Trained critics" in summary
+    trained = (out / "trained_critics.csv").read_text().splitlines()
+    assert len(trained) == 3 and trained[0].startswith("agent,model,qubits,layers,latent_dim")
+    assert (out / "agents" / "nav-q-2q-1l-latent-6" / "final.pt").is_file()
+    argv = ["--preset", "smoke", "--out", str(out), "--agents", str(tmp_path / "missing")]
+    assert main(argv) == 2
+
+
+def test_agent_inputs_are_the_trained_agents_hidden_states(tmp_path):
+    """A tiny trained run: the collected inputs are the LSTM states of the played episodes (replayed here
+    step by step with agent.step, not unroll), the critic carries the checkpoint's weights, and the
+    trained-input Fisher is J^T J / N of finite differences of the critic over those inputs."""
+    import copy
+
+    from qnav.analysis.trained import agent_inputs, trained_parameters
+    from qnav.config import TrainConfig
+    from qnav.factory import load_agent
+    from qnav.rundir import RunDir
+    from qnav.trainer import train
+
+    run = train(TrainConfig(episodes=2, checkpoint_every=1, env={"max_steps": 6}), tmp_path / "run", progress=False)
+    collected = agent_inputs(run, 2, seed=1)
+    lengths = [len(e.actions) for e in collected.episodes]
+    assert collected.inputs.shape == (sum(lengths), 6) and collected.inputs.dtype == torch.float64
+    assert collected.episode.tolist() == [i for i, t in enumerate(lengths) for _ in range(t)]
+    agent, _, _ = load_agent(run)
+    replayed = []
+    with torch.no_grad():
+        for e in collected.episodes:
+            state = agent.initial_state()
+            for t in range(len(e.actions)):
+                _, h, state = agent.step(e.grids[t : t + 1], e.scalars[t : t + 1], state)
+                replayed.append(h)
+    assert torch.allclose(collected.inputs, torch.cat(replayed).double(), atol=1e-6)
+    saved = RunDir(run).load_checkpoint(final_first=True)["agent"]
+    expected = torch.cat(
+        [saved[k].reshape(-1).double() for k in ("critic.weights", "critic.linear.weight", "critic.linear.bias")]
+    )
+    theta = trained_parameters(collected.critic)
+    assert torch.equal(theta[0], expected)
+    x = collected.sample(5, seed=0)
+    assert x.shape == (5, 6) and len({tuple(r.tolist()) for r in x}) == 5
+    fs = fisher_samples(collected.critic, x, theta)
+    jac = _finite_difference_jacobian(copy.deepcopy(collected.critic).double(), x, theta[0])
+    np.testing.assert_allclose(fs.mean_fisher, (jac.T @ jac / len(x)).numpy(), atol=1e-7)

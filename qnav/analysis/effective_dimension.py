@@ -26,7 +26,9 @@ import torch
 from scipy.special import logsumexp
 from torch import nn
 
+from ..critic import QuantumCritic
 from .fisher import check_kind, check_weight_samples, fisher_dimension, fisher_factors
+from .jacobians import value_jacobians, weight_columns
 
 
 @dataclass
@@ -101,6 +103,20 @@ def effective_dimension_from_eigenvalues(normalised_eigenvalues, n, gamma: float
     return float(ed[0]) if n.ndim == 0 else ed.reshape(n.shape)
 
 
+# One parameter-shift engine call holds the circuits of this many rows at most (forward and shifted):
+# weight samples are grouped up to it, which keeps a call within a few hundred MB on every engine.
+CIRCUITS_PER_CALL = 50_000
+
+
+def samples_per_call(critic: nn.Module, num_inputs: int, kind: str = "regression") -> int:
+    """How many weight samples :func:`fisher_samples` puts into one engine call by default: as many as
+    keep the parameter-shift circuits under ``CIRCUITS_PER_CALL`` (at least 1); 1 for kind ``outcomes``."""
+    if kind != "regression" or not isinstance(critic, QuantumCritic):
+        return 1
+    per_input = 1 + 2 * len(weight_columns(critic.circuit)[0])
+    return max(1, CIRCUITS_PER_CALL // (num_inputs * per_input))
+
+
 def fisher_samples(
     critic: nn.Module,
     inputs: torch.Tensor,
@@ -108,16 +124,29 @@ def fisher_samples(
     kind: str = "regression",
     chunks: int = 1,
     method: str = "auto",
+    group: int | None = None,
 ) -> FisherSamples:
     """Fisher information of ``critic`` over ``inputs [N, input_dim]`` at every row of
-    ``weight_samples [M, d]``: one batched engine call per weight sample (``chunks`` calls with chunking)."""
+    ``weight_samples [M, d]``. Regression Fisher of a quantum critic: ``group`` weight samples at a time
+    (default :func:`samples_per_call`) share one batched engine call (``chunks`` calls with chunking), so
+    ``M`` samples cost ``ceil(M / group)`` calls; kind ``outcomes`` one call per sample."""
     check_kind(kind)
     ws = check_weight_samples(critic, weight_samples, kind)
     d = fisher_dimension(critic, kind)
     n_inputs = inputs.shape[0]
+    if group is None:
+        group = samples_per_call(critic, n_inputs, kind)
+    if isinstance(group, bool) or not isinstance(group, int) or group < 1:
+        raise ValueError(f"group must be a positive int (weight samples per engine call), got {group!r}")
+    factors = []
+    for part in torch.split(ws, group):
+        if kind == "regression":
+            factors += list(value_jacobians(critic, inputs, part, chunks, method)[1])
+        else:
+            factors += [fisher_factors(critic, inputs, theta, kind, chunks, method) for theta in part]
     eigs, rows = [], []
-    for theta in ws:
-        r = fisher_factors(critic, inputs, theta, kind, chunks, method).reshape(-1, d).numpy() / math.sqrt(n_inputs)
+    for f in factors:
+        r = f.reshape(-1, d).numpy() / math.sqrt(n_inputs)
         gram = r @ r.T if r.shape[0] < d else r.T @ r
         eigs.append(np.clip(np.linalg.eigvalsh(gram)[::-1], 0.0, None))
         rows.append(r / math.sqrt(len(ws)))
@@ -147,6 +176,7 @@ def effective_dimension(
     kind: str = "regression",
     chunks: int = 1,
     method: str = "auto",
+    group: int | None = None,
 ) -> EffectiveDimension:
     """Abbas et al.'s effective dimension of ``critic`` over ``inputs`` for ``n`` data samples.
 
@@ -154,6 +184,6 @@ def effective_dimension(
     ``"regression"`` (all critic parameters, the paper's ``d``) or ``"outcomes"`` (the circuit's
     outcome distribution, Abbas et al.'s and qiskit-machine-learning's); see :mod:`qnav.analysis.fisher`.
     """
-    fs = fisher_samples(critic, inputs, weight_samples, kind, chunks, method)
+    fs = fisher_samples(critic, inputs, weight_samples, kind, chunks, method, group)
     ed = fs.effective_dimension(n, gamma)
     return EffectiveDimension(ed, ed / fs.d, fs.d, n, gamma, fs.spectrum(), fs)

@@ -110,10 +110,16 @@ def angle_to_weight_jacobian(jac: torch.Tensor, circuit) -> torch.Tensor:
     return out.transpose(1, 2)
 
 
-def _split_quantum(critic: QuantumCritic, theta: torch.Tensor):
+def _split_quantum(critic: QuantumCritic, thetas: torch.Tensor):
+    """``[G, d]`` parameter vectors to circuit weights ``[G, *weight_shape]``, head ``[G, n]`` and bias ``[G]``."""
     c = critic.circuit
     nw, n = c.num_weights, c.n_qubits
-    return theta[:nw].reshape(c.weight_shape), theta[nw : nw + n], theta[nw + n]
+    return thetas[:, :nw].reshape(-1, *c.weight_shape), thetas[:, nw : nw + n], thetas[:, nw + n]
+
+
+# Rows of one analysis-simulator pass, as state elements: backprop keeps every intermediate state, about
+# 45 MB per six-qubit density-matrix row; 32 such rows (~1.4 GB) were also the fastest per row measured here.
+SIMULATOR_PASS_ELEMENTS = 32 * 4**6
 
 
 METHODS = ("auto", "parameter-shift", "simulator")
@@ -137,30 +143,43 @@ def check_method(critic: QuantumCritic, method: str) -> str:
 def quantum_value_jacobian(
     critic: QuantumCritic, x: torch.Tensor, theta: torch.Tensor, chunks: int = 1, method: str = "auto"
 ):
-    """Values ``[B]`` and Jacobian ``[B, d]`` of a :class:`qnav.QuantumCritic` at ``theta``."""
+    """Values ``[B]`` and Jacobian ``[B, d]`` of a :class:`qnav.QuantumCritic` at ``theta [d]``; for a stack
+    ``theta [G, d]``, values ``[G, B]`` and Jacobians ``[G, B, d]``, the ``G B`` inputs' circuits in the
+    same ``chunks`` engine calls (parameter-shift) or simulator passes (the simulator splits further to
+    stay under ``SIMULATOR_PASS_ELEMENTS``)."""
     circuit, backend = critic.circuit, critic.backend
     method = check_method(critic, method)
-    w, a, b = _split_quantum(critic, theta)
-    angles = circuit.angles(x.double(), w).detach()
+    thetas = theta[None] if theta.ndim == 1 else theta
+    w, a, b = _split_quantum(critic, thetas)
+    angles = torch.cat([circuit.angles(x.double(), wg) for wg in w]).detach()  # [G B, A], sample-major
+    heads = a.repeat_interleave(x.shape[0], 0)  # [G B, n]: each row's head
     columns, _ = weight_columns(circuit)
     signs = torch.from_numpy(z_signs(circuit.n_qubits))
     if method == "parameter-shift":
         z, jac = shift_jacobian(lambda batch: backend.execute(circuit, batch), angles, columns, chunks)
         z = z.double()
-        dv_dw = torch.einsum("bnw,n->bw", angle_to_weight_jacobian(jac.double(), circuit), a)
+        dv_dw = torch.einsum("bnw,bn->bw", angle_to_weight_jacobian(jac.double(), circuit), heads)
     else:
+        dep = backend.engine.noise.depolarizing
+        per_row = 4**circuit.n_qubits if dep else 2**circuit.n_qubits
+        passes = max(chunks, math.ceil(len(angles) * per_row / SIMULATOR_PASS_ELEMENTS))
         # rows are independent, so the gradient of sum_b V_b gives every dV_b/d angles_b in one backward pass
         zs, dv_dw = [], []
-        for chunk in torch.tensor_split(angles, chunks):
+        for chunk, head in zip(torch.tensor_split(angles, passes), torch.tensor_split(heads, passes), strict=True):
+            if len(chunk) == 0:
+                continue
             leaf = chunk.clone().requires_grad_()
             with torch.enable_grad():
-                zc = outcome_probabilities(circuit, leaf, backend.engine.noise.depolarizing) @ signs
-                (grad,) = torch.autograd.grad((zc @ a).sum(), leaf)
+                zc = outcome_probabilities(circuit, leaf, dep) @ signs
+                (grad,) = torch.autograd.grad((zc * head).sum(), leaf)
             zs.append(zc.detach())
             dv_dw.append(angle_to_weight_jacobian(grad[:, columns, None], circuit)[:, 0])
         z, dv_dw = torch.cat(zs), torch.cat(dv_dw)
-    value = z @ a + b
-    return value, torch.cat([dv_dw, z, torch.ones(len(z), 1, dtype=torch.float64)], dim=1)
+    value = (z * heads).sum(1) + b.repeat_interleave(x.shape[0])
+    jac = torch.cat([dv_dw, z, torch.ones(len(z), 1, dtype=torch.float64)], dim=1)
+    if theta.ndim == 1:
+        return value, jac
+    return value.reshape(len(thetas), -1), jac.reshape(len(thetas), x.shape[0], -1)
 
 
 def module_value_jacobian(module: nn.Module, x: torch.Tensor, theta: torch.Tensor):
@@ -186,19 +205,39 @@ def module_value_jacobian(module: nn.Module, x: torch.Tensor, theta: torch.Tenso
     return values.detach(), torch.stack(rows)
 
 
-def value_jacobian(critic: nn.Module, x: torch.Tensor, theta=None, chunks: int = 1, method: str = "auto"):
-    """Values ``[B]`` and Jacobian ``J [B, d]`` of the critic's value with respect to all its parameters
-    at ``theta`` (default: the critic's current parameters), float64. Quantum critics: ``method`` (see
-    :func:`check_method`), in ``chunks`` engine calls (1: one call for the whole batch); other modules:
-    backprop."""
+def _check_call(critic, x, chunks):
     if not isinstance(critic, nn.Module):
         raise TypeError(f"critic must be a torch nn.Module (qnav.QuantumCritic, qnav.ClassicalCritic), got {critic!r}")
     if not isinstance(x, torch.Tensor) or x.ndim != 2 or x.shape[0] == 0:
         raise ValueError(f"inputs must be a non-empty [N, input_dim] torch tensor, got {getattr(x, 'shape', x)!r}")
     if isinstance(chunks, bool) or not isinstance(chunks, int) or chunks < 1:
         raise ValueError(f"chunks must be a positive int, got {chunks!r}")
+
+
+def value_jacobian(critic: nn.Module, x: torch.Tensor, theta=None, chunks: int = 1, method: str = "auto"):
+    """Values ``[B]`` and Jacobian ``J [B, d]`` of the critic's value with respect to all its parameters
+    at ``theta`` (default: the critic's current parameters), float64. Quantum critics: ``method`` (see
+    :func:`check_method`), in ``chunks`` engine calls (1: one call for the whole batch); other modules:
+    backprop."""
+    _check_call(critic, x, chunks)
     theta = flat_parameters(critic) if theta is None else check_theta(critic, theta)
     with torch.no_grad():
         if isinstance(critic, QuantumCritic):
             return quantum_value_jacobian(critic, x, theta, chunks, method)
     return module_value_jacobian(critic, x, theta)
+
+
+def value_jacobians(critic: nn.Module, x: torch.Tensor, thetas, chunks: int = 1, method: str = "auto"):
+    """:func:`value_jacobian` at several parameter vectors ``thetas [G, d]``: values ``[G, B]``, Jacobians
+    ``[G, B, d]``. A quantum critic's ``G B`` inputs share ``chunks`` engine calls (parameter-shift: one
+    call of ``G B (1 + 2S)`` circuits for ``chunks=1``); other modules: backprop per vector."""
+    _check_call(critic, x, chunks)
+    thetas = torch.as_tensor(thetas, dtype=torch.float64)
+    if thetas.ndim != 2 or len(thetas) == 0:
+        raise ValueError(f"thetas must have shape [G, d] with G >= 1, got {tuple(thetas.shape)}")
+    thetas = torch.stack([check_theta(critic, t) for t in thetas])
+    with torch.no_grad():
+        if isinstance(critic, QuantumCritic):
+            return quantum_value_jacobian(critic, x, thetas, chunks, method)
+    values, jacs = zip(*(module_value_jacobian(critic, x, t) for t in thetas), strict=True)
+    return torch.stack(values), torch.stack(jacs)

@@ -64,22 +64,24 @@ class Simulator:
         sign[tuple(index)] = -1
         return sign
 
-    def _trace_out(self, rho: torch.Tensor, w: int) -> torch.Tensor:
-        """``(I/2)_w (x) Tr_w(rho)``: rho viewed as ``[B, left, 2 (row w), middle, 2 (column w), right]``."""
+    def _trace_out(self, rho: torch.Tensor, w: int, scale: float = 1.0) -> torch.Tensor:
+        """``scale (I/2)_w (x) Tr_w(rho)``: rho viewed as ``[B, left, 2 (row w), middle, 2 (column w), right]``."""
         shape = rho.shape
         v = rho.reshape(shape[0], 2**w, 2, 2 ** (self.n - 1), 2, -1)
-        reduced = v[:, :, 0, :, 0, :] + v[:, :, 1, :, 1, :]
-        eye = torch.eye(2, dtype=rho.dtype).reshape(1, 1, 2, 1, 2, 1) / 2
-        return (eye * reduced[:, :, None, :, None, :]).reshape(shape)
+        half = (v[:, :, 0, :, 0, :] + v[:, :, 1, :, 1, :]) * (scale / 2)
+        zero = torch.zeros_like(half)
+        # stacked, not (eye * half) broadcast: the broadcast's backward is a slow strided sum
+        rows = [torch.stack([half, zero], 3), torch.stack([zero, half], 3)]  # [B, left, middle, 2 (column), right]
+        return torch.stack(rows, 2).reshape(shape)
 
     def _depolarize(self, rho: torch.Tensor, wires, lam: float) -> torch.Tensor:
         # (I/d)_wires (x) Tr_wires(rho) is the one-wire map applied on each wire in turn
         if lam == 0:
             return rho
         mixed = rho
-        for w in wires:
-            mixed = self._trace_out(mixed, w)
-        return (1 - lam) * rho + lam * mixed
+        for i, w in enumerate(wires):
+            mixed = self._trace_out(mixed, w, lam if i == len(wires) - 1 else 1.0)
+        return torch.add(mixed, rho, alpha=1 - lam)
 
     def probabilities(self, angles: torch.Tensor) -> torch.Tensor:
         c, n = self.circuit, self.n
@@ -117,9 +119,11 @@ class Simulator:
                 for w in g.wires:
                     state = flush(state, w)
                 sign = self._cz_sign(g.wires)
-                state = state * sign.reshape([2] * n + [1] * (self.axes - n))
-                if dep:
-                    state = self._depolarize(state * sign.reshape([1] * n + [2] * n), g.wires, dep.p2)
+                if dep:  # CZ rho CZ: the row sign times the column sign, one multiplication
+                    both = sign.reshape([2] * n + [1] * n) * sign.reshape([1] * n + [2] * n)
+                    state = self._depolarize(state * both, g.wires, dep.p2)
+                else:
+                    state = state * sign
         for w in range(n):
             state = flush(state, w)
         if dep:
