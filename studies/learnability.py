@@ -111,7 +111,7 @@ PRESETS = {
         grad_noise=(0.01, 0.05),
         grad_samples=100,
         agents=AGENTS,
-        agent_episodes=300,
+        agent_episodes=200,
         trained_episodes=20,
     ),
     "paper": LearnPreset(
@@ -534,14 +534,14 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
     check_agents(getattr(args, "agents", None))
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     x = draw_inputs(preset.inputs, "normal")
 
     # 1. exact table, n and gamma fitted to the paper
     exact, times = {}, {}
     for key in preset.critics:
         exact[key], times[key] = fisher_for(key, x, preset.weight_samples)
-    exact_seconds = time.perf_counter() - start
+    exact_seconds, exact_cpu = time.perf_counter() - start, time.process_time() - cpu_start
     n, gamma, rms = fit_n_gamma(exact)
     main_rows = table_rows(exact, times, "exact", n, gamma, preset.inputs, "normal", preset.weight_samples)
 
@@ -577,7 +577,7 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
     # 2. noisy tables at the fitted n, gamma (quantum critics; NavA2C has no noise)
     spectra = {key: {"exact": fs.spectrum()} for key, fs in exact.items()}
     noisy_rows = []
-    noisy_start = time.perf_counter()
+    noisy_start, noisy_cpu_start = time.perf_counter(), time.process_time()
     quantum = [k for k in preset.critics if k != (0, 0)]
     for label, noise in noise_settings(preset):
         device = noise["name"] == "device"
@@ -589,7 +589,7 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
             if noise["name"] == "depolarizing":
                 spectra[key][label] = fsn[key].spectrum()
         noisy_rows += table_rows(fsn, tn, label, n, gamma, preset.inputs, "normal", m)
-    noisy_seconds = time.perf_counter() - noisy_start
+    noisy_seconds, noisy_cpu = time.perf_counter() - noisy_start, time.process_time() - noisy_cpu_start
     # the exact values on the noisy rows' M (the first M of the same weight samples), for a paired comparison
     paired = {}
     for key in quantum:
@@ -679,7 +679,7 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
             ("ED", lambda r: f"{r['ed']:.2f} +- {r['ed_se']:.2f}"),
             ("normalised", lambda r: fmt(r["normalised_ed"], 3)),
             ("exact, same M", lambda r: fmt(r["exact_same_m"])),
-            ("seconds", lambda r: fmt(r["seconds"], 1)),
+            ("wall s", lambda r: fmt(r["seconds"], 1)),
         ],
     )
     lines += ["", "![spectra](fisher_spectra.png)", ""]
@@ -704,7 +704,8 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
         "![gradients](gradient_variance.png)",
         "",
         f"Wall time: the table of the {len(preset.critics)} critics x {1 + len(noise_settings(preset))} settings "
-        f"{exact_seconds + noisy_seconds:.0f} s (exact {exact_seconds:.0f} s, noisy {noisy_seconds:.0f} s), "
+        f"{exact_seconds + noisy_seconds:.0f} s (exact {exact_seconds:.0f} s, noisy {noisy_seconds:.0f} s; "
+        f"CPU time of this process {exact_cpu + noisy_cpu:.0f} s, the measure a shared machine distorts least), "
         f"{ed_seconds:.0f} s with sensitivity and spectra; training the agents {agents_seconds:.0f} s (0 when "
         f"reused), trained critics {trained_seconds:.0f} s; {total:.0f} s in all. Load average at the end: "
         f"{load_average()}.",
