@@ -21,6 +21,7 @@ import numpy as np
 
 from . import statistics
 from .config import TrainConfig
+from .diagnostics import COLUMNS as DIAGNOSTIC_COLUMNS
 from .rundir import RunDir, atomic_write_bytes
 
 EXECUTORS = ("local", "ray")
@@ -195,6 +196,10 @@ def read_run(run_dir: Path, eval_limit: int | None = None) -> dict:
         key: np.array([float(r[key]) for r in rows])
         for key in ("return", "entropy", "circuits", "shots", "goal", "collision", "wall_seconds")
     }
+    # the critic diagnostics (qnav.diagnostics); NaN where off, for NavA2C's fidelities, or in runs
+    # written before the columns existed
+    for key in DIAGNOSTIC_COLUMNS:
+        data[key] = np.array([_number(r.get(key)) for r in rows])
     eval_path = RunDir(run_dir).eval_path("test", limit=eval_limit)
     data["eval"] = json.loads(eval_path.read_text())["metrics"] if eval_path.exists() else {}
     return data
@@ -216,7 +221,18 @@ def summarise_run(data: dict, window: int) -> dict:
     }
     for key in ("time_to_goal_s", "crash_rate_pct", "near_miss_rate_pct", "safety_index", "mean_return"):
         out[f"eval_{key}"] = data["eval"].get(key, math.nan)
+    for key in DIAGNOSTIC_COLUMNS:  # the run's mean over its updates
+        values = data.get(key, np.array([]))
+        finite = values[np.isfinite(values)]
+        out[key] = float(finite.mean()) if len(finite) else math.nan
     return out
+
+
+def _number(text) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):  # missing or empty cell
+        return math.nan
 
 
 def mean_std(values) -> tuple[float, float]:
@@ -387,6 +403,34 @@ def markdown_table(result: StudyResult) -> str:
             f"{fmt(r, 'eval_time_to_goal_s', 2)} | {r['circuits']:,} | {r['shots']:,} |"
         )
     lines += ["", "Cells: mean over seeds [95 % confidence interval, Student t over seeds]."]
+    return "\n".join(lines)
+
+
+FIDELITY = (
+    ("value_rmse", "value RMSE", 4),
+    ("value_bias", "value bias", 4),
+    ("grad_cos_weights", "grad cos: circuit weights", 3),
+    ("grad_cos_head", "grad cos: head", 3),
+    ("grad_cos_hidden", "grad cos: hidden states", 3),
+    ("grad_relerr_hidden", "grad rel. error: hidden", 3),
+    ("value_explained_variance", "explained variance", 3),
+)
+
+
+def fidelity_table(result: StudyResult) -> str:
+    """The critic diagnostics per variant (each run's mean over its updates, then mean over seeds with
+    the 95 % interval): how far the values and gradients the noisy critic used were from its noiseless
+    twin's on the same states (README, "Critic diagnostics")."""
+    head = "| variant | seeds | " + " | ".join(name for _, name, _ in FIDELITY) + " |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in result.table:
+        cells = " | ".join(fmt(r, key, digits) for key, _, digits in FIDELITY)
+        lines.append(f"| {r['variant']} | {r['seeds']} | {cells} |")
+    lines += [
+        "",
+        "Cells: per run the mean over its updates, then the mean over seeds [95 % confidence interval]. "
+        "On a noiseless backend RMSE is 0 and the cosines 1; NavA2C has only the explained variance.",
+    ]
     return "\n".join(lines)
 
 

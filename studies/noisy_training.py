@@ -11,7 +11,17 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from qnav.study import Preset, Variant, compare, executor_options, markdown_table, plot_curves, run_study, study_main
+from qnav.study import (
+    Preset,
+    Variant,
+    compare,
+    executor_options,
+    fidelity_table,
+    markdown_table,
+    plot_curves,
+    run_study,
+    study_main,
+)
 
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0, 1), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
@@ -69,6 +79,11 @@ def noisy_training(preset: Preset, out: Path, args) -> str:
         f"from `qnav eval` on {preset.eval_limit or 1242} test scenes (sampled actions).",
         "",
         markdown_table(result),
+        "",
+        "Critic fidelity (the values and gradients each update used against the same critic's noiseless "
+        "values and analytic gradients on the same hidden states):",
+        "",
+        fidelity_table(result),
         "",
         "![return](return_vs_episodes.png)",
         "",

@@ -203,3 +203,18 @@ def test_learning_check_agent_copy_is_small_and_evaluable(tmp_path):
     ours = json.loads((copy / "eval_test_deterministic_limit2.json").read_text())["episodes"]
     theirs = json.loads((run / "eval_test_deterministic_limit2.json").read_text())["episodes"]
     assert ours == theirs
+
+
+def test_run_summary_averages_the_critic_diagnostics(tmp_path):
+    from qnav.rundir import METRICS
+    from qnav.study import read_run, summarise_run
+
+    run = RunDir(tmp_path / "run")
+    run.write_config({})
+    run.start_metrics(keep_episodes=0)
+    # one update without diagnostics (an empty cell, as a run with them off writes) is left out of the mean
+    for i, (rmse, cos) in enumerate([(0.1, 0.9), (0.3, 0.7), ("", "")]):
+        run.append_metrics({**dict.fromkeys(METRICS, 0), "episode": i, "value_rmse": rmse, "grad_cos_hidden": cos})
+    summary = summarise_run(read_run(run.path), window=1)
+    assert summary["value_rmse"] == pytest.approx(0.2)
+    assert summary["grad_cos_hidden"] == pytest.approx(0.8)
