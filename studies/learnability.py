@@ -703,7 +703,8 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
         "",
         "![gradients](gradient_variance.png)",
         "",
-        f"Wall time: the table of the {len(preset.critics)} critics x {1 + len(noise_settings(preset))} settings "
+        f"Wall time: the ED table ({len(preset.critics)} critics, exact and {len(noise_settings(preset))} noise "
+        "settings) "
         f"{exact_seconds + noisy_seconds:.0f} s (exact {exact_seconds:.0f} s, noisy {noisy_seconds:.0f} s; "
         f"CPU time of this process {exact_cpu + noisy_cpu:.0f} s, the measure a shared machine distorts least), "
         f"{ed_seconds:.0f} s with sensitivity and spectra; training the agents {agents_seconds:.0f} s (0 when "
