@@ -20,7 +20,8 @@ Both are written as ``F(theta) = (1/N) sum_x R_x^T R_x`` with a factor ``R_x [K,
 (``K = 1``: ``J(x)``; ``K = 2^n``: rows ``(dp_k/dw) / sqrt(p_k)``). Eigenvalues then come from the
 smaller of the two Gram matrices of the stacked factor, so NavA2C's 2305 x 2305 Fisher over 100 inputs
 costs a 100 x 100 eigenproblem. Derivatives of the circuit: qnav's batched parameter-shift rule, one
-engine call per parameter sample (:mod:`qnav.analysis.jacobians`).
+engine call per parameter sample here, or per group of samples in :func:`qnav.analysis.fisher_samples`
+(:mod:`qnav.analysis.jacobians`).
 """
 
 from __future__ import annotations

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..config import TrainConfig
 from ..envs.scenes import scene_grid
 from ..factory import load_agent
 from ..rollout import Episode, collect_episode
@@ -30,14 +31,15 @@ from .jacobians import flat_parameters
 class AgentInputs:
     """``inputs [T_total, latent_dim]`` (float64): every hidden state of the ``episodes`` played, in order;
     ``episode [T_total]``: which episode each came from; ``scenes``: (pedestrian speed, distance) per
-    episode; ``critic``: the trained critic (its own backend, trained parameters)."""
+    episode; ``episodes``: the played episodes; ``critic``: the trained critic (its own backend, trained
+    parameters); ``config``: the run's settings."""
 
     inputs: torch.Tensor
     episode: np.ndarray
     scenes: list
     episodes: list[Episode]
     critic: nn.Module
-    config: object
+    config: TrainConfig
 
     def sample(self, num: int, seed: int = 0) -> torch.Tensor:
         """``num`` of the hidden states drawn uniformly without replacement (all if fewer), seeded."""
