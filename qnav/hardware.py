@@ -38,7 +38,15 @@ pass) runs on a dummy episode of ``steps`` decisions with a counting engine that
 engine call; ``backend.stats`` gives the circuits, and the recorded call sizes give the jobs.
 Every gradient method that can run on hardware (those a shot-based backend without autodiff
 accepts, :attr:`Backend.diff_methods`) is costed. The critic runs once per episode (training only;
-the rollout uses the actor alone).
+the rollout uses the actor alone). With mitigation (``mitigation``, ``zne_scales``: TrainConfig's
+settings) the same update runs through :func:`qnav.mitigation.mitigate`: ZNE's folded circuits in
+the same engine call, readout calibration circuits once per run (the update runs twice; what only
+the first one ran is the once-per-run cost).
+
+Costing is one object, :class:`QPUMeter`: ``make_backend`` gives every ``device`` backend with
+shots one, ``Backend.execute_many`` reports each engine call to it, the trainer logs its
+per-episode difference as ``est_qpu_seconds``, and the budget reads the same meter on its
+counting backend, so the two cannot drift apart.
 
 Local testing mode (checked against qiskit-ibm-runtime 0.45.1): ``SamplerV2(mode=FakeManilaV2())``
 runs through ``QiskitRuntimeLocalService`` on qiskit-aer's ``AerSimulator`` with the noise model
@@ -140,6 +148,8 @@ def report_from_isa(circuit: QIDEP, device, isa, qubits: list[int]) -> CircuitRe
     one_qubit: dict[int, dict] = {q: {} for q in qubits}
     two_qubit: dict[tuple, dict] = {}
     for inst in isa.data:
+        if inst.operation.name == "barrier":  # a folded ZNE circuit's copy boundaries: no QPU time
+            continue
         qargs = tuple(isa.find_bit(q).index for q in inst.qubits)
         props = target[inst.operation.name].get(qargs)
         if len(qargs) == 1:
@@ -170,7 +180,7 @@ def report_from_isa(circuit: QIDEP, device, isa, qubits: list[int]) -> CircuitRe
     return CircuitReport(
         device=device.name if isinstance(device.name, str) else str(device.name),
         n_qubits=circuit.n_qubits,
-        ops=dict(isa.count_ops()),
+        ops={k: v for k, v in isa.count_ops().items() if k != "barrier"},
         depth=isa.depth(),
         gate_seconds=float(isa.estimate_duration(target, unit="s")),
         measure_seconds=max(c.measure_s or 0.0 for c in calibration),
@@ -214,11 +224,80 @@ def qpu_seconds(calls: list[int], shots: int, seconds_per_execution: float) -> t
     return jobs, seconds
 
 
+def pack_jobs(sizes: list[int], seconds_per_execution: list[float], shots: int) -> list[list[tuple[int, int, int]]]:
+    """One engine call of several circuits (``sizes[i]`` rows of circuit ``i``, each
+    ``seconds_per_execution[i]`` per shot) packed in order into as few jobs as respect both job
+    limits: each job a list of ``(item, start, stop)`` row ranges (a PUB each on the runtime)."""
+    _check_positive_int("shots", shots)
+    jobs, job, executions, seconds = [], [], 0, JOB_OVERHEAD_SECONDS
+    for item, (rows, t_exec) in enumerate(zip(sizes, seconds_per_execution, strict=True)):
+        circuits_per_job(shots, t_exec)  # one circuit of this kind must fit a job at all
+        start = 0
+        while start < rows:
+            fit = min(
+                (MAX_EXECUTIONS_PER_JOB - executions) // shots,
+                math.floor((MAX_JOB_SECONDS - seconds) / (shots * t_exec)),
+                rows - start,
+            )
+            if fit < 1:
+                jobs.append(job)
+                job, executions, seconds = [], 0, JOB_OVERHEAD_SECONDS
+                continue
+            job.append((item, start, start + fit))
+            executions += fit * shots
+            seconds += fit * shots * t_exec
+            start += fit
+    if job:
+        jobs.append(job)
+    return jobs
+
+
+class QPUMeter:
+    """The estimated QPU time of everything a backend runs on ``device`` (this module's time model).
+
+    :meth:`record` is called once per engine call (``Backend.execute_many``) with the circuits and
+    row counts of that call: the call is packed into jobs (:func:`pack_jobs`), and each job costs
+    ``JOB_OVERHEAD_SECONDS`` plus its executions times each circuit's own ``t_exec`` (a folded ZNE
+    circuit is longer than the unfolded one; a calibration circuit shorter). ``seconds``, ``jobs``
+    and ``calls`` accumulate; the trainer logs the difference per episode (``est_qpu_seconds``).
+    """
+
+    def __init__(self, device):
+        self.device = load_device(device)
+        self.seconds = 0.0
+        self.jobs = 0
+        self.calls = 0
+        self._t_exec: dict = {}
+
+    def seconds_per_execution(self, circuit) -> float:
+        key = id(circuit)
+        if key not in self._t_exec:  # keep the circuit alive with its entry so id() stays unique
+            self._t_exec[key] = (circuit_report(circuit, self.device).seconds_per_execution, circuit)
+        return self._t_exec[key][0]
+
+    def call_cost(self, items, shots: int) -> tuple[int, float]:
+        """``(jobs, seconds)`` of one engine call of ``items = [(circuit, rows), ...]``."""
+        t_exec = [self.seconds_per_execution(c) for c, _ in items]
+        jobs = pack_jobs([rows for _, rows in items], t_exec, shots)
+        seconds = sum(
+            JOB_OVERHEAD_SECONDS + sum((stop - start) * shots * t_exec[i] for i, start, stop in job) for job in jobs
+        )
+        return len(jobs), seconds
+
+    def record(self, items, shots: int | None) -> None:
+        if shots is None:
+            raise ValueError("a QPU samples: the QPU-time estimate needs shots=N")
+        jobs, seconds = self.call_cost(items, shots)
+        self.calls += 1
+        self.jobs += jobs
+        self.seconds += seconds
+
+
 # -- the trainer's own accounting ------------------------------------------------------------
 
 
 class CountingEngine(Engine):
-    """Executes nothing: records the size of every batch and returns ``<Z_j> = 0``."""
+    """Executes nothing: records the size of every engine call and returns ``<Z_j> = 0``."""
 
     name = "counting"
 
@@ -227,12 +306,26 @@ class CountingEngine(Engine):
         self.calls: list[int] = []
 
     def run(self, circuit, angles, *, shots, rng, diff_method):
-        self.calls.append(int(angles.shape[0]))
-        return torch.zeros(angles.shape[0], circuit.n_qubits, dtype=torch.float64)
+        return self.run_many([(circuit, angles)], shots=shots, rng=rng, diff_method=diff_method)[0]
+
+    def run_many(self, items, *, shots, rng, diff_method):
+        from .mitigation.readout import PrepCircuit
+
+        self.calls.append(sum(int(a.shape[0]) for _, a in items))
+        # readout calibration circuits (RX(a_j) on each wire) get their noiseless cos(a_j), so the
+        # calibration finds no flips and the correction is defined; the values count for nothing else
+        return [
+            torch.cos(a.detach().double()) if isinstance(c, PrepCircuit) else torch.zeros(a.shape[0], c.n_qubits)
+            for c, a in items
+        ]
 
 
-def counting_backend(shots: int) -> Backend:
-    return Backend("shots", CountingEngine(), shots=shots)
+def counting_backend(shots: int, device=None) -> Backend:
+    """A backend that runs nothing but counts (and, given ``device``, costs with a :class:`QPUMeter`)."""
+    backend = Backend("shots", CountingEngine(), shots=shots)
+    if device is not None:
+        backend.meter = QPUMeter(device)
+    return backend
 
 
 def hardware_diff_methods(shots: int = 1000) -> tuple[str, ...]:
@@ -240,44 +333,134 @@ def hardware_diff_methods(shots: int = 1000) -> tuple[str, ...]:
     return counting_backend(shots).diff_methods
 
 
-def episode_calls(diff_method: str, *, steps: int, shots: int, qubits: int, layers: int, latent_dim: int):
-    """Run the trainer's update of one ``steps``-decision episode on a counting backend.
+def _training_update(diff_method, *, steps, shots, qubits, layers, latent_dim, mitigation, zne_scales, device):
+    """A function running the trainer's update of one ``steps``-decision episode on a counting
+    backend (with the run's mitigation), and that backend."""
+    import warnings
 
-    Returns ``(calls, stats)``: the circuits of each engine call and ``backend.stats``.
-    """
     from .config import TrainConfig
     from .factory import make_agent, make_env
+    from .mitigation import mitigate, parse_scales
     from .trainer import a2c_loss
 
     _check_positive_int("steps", steps)
     config = TrainConfig(
-        qubits=qubits, layers=layers, latent_dim=latent_dim, backend="shots", shots=shots, diff_method=diff_method
-    ).validate()
+        qubits=qubits,
+        layers=layers,
+        latent_dim=latent_dim,
+        backend="shots",
+        shots=shots,
+        diff_method=diff_method,
+        mitigation=mitigation,
+        zne_scales=zne_scales,
+    ).validate()  # TrainConfig's own rules for the mitigation settings
     env = make_env(config)
-    agent = make_agent(config, env)  # leaves torch's global generator alone
+    with warnings.catch_warnings():
+        # mitigation on a backend without noise warns (it only costs circuits): here that is the point
+        warnings.filterwarnings("ignore", message=".*(no gate noise|no readout error).*", category=UserWarning)
+        agent = make_agent(config, env)  # leaves torch's global generator alone
+        backend = counting_backend(shots, device)
+        scales = parse_scales(zne_scales) if "zne" in mitigation else None
+        # readout on a QPU: calibration circuits (the runtime engine has no readout model to read)
+        agent.critic.backend = mitigate(backend, mitigation, zne_scales=scales, readout="calibrate")
     env.close()
-    backend = counting_backend(shots)
-    agent.critic.backend = backend
     spaces = env.observation_space
-    # the loop's replay of a dummy episode: the actor on every step, the critic in one backend call
-    logits, h = agent.unroll(
-        torch.zeros((steps, *spaces["grid"].shape)), torch.zeros((steps, spaces["scalars"].shape[0]))
+
+    def update():
+        # the loop's replay of a dummy episode: the actor on every step, the critic in one backend call
+        logits, h = agent.unroll(
+            torch.zeros((steps, *spaces["grid"].shape)), torch.zeros((steps, spaces["scalars"].shape[0]))
+        )
+        values = agent.critic(h).squeeze(1)
+        targets = torch.linspace(-0.01, 0.2, steps, dtype=values.dtype)
+        loss, _ = a2c_loss(
+            logits,
+            values,
+            torch.zeros(steps, dtype=torch.long),
+            targets - values.detach(),
+            targets,
+            value_coef=config.value_coef,
+            entropy_coef=config.entropy_coef_at(0),
+        )
+        loss.backward()
+
+    return update, agent.critic.backend
+
+
+def episode_calls(
+    diff_method: str,
+    *,
+    steps: int,
+    shots: int,
+    qubits: int,
+    layers: int,
+    latent_dim: int,
+    mitigation: str = "none",
+    zne_scales: str = "1,3,5",
+):
+    """Run the trainer's update of one ``steps``-decision episode on a counting backend.
+
+    Returns ``(calls, stats)``: the circuits of each engine call and ``backend.stats``.
+    """
+    update, backend = _training_update(
+        diff_method,
+        steps=steps,
+        shots=shots,
+        qubits=qubits,
+        layers=layers,
+        latent_dim=latent_dim,
+        mitigation=mitigation,
+        zne_scales=zne_scales,
+        device=None,
     )
-    values = agent.critic(h).squeeze(1)
-    targets = torch.linspace(-0.01, 0.2, steps, dtype=values.dtype)
-    loss, _ = a2c_loss(
-        logits,
-        values,
-        torch.zeros(steps, dtype=torch.long),
-        targets - values.detach(),
-        targets,
-        value_coef=config.value_coef,
-        entropy_coef=config.entropy_coef_at(0),
-    )
-    loss.backward()
+    update()
     engine = backend.engine
     assert sum(engine.calls) == backend.stats.circuits and len(engine.calls) == backend.stats.calls
     return list(engine.calls), backend.stats
+
+
+def episode_costs(
+    diff_method: str,
+    device,
+    *,
+    steps: int,
+    shots: int,
+    qubits: int,
+    layers: int,
+    latent_dim: int,
+    mitigation: str = "none",
+    zne_scales: str = "1,3,5",
+) -> tuple[dict, dict]:
+    """``(episode, once)``: what every episode's update runs on ``device`` (calls, circuits, shots,
+    executions, jobs, qpu_seconds, from the same :class:`QPUMeter` a training run's
+    ``est_qpu_seconds`` comes from), and what only the first one adds (readout calibration
+    circuits: calibrated once per run and checkpointed, see :mod:`qnav.mitigation.readout`)."""
+    update, backend = _training_update(
+        diff_method,
+        steps=steps,
+        shots=shots,
+        qubits=qubits,
+        layers=layers,
+        latent_dim=latent_dim,
+        mitigation=mitigation,
+        zne_scales=zne_scales,
+        device=device,
+    )
+
+    def snapshot():
+        stats, meter = backend.stats, backend.meter
+        return {"calls": stats.calls, "circuits": stats.circuits, "jobs": meter.jobs, "qpu_seconds": meter.seconds}
+
+    before = snapshot()
+    update()
+    first = snapshot()
+    update()
+    second = snapshot()
+    episode = {k: second[k] - first[k] for k in second}
+    once = {k: (first[k] - before[k]) - episode[k] for k in second}
+    for row in (episode, once):
+        row["shots"] = row["executions"] = row["circuits"] * shots
+    return episode, once
 
 
 def budget(
@@ -290,12 +473,18 @@ def budget(
     layers: int = 1,
     latent_dim: int = 6,
     diff_methods: tuple[str, ...] | None = None,
+    mitigation: str = "none",
+    zne_scales: str = "1,3,5",
 ) -> dict:
     """QPU budget of a training run: per episode and per run, for each hardware gradient method.
 
-    Returns ``{"device", "shots", "episodes", "steps", "circuit": CircuitReport.as_dict(),
-    "rows": [...]}``; each row has ``diff_method``, ``calls``, ``circuits``, ``shots``,
-    ``executions``, ``jobs``, ``qpu_seconds`` per episode and the same with ``run_`` for the run.
+    ``mitigation`` and ``zne_scales`` as :class:`qnav.config.TrainConfig` takes them: ZNE runs every
+    circuit at each scale (folded circuits are longer, costed with their own duration), readout
+    mitigation adds two calibration circuits once per run. Returns ``{"device", "shots",
+    "episodes", "steps", "mitigation", "circuit": CircuitReport.as_dict(), "rows": [...]}``; each row
+    has ``diff_method``, ``calls``, ``circuits``, ``shots``, ``executions``, ``jobs``,
+    ``qpu_seconds`` per episode, ``once_circuits`` / ``once_qpu_seconds`` (calibration), and the
+    run totals with ``run_``.
     """
     _check_positive_int("shots", shots)
     _check_positive_int("episodes", episodes)
@@ -307,24 +496,27 @@ def budget(
         if m not in usable:
             reason = counting_backend(shots).invalid_reason(m)
             raise ValueError(f"diff_method {m!r} cannot run on hardware ({reason}); usable: {', '.join(usable)}")
+    device = load_device(device)
     report = circuit_report(QIDEP(qubits, layers, latent_dim), device)
     t_exec = report.seconds_per_execution
     rows = []
     for method in diff_methods:
-        calls, stats = episode_calls(
-            method, steps=steps, shots=shots, qubits=qubits, layers=layers, latent_dim=latent_dim
+        episode, once = episode_costs(
+            method,
+            device,
+            steps=steps,
+            shots=shots,
+            qubits=qubits,
+            layers=layers,
+            latent_dim=latent_dim,
+            mitigation=mitigation,
+            zne_scales=zne_scales,
         )
-        jobs, seconds = qpu_seconds(calls, shots, t_exec)
-        row = {
-            "diff_method": method,
-            "calls": stats.calls,
-            "circuits": stats.circuits,
-            "shots": stats.shots,
-            "executions": stats.circuits * shots,
-            "jobs": jobs,
-            "qpu_seconds": seconds,
-        }
-        row.update({f"run_{k}": v * episodes for k, v in row.items() if k != "diff_method"})
+        row = {"diff_method": method}
+        row.update({k: episode[k] for k in ("calls", "circuits", "shots", "executions", "jobs", "qpu_seconds")})
+        row.update({f"once_{k}": once[k] for k in ("circuits", "jobs", "qpu_seconds")})
+        for k in ("calls", "circuits", "shots", "executions", "jobs", "qpu_seconds"):
+            row[f"run_{k}"] = episode[k] * episodes + once.get(k, 0)
         row["run_qpu_hours"] = row["run_qpu_seconds"] / 3600
         rows.append(row)
     return {
@@ -335,6 +527,8 @@ def budget(
         "qubits": qubits,
         "layers": layers,
         "latent_dim": latent_dim,
+        "mitigation": mitigation,
+        "zne_scales": zne_scales if "zne" in mitigation else None,
         "seconds_per_execution": t_exec,
         "job_overhead_seconds": JOB_OVERHEAD_SECONDS,
         "max_executions_per_job": MAX_EXECUTIONS_PER_JOB,
@@ -355,8 +549,15 @@ def format_budget(result: dict, selected: str | None = None) -> str:
         f" per job +{result['job_overhead_seconds']:g} s (assumed)",
         f"{result['shots']} shots per circuit, {result['steps']}-decision episodes, {result['episodes']} episodes;"
         f" jobs <= {result['max_executions_per_job']:,} executions and <= {result['max_job_seconds'] / 3600:g} h",
-        "",
     ]
+    if result.get("mitigation", "none") != "none":
+        zne = f", ZNE scales {result['zne_scales']} (every circuit at each scale)" if result["zne_scales"] else ""
+        once = result["rows"][0]["once_circuits"] if result["rows"] else 0
+        lines.append(
+            f"mitigation {result['mitigation']}{zne}; readout calibration once per run: {once} circuits"
+            " (in the run totals)"
+        )
+    lines.append("")
     head = (
         f"  {'method':<18}{'circuits/ep':>12}{'executions/ep':>15}{'jobs/ep':>9}{'QPU s/ep':>11}"
         f"{'circuits/run':>15}{'executions/run':>17}{'jobs/run':>10}{'QPU h/run':>11}"
@@ -386,14 +587,17 @@ __all__ = [
     "MAX_EXECUTIONS_PER_JOB",
     "MAX_JOB_SECONDS",
     "CircuitReport",
+    "QPUMeter",
     "CountingEngine",
     "QubitCalibration",
     "budget",
     "circuit_report",
     "circuits_per_job",
     "episode_calls",
+    "episode_costs",
     "format_budget",
     "hardware_diff_methods",
+    "pack_jobs",
     "qpu_seconds",
     "report_from_isa",
     "split_jobs",

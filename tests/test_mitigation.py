@@ -119,8 +119,8 @@ def test_zne_reduces_depolarizing_error():
     mitigated = _error(zne, c, x, w)
     assert raw > 0.03  # the noise is strong enough to matter
     assert mitigated < raw / 10, (raw, mitigated)
-    # one engine call per scale factor, each with the whole batch; folded circuits counted
-    assert zne.stats.as_dict() == {"calls": 3, "circuits": 24, "shots": 0}
+    # every scale factor's copy of the whole batch in one engine call; folded circuits counted
+    assert zne.stats.as_dict() == {"calls": 1, "circuits": 24, "shots": 0}
     assert zne.mitigation_stats["folded_circuits"] == 16
     linear = _error(mitigate(noisy(), "zne", zne_scales=(1, 3), zne_order=1), c, x, w)
     assert mitigated < linear < raw
@@ -136,9 +136,42 @@ def test_every_gradient_circuit_is_mitigated():
         xg, wg = x.clone().requires_grad_(), w.clone().requires_grad_()
         grads[method] = torch.autograd.grad(b.expvals(c, xg, wg, method).sum(), [xg, wg])
         if method == "parameter-shift":
-            assert b.stats.as_dict() == {"calls": 3, "circuits": 3 * 3 * (1 + 2 * 10), "shots": 0}
+            assert b.stats.as_dict() == {"calls": 1, "circuits": 3 * 3 * (1 + 2 * 10), "shots": 0}
     for a, e in zip(grads["parameter-shift"], grads["backprop"], strict=True):
         torch.testing.assert_close(a, e, atol=1e-10, rtol=0)
+
+
+def _separate_scales(backend_factory, c, angles, scales=(1, 3, 5)):
+    """ZNE by hand: each folded circuit in its own engine call, Richardson weights applied here."""
+    backend = backend_factory()
+    values = [backend.execute(FoldedCircuit(c, s) if s > 1 else c, FoldedCircuit(c, s).expand(angles)) for s in scales]
+    return sum(float(g) * v for g, v in zip(extrapolation_weights(scales), values, strict=True))
+
+
+@pytest.mark.parametrize("engine", ["pennylane", "aer"])
+def test_zne_runs_every_scale_in_one_engine_call(engine, monkeypatch):
+    if engine == "aer":
+        pytest.importorskip("qiskit_aer")
+    c, x, w = _problem(batch=3)
+    factory = lambda: qnav.make_backend("depolarizing", engine=engine, p1=0.01, p2=0.05)  # noqa: E731
+    zne = mitigate(factory(), "zne")
+    engine_calls, sim_runs = [], []
+    real_many = zne.engine.run_many
+    monkeypatch.setattr(
+        zne.engine, "run_many", lambda items, **kw: engine_calls.append(len(items)) or real_many(items, **kw)
+    )
+    if engine == "aer":
+        real_run = zne.engine.simulator.run
+        monkeypatch.setattr(
+            zne.engine.simulator, "run", lambda qcs, **kw: sim_runs.append(len(qcs)) or real_run(qcs, **kw)
+        )
+    angles = c.angles(x, w).detach()
+    out = zne.execute(c, angles)
+    assert engine_calls == [3] and zne.stats.calls == 1  # the three folded batches, one call
+    if engine == "aer":
+        assert sim_runs == [3]  # one AerSimulator.run holding the three circuits
+    # the same values as three separate calls extrapolated by hand
+    torch.testing.assert_close(out, _separate_scales(factory, c, angles), atol=1e-10, rtol=0)
 
 
 def test_mitigated_gradient_is_closer_to_noiseless():
@@ -278,7 +311,7 @@ def test_critic_takes_mitigation():
     critic = qnav.QuantumCritic(c, qnav.make_backend("depolarizing"), "parameter-shift", mitigation="zne")
     assert critic.backend.mitigation == ("zne",) and critic.backend.config()["zne_scales"] == [1, 3, 5]
     critic(torch.randn(2, 6)).sum().backward()
-    assert critic.backend.stats.calls == 3
+    assert critic.backend.stats.calls == 1
 
 
 @pytest.mark.parametrize("engine", ["pennylane", "aer"])

@@ -105,6 +105,36 @@ def test_one_job_per_batch_and_splitting_at_the_limit(circuit, exact, monkeypatc
     assert np.abs(z_scores(split, exact(angles))).max() < 5
 
 
+def test_zne_folded_circuits_go_in_one_job(circuit, exact, monkeypatch):
+    """ZNE's three folded batches are three PUBs of ONE job; beyond the job limit the PUBs are cut
+    and packed in order, and the scale-1 values still match the exact ones."""
+    from qnav.mitigation import mitigate
+
+    backend = mitigate(runtime(), "zne")
+    submitted = []
+    sampler = backend.engine.sampler
+    real_run = sampler.run
+
+    def counting_run(pubs, **kwargs):
+        submitted.append([len(values) for _, values in pubs])
+        return real_run(pubs, **kwargs)
+
+    monkeypatch.setattr(sampler, "run", counting_run)
+    angles = _flip_rows(circuit)[:3]
+    backend.execute(circuit, angles)
+    assert submitted == [[3, 3, 3]] and backend.engine.jobs == 1 and backend.stats.calls == 1
+    monkeypatch.setattr(qnav.hardware, "MAX_EXECUTIONS_PER_JOB", 4 * SHOTS)
+    seen = {}
+    real_counts = qnav.backends.runtime.counts_expvals
+    monkeypatch.setattr(
+        qnav.backends.runtime, "counts_expvals", lambda bits, n: seen.setdefault(len(seen), real_counts(bits, n))
+    )
+    backend.execute(circuit, angles)
+    assert submitted[1:] == [[3, 1], [2, 2], [1]]
+    scale1 = seen[0]  # the first PUB: the unfolded circuit's 3 rows
+    assert np.abs(z_scores(scale1, exact(angles))).max() < 5
+
+
 def _flip_rows(circuit):
     """One row per angle column with only that angle at pi: RX/RY flip their wire, RZ does nothing."""
     angles = torch.zeros(circuit.num_angles, circuit.num_angles, dtype=torch.float64)

@@ -211,20 +211,33 @@ class AerEngine(Engine):
 
     # -- execution -------------------------------------------------------------------
     def run(self, circuit, angles, *, shots, rng, diff_method):
+        return self.run_many([(circuit, angles)], shots=shots, rng=rng, diff_method=diff_method)[0]
+
+    def run_many(self, items, *, shots, rng, diff_method):
+        """Every ``(circuit, angles)`` of the call in ONE ``AerSimulator.run`` (a list of circuits,
+        each with its own bindings; Aer returns the results circuit by circuit, row by row)."""
         if diff_method is not None:
             raise ValueError(
                 f"engine 'aer' cannot differentiate through the simulator ({diff_method}); "
                 "use diff_method='parameter-shift'"
             )
-        a = angles.detach().cpu().to(torch.float64).numpy()
-        n = circuit.n_qubits
+        arrays = [a.detach().cpu().to(torch.float64).numpy() for _, a in items]
+        circuits = [c for c, _ in items]
         if shots is not None and self.sampling == "aer":
-            qc, kwargs = self.aer_call(circuit, a, shots, seed=int(rng.integers(2**31)))
-            return torch.from_numpy(_counts_expvals(self.simulator.run(qc, **kwargs).result(), len(a), n, shots))
-        probs = self.probabilities(circuit, a)
-        if shots is None:
-            return torch.from_numpy(expvals_from_probs(probs, n))
-        return torch.from_numpy(sample_expvals(probs, n, shots, rng))
+            calls = [self.aer_call(c, a, shots) for c, a in zip(circuits, arrays, strict=True)]
+            kwargs = {**calls[0][1], "parameter_binds": [k["parameter_binds"][0] for _, k in calls]}
+            kwargs["seed_simulator"] = int(rng.integers(2**31))
+            result = _results(self.simulator.run([qc for qc, _ in calls], **kwargs).result(), sum(map(len, arrays)))
+            out, start = [], 0
+            for c, a in zip(circuits, arrays, strict=True):
+                out.append(torch.from_numpy(_counts_expvals(result[start : start + len(a)], len(a), c.n_qubits, shots)))
+                start += len(a)
+            return out
+        out = []
+        for c, probs in zip(circuits, self.probabilities_many(circuits, arrays), strict=True):
+            n = c.n_qubits
+            out.append(expvals_from_probs(probs, n) if shots is None else sample_expvals(probs, n, shots, rng))
+        return [torch.from_numpy(o) for o in out]
 
     def aer_call(
         self, circuit: QIDEP, angles: np.ndarray, shots: int | None = None, seed: int | None = None
@@ -241,14 +254,23 @@ class AerEngine(Engine):
     def probabilities(self, circuit: QIDEP, angles: np.ndarray) -> np.ndarray:
         """``[B, 2^n]`` exact outcome probabilities (readout error included), indexed
         big-endian in wire order like ``qml.probs``."""
+        return self.probabilities_many([circuit], [angles])[0]
+
+    def probabilities_many(self, circuits: list, angles: list[np.ndarray]) -> list[np.ndarray]:
+        """:meth:`probabilities` of several circuits, in one ``AerSimulator.run``."""
         sim = self.simulator
-        qc, kwargs = self.aer_call(circuit, angles)
-        result = sim.run(qc, **kwargs).result()
-        probs = np.array([r.data.probabilities for r in _results(result, len(angles))], dtype=np.float64)
-        n = circuit.n_qubits
-        # Qiskit indexes outcomes little-endian (bit j = qubit j); reverse the axes to wire 0 first.
-        probs = probs.reshape((-1,) + (2,) * n).transpose((0,) + tuple(range(n, 0, -1)))
-        return apply_readout(probs.reshape(-1, 2**n), self.readout_matrices(circuit), n)
+        calls = [self.aer_call(c, a) for c, a in zip(circuits, angles, strict=True)]
+        kwargs = {**calls[0][1], "parameter_binds": [k["parameter_binds"][0] for _, k in calls]}
+        result = _results(sim.run([qc for qc, _ in calls], **kwargs).result(), sum(map(len, angles)))
+        out, start = [], 0
+        for circuit, a in zip(circuits, angles, strict=True):
+            probs = np.array([r.data.probabilities for r in result[start : start + len(a)]], dtype=np.float64)
+            start += len(a)
+            n = circuit.n_qubits
+            # Qiskit indexes outcomes little-endian (bit j = qubit j); reverse the axes to wire 0 first.
+            probs = probs.reshape((-1,) + (2,) * n).transpose((0,) + tuple(range(n, 0, -1)))
+            out.append(apply_readout(probs.reshape(-1, 2**n), self.readout_matrices(circuit), n))
+        return out
 
 
 def _compose(first, then):
@@ -258,9 +280,9 @@ def _compose(first, then):
     return first if then is None else first @ then
 
 
-def _counts_expvals(result, batch: int, n: int, shots: int) -> np.ndarray:
+def _counts_expvals(results: list, batch: int, n: int, shots: int) -> np.ndarray:
     counts = np.zeros((batch, 2**n))
-    for b, r in enumerate(_results(result, batch)):
+    for b, r in enumerate(results):
         for key, count in r.data.counts.items():
             counts[b, int(key, 16)] = count
     # Counts keys are little-endian in the classical bits, and clbit j holds wire j.

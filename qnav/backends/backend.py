@@ -50,6 +50,7 @@ class Backend:
         self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.stats = Stats()
+        self.meter = None  # estimated QPU time of what ran (make_backend sets one for backend 'device')
 
     # -- validity ------------------------------------------------------------------
     @property
@@ -84,14 +85,23 @@ class Backend:
         Gate error (if any) perturbs each row's angles independently, so each
         row is one independent circuit execution.
         """
+        return self.execute_many([(circuit, angles)], diff_method)[0]
+
+    def execute_many(self, items, diff_method: str | None = None) -> list[torch.Tensor]:
+        """Run several ``(circuit, angles)`` batches in ONE engine call (one submission; on a QPU one
+        job up to the job limits): a ``[B_i, n]`` result per item. Counted as one call in ``stats``,
+        and costed by ``meter`` (a :class:`qnav.hardware.QPUMeter`, set for backend ``device`` with shots)."""
+        items = list(items)
         if self.gate_error is not None and self.gate_error.eps > 0:
-            angles = self.gate_error.perturb(angles, circuit.angle_mask(self.gate_error.targets), self.rng)
-        out = self.engine.run(circuit, angles, shots=self.shots, rng=self.rng, diff_method=diff_method)
-        batch = angles.shape[0]
+            items = [(c, self.gate_error.perturb(a, c.angle_mask(self.gate_error.targets), self.rng)) for c, a in items]
+        outs = self.engine.run_many(items, shots=self.shots, rng=self.rng, diff_method=diff_method)
+        batch = sum(a.shape[0] for _, a in items)
         self.stats.calls += 1
         self.stats.circuits += batch
         self.stats.shots += batch * (self.shots or 0)
-        return out.reshape(batch, circuit.n_qubits).to(angles.dtype)
+        if self.meter is not None:
+            self.meter.record([(c, a.shape[0]) for c, a in items], self.shots)
+        return [o.reshape(a.shape[0], c.n_qubits).to(a.dtype) for o, (c, a) in zip(outs, items, strict=True)]
 
     def expvals(self, circuit: QIDEP, x: torch.Tensor, w: torch.Tensor, diff_method="parameter-shift") -> torch.Tensor:
         """``<Z_j>`` for each input row: ``[B, n]``, differentiable in ``x`` and ``w``.

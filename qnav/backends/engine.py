@@ -87,6 +87,16 @@ class Engine(ABC):
         None, else estimated from ``shots`` samples drawn with ``rng``.
         """
 
+    def run_many(self, items, *, shots, rng, diff_method) -> list[torch.Tensor]:
+        """:meth:`run` for several ``(circuit, angles)`` pairs in ONE engine call, results in order.
+
+        One call is one submission: engines that submit work (Aer's ``AerSimulator.run``, the
+        runtime's Sampler job) send every circuit of the call together; the default runs them one
+        after the other, which is what a local simulator would do anyway. Random draws are taken
+        in item order, so the default and an override draw the same numbers.
+        """
+        return [self.run(c, a, shots=shots, rng=rng, diff_method=diff_method) for c, a in items]
+
     def check_circuit(self, circuit: QIDEP) -> None:  # noqa: B027 (optional hook: most engines run every circuit)
         """Raise ``ValueError`` if this engine cannot run ``circuit``."""
 

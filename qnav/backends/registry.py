@@ -217,7 +217,14 @@ def make_backend(name: str, **settings) -> Backend:
     """
     spec = check_backend(name, **settings)
     engine = engine_class(spec.engine)(spec.noise, **spec.options)
-    return Backend(spec.name, engine, shots=spec.shots, gate_error=spec.gate_error, seed=spec.seed)
+    backend = Backend(spec.name, engine, shots=spec.shots, gate_error=spec.gate_error, seed=spec.seed)
+    if spec.base == "device" and spec.shots is not None:
+        from ..hardware import QPUMeter
+
+        # what this would cost on the device's QPU: the engine's device object (the snapshot, or
+        # on engine 'runtime' the connected IBM backend)
+        backend.meter = QPUMeter(getattr(engine, "device", None) or engine.snapshot)
+    return backend
 
 
 def capabilities() -> list[dict]:

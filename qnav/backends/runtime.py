@@ -8,7 +8,9 @@ parameterized circuit plus the whole ``[B, P]`` parameter array, its columns in 
 ``circuit.parameters`` (Qiskit sorts parameters by name; we map each name back to its angle
 column rather than rely on the sort). A batch larger than one job's limits
 (:func:`qnav.hardware.circuits_per_job`: 10 million executions, 3 h) is split into several
-jobs, one PUB each. Counts become outcome probabilities (``counts / shots``) and then
+jobs, one PUB each. An engine call of several circuits (:meth:`Engine.run_many`: ZNE's folded
+copies of a batch) is one job of one PUB per circuit, cut and packed in order at the same limits
+(:func:`qnav.hardware.pack_jobs`). Counts become outcome probabilities (``counts / shots``) and then
 ``<Z_j> = sum_k p_k (1 - 2 bit_j(k))``.
 
 Where it runs (``device=NAME`` of backend ``device``):
@@ -167,29 +169,37 @@ class RuntimeEngine(Engine):
 
     # -- execution -------------------------------------------------------------------
     def run(self, circuit, angles, *, shots, rng, diff_method):
+        return self.run_many([(circuit, angles)], shots=shots, rng=rng, diff_method=diff_method)[0]
+
+    def run_many(self, items, *, shots, rng, diff_method):
+        """Every ``(circuit, angles)`` of the call as one PUB of one job (more jobs only beyond the
+        job limits, :func:`qnav.hardware.pack_jobs`): ZNE's folded circuits go to the QPU together."""
         if diff_method is not None:
             raise ValueError(
                 f"engine 'runtime' cannot differentiate through a QPU ({diff_method}); use parameter-shift"
             )
         if shots is None:
             raise ValueError("engine 'runtime' samples: it needs shots=N")
-        from ..hardware import split_jobs
+        from ..hardware import pack_jobs
 
-        prog = self.program(circuit)
-        values = prog.values(angles.detach().cpu().to(torch.float64).numpy())
-        out, start = [], 0
-        for rows in split_jobs(len(values), shots, prog.report.seconds_per_execution):
-            out.append(self._sample(prog, values[start : start + rows], shots, rng, circuit.n_qubits))
-            start += rows
-        return torch.from_numpy(np.concatenate(out))
+        progs = [self.program(c) for c, _ in items]
+        values = [p.values(a.detach().cpu().to(torch.float64).numpy()) for p, (_, a) in zip(progs, items, strict=True)]
+        t_exec = [p.report.seconds_per_execution for p in progs]
+        outs = [[np.zeros((0, c.n_qubits))] for c, _ in items]
+        for job in pack_jobs([len(v) for v in values], t_exec, shots):
+            pubs = [(progs[i].qc, values[i][start:stop]) for i, start, stop in job]
+            for (i, _, _), bits in zip(job, self._sample(pubs, shots, rng), strict=True):
+                outs[i].append(counts_expvals(bits, items[i][0].n_qubits))
+        return [torch.from_numpy(np.concatenate(o)) for o in outs]
 
-    def _sample(self, prog: _Program, values: np.ndarray, shots: int, rng, n: int) -> np.ndarray:
+    def _sample(self, pubs: list, shots: int, rng) -> list:
+        """One job of ``pubs``, resubmitted up to ``MAX_RETRIES`` times: each PUB's ``BitArray``."""
         sampler = self.sampler
         for attempt in range(MAX_RETRIES + 1):
             if self.local:
                 # local testing mode drops a seed of 0, so draw from 1
                 sampler.options.simulator.seed_simulator = int(rng.integers(1, 2**31))
-            job = sampler.run([(prog.qc, values)], shots=shots)
+            job = sampler.run(pubs, shots=shots)
             self.jobs += 1
             try:
                 result = job.result()
@@ -199,7 +209,7 @@ class RuntimeEngine(Engine):
                     log.error("runtime job %s failed (%s); giving up after %d retries", job.job_id(), err, MAX_RETRIES)
                     raise
                 log.warning("runtime job %s failed (%s); retry %d of %d", job.job_id(), err, attempt + 1, MAX_RETRIES)
-        return counts_expvals(result[0].data.z, n)
+        return [r.data.z for r in result]
 
 
 def counts_expvals(bits, n: int) -> np.ndarray:

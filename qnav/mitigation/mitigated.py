@@ -8,7 +8,8 @@ SPSA each of those circuits is mitigated too, and autograd (backprop) flows
 through the mitigation, which is linear in the measured values.
 
 Order of the pipeline: zero-noise extrapolation decides the circuits (one
-folded copy of the batch per scale factor), readout mitigation corrects each
+folded copy of the batch per scale factor, all of them in one engine call,
+:meth:`Backend.execute_many`), readout mitigation corrects each
 executed circuit's ``<Z_j>``, then ZNE extrapolates. Extra circuits and shots
 are counted in ``backend.stats`` like any others; ``backend.mitigation_stats``
 breaks them down (folded circuits, calibration circuits and shots).
@@ -66,13 +67,26 @@ class MitigatedBackend(Backend):
 
     def execute(self, circuit, angles: torch.Tensor, diff_method: str | None = None) -> torch.Tensor:
         batches, extrapolate = self.zne.tape(circuit, angles) if self.zne else ([(circuit, angles)], None)
+        # every scale factor's folded copy of the whole batch in ONE engine call (one job on a QPU)
+        outs = Backend.execute_many(self, batches, diff_method)
         results = []
-        for folded, rows in batches:  # one engine call per scale factor, each with the whole batch
-            out = self.base_execute(folded, rows, diff_method)
+        for (folded, rows), out in zip(batches, outs, strict=True):
             if folded is not circuit:
                 self.mitigation_stats["folded_circuits"] += rows.shape[0]
             results.append(self.readout.correct(self, folded, out) if self.readout else out)
         return extrapolate(results) if extrapolate else results[0]
+
+    def mitigation_state(self) -> dict:
+        """What a training checkpoint keeps: the readout calibrations and the cost breakdown."""
+        return {
+            "readout": self.readout.state_dict() if self.readout else None,
+            "stats": dict(self.mitigation_stats),
+        }
+
+    def load_mitigation_state(self, state: dict) -> None:
+        if self.readout and state["readout"] is not None:
+            self.readout.load_state_dict(state["readout"])
+        self.mitigation_stats.update(state["stats"])
 
     def config(self) -> dict:
         cfg = self.base.config()

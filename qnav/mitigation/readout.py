@@ -21,7 +21,9 @@ Where the flip probabilities come from (``source``):
   all flipped to ``|1>`` by ``RX(pi)``) run once on the backend itself, with its shots
   and noise, counted in ``backend.stats``: ``p01 = (1 - <Z_j>_0) / 2``,
   ``p10 = (1 + <Z_j>_1) / 2``. Preparation errors (the ``RX(pi)`` gate's noise) are
-  folded into the calibration, as in every calibration-circuit method;
+  folded into the calibration, as in every calibration-circuit method. The calibration
+  is part of a training checkpoint (:meth:`ReadoutMitigation.state_dict`), so a resumed
+  run corrects with the same flips and draws the same shots as an unbroken one;
 - ``(p01, p10)`` numbers or per-qubit sequences, or an object with ``p01`` and ``p10``
   attributes (a readout-error noise model).
 """
@@ -141,6 +143,23 @@ class ReadoutMitigation:
         backend.mitigation_stats["calibration_shots"] += 2 * (backend.shots or 0)
         p01, p10 = np.clip((1 - z[0]) / 2, 0, 1), np.clip((1 + z[1]) / 2, 0, 1)
         return p01, p10
+
+    # -- checkpointing ------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """The calibrations made so far (plain lists: a ``weights_only`` checkpoint holds them).
+
+        ``"calibrate"`` draws shots from the backend's generator once per qubit layout; a resumed
+        run that recalibrated would draw at another point of that stream and measure other flips
+        than the unbroken run, so the calibration travels with the checkpoint. (``"device"`` and
+        given flips are deterministic; they are stored too, which is harmless.)"""
+        cache = self._cache.items()
+        return {"calibrations": [[src, list(lay), p01.tolist(), p10.tolist()] for (src, lay), (p01, p10) in cache]}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._cache = {
+            (source, tuple(layout)): (np.asarray(p01, dtype=np.float64), np.asarray(p10, dtype=np.float64))
+            for source, layout, p01, p10 in state["calibrations"]
+        }
 
     # -- correction --------------------------------------------------------------------
     def correct(self, backend, circuit, z: torch.Tensor) -> torch.Tensor:
