@@ -72,13 +72,16 @@ def _env_item(text: str) -> tuple[str, object]:
         return key, raw  # a bare string
 
 
-def _add_config_flags(parser: argparse.ArgumentParser) -> None:
-    """One flag per :class:`TrainConfig` field: name, type, choices, default and help from its declaration.
+def _add_config_flags(parser: argparse.ArgumentParser, only: tuple[str, ...] | None = None) -> None:
+    """One flag per :class:`TrainConfig` field (or per field named in ``only``): name, type, choices,
+    default and help from its declaration.
 
     Every flag defaults to "not given" (``SUPPRESS``), so that ``--resume`` can tell which ones were given."""
     hints = typing.get_type_hints(TrainConfig)
     defaults = TrainConfig()
     for f in dataclasses.fields(TrainConfig):
+        if only is not None and f.name not in only:
+            continue
         kind, optional = field_type(hints[f.name])
         flag = "--" + f.name.replace("_", "-")
         text = f.metadata["help"].replace("%", "%%")
@@ -158,6 +161,10 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# TrainConfig fields qnav budget takes as qnav train does
+BUDGET_SETTINGS = ("mitigation", "zne_scales")
+
+
 def _add_budget_parser(sub) -> None:
     from .hardware import DEFAULT_STEPS
 
@@ -184,6 +191,7 @@ def _add_budget_parser(sub) -> None:
     g.add_argument("--qubits", type=_positive_int, default=d.qubits, help=f"default {d.qubits}")
     g.add_argument("--layers", type=_positive_int, default=d.layers, help=f"default {d.layers}")
     g.add_argument("--latent-dim", type=_positive_int, default=d.latent_dim, help=f"default {d.latent_dim}")
+    _add_config_flags(g, only=BUDGET_SETTINGS)  # the same flags, choices and rules as qnav train's
     g.add_argument("--json", action="store_true", help="print the budget as JSON")
 
 
@@ -320,7 +328,10 @@ def _cmd_budget(args) -> int:
             qubits=args.qubits,
             layers=args.layers,
             latent_dim=args.latent_dim,
+            **{k: v for k, v in vars(args).items() if k in BUDGET_SETTINGS},
         )
+    except ConfigError as err:
+        raise UsageError(f"qnav budget: --{err.field.replace('_', '-')}: {err}") from None
     except (ValueError, TypeError) as err:
         raise UsageError(f"qnav budget: {err}") from None
     print(json.dumps(result, indent=2) if args.json else format_budget(result, args.diff_method))

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 from .backends import BACKENDS, DIFF_METHODS
 from .backends.registry import ENGINES
+from .backends.runtime import RUNTIME_MODES
 from .gradients import DEFAULT_EPSILON
 from .mitigation import MITIGATION_CHOICES, parse_scales
 from .noise import GateError
@@ -82,6 +83,9 @@ class TrainConfig:
         "ansatz", "gates the gate error perturbs", quantum=True, choices=GateError.TARGETS
     )
     device: str | None = setting(None, "device snapshot for --backend device", quantum=True)
+    runtime_mode: str | None = setting(
+        None, "IBM runtime execution mode, --engine runtime only (none: job)", quantum=True, choices=RUNTIME_MODES
+    )
     device_noise: str = setting(
         "gate,readout,thermal", "parts of the device snapshot's noise (--backend device)", quantum=True
     )
@@ -191,6 +195,8 @@ class TrainConfig:
     def backend_options(self) -> dict:
         """The keyword arguments of ``make_backend(self.backend, ...)`` for this run."""
         device = {"device": self.device} if self.device is not None else {}
+        if self.runtime_mode is not None:  # an engine option: only engine 'runtime' takes it (_check_backend)
+            device["runtime_mode"] = self.runtime_mode
         return dict(
             device_noise=self.device_noise,
             t1=self.t1,
@@ -238,6 +244,11 @@ class TrainConfig:
         (``check_backend``: nothing is built), and the circuit: its shape, and that it fits the device."""
         from .backends import check_backend
         from .circuit import QIDEP
+
+        if self.runtime_mode is not None and self.engine != "runtime":
+            raise ConfigError(
+                "runtime_mode", f"runtime_mode applies to engine 'runtime' only, not {self.engine!r} (--engine runtime)"
+            )
 
         spec = check_backend(self.backend, diff_method=self.diff_method, **self.backend_options())
         circuit = QIDEP(self.qubits, self.layers, self.latent_dim)

@@ -54,9 +54,11 @@ BASE_METRICS = (
     "shots",
     "wall_seconds",
 )
-# Critic diagnostics (qnav.diagnostics), after the columns above; NaN where they do not apply. Files
-# written before these columns existed resume with them left empty.
-METRICS = BASE_METRICS + DIAGNOSTIC_COLUMNS
+# The episode's estimated QPU time (qnav.hardware.QPUMeter; backend 'device' with shots, else NaN), then
+# the critic diagnostics (qnav.diagnostics), after the columns above; NaN where they do not apply. Files
+# written before these columns existed resume with them left empty (studies read an empty cell as NaN).
+COST_COLUMNS = ("est_qpu_seconds",)
+METRICS = BASE_METRICS + COST_COLUMNS + DIAGNOSTIC_COLUMNS
 # Keys every checkpoint the trainer writes has; a file without them is not a qnav checkpoint.
 CHECKPOINT_KEYS = ("episode", "agent", "optimizer", "config")
 

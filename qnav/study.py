@@ -200,6 +200,8 @@ def read_run(run_dir: Path, eval_limit: int | None = None) -> dict:
     # written before the columns existed
     for key in DIAGNOSTIC_COLUMNS:
         data[key] = np.array([_number(r.get(key)) for r in rows])
+    # NaN for episodes without an estimate: not a device backend, or written before the column existed
+    data["est_qpu_seconds"] = np.array([_number(r.get("est_qpu_seconds")) for r in rows])
     eval_path = RunDir(run_dir).eval_path("test", limit=eval_limit)
     data["eval"] = json.loads(eval_path.read_text())["metrics"] if eval_path.exists() else {}
     return data
@@ -217,6 +219,8 @@ def summarise_run(data: dict, window: int) -> dict:
         "late_collision_pct": float(100 * data["collision"][-tail:].mean()),
         "circuits": int(data["circuits"].sum()),
         "shots": int(data["shots"].sum()),
+        # estimated QPU hours (qnav.hardware); NaN unless every episode has an estimate
+        "est_qpu_hours": float(data["est_qpu_seconds"].sum() / 3600) if n else math.nan,
         "wall_seconds": float(data["wall_seconds"][-1]) if n else 0.0,
     }
     for key in ("time_to_goal_s", "crash_rate_pct", "near_miss_rate_pct", "safety_index", "mean_return"):
@@ -307,7 +311,7 @@ def collect(variants: list[Variant], preset: Preset, out_dir: Path) -> StudyResu
         for key in rows[0]:
             if key in ("variant", "seed", "episodes"):
                 continue
-            if key in ("circuits", "shots", "wall_seconds"):
+            if key in ("circuits", "shots", "est_qpu_hours", "wall_seconds"):
                 agg[key] = sum(r[key] for r in rows)  # the variant's total cost
             else:
                 values = [r[key] for r in rows]
@@ -388,11 +392,19 @@ def fmt(row: dict, key: str, digits: int = 3) -> str:
     return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
+def qpu_hours(row: dict) -> str:
+    """A variant's estimated QPU hours, or ``-`` where the runs were not on backend ``device``."""
+    hours = row.get("est_qpu_hours", math.nan)
+    if hours != hours:
+        return "-"
+    return f"{hours:,.1f}" if hours >= 10 else f"{hours:.3g}"
+
+
 def markdown_table(result: StudyResult) -> str:
     """One row per variant: each metric as the mean over seeds with its 95 % confidence interval."""
     head = (
         "| variant | seeds | AUC (smoothed return) | final return | late entropy | late goal % | "
-        "late collision % | eval crash % | eval near-miss % | eval TTG s | circuits | shots |"
+        "late collision % | eval crash % | eval near-miss % | eval TTG s | circuits | shots | est. QPU h |"
     )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in result.table:
@@ -400,9 +412,13 @@ def markdown_table(result: StudyResult) -> str:
             f"| {r['variant']} | {r['seeds']} | {fmt(r, 'auc', 2)} | {fmt(r, 'final_return')} | "
             f"{fmt(r, 'late_entropy')} | {fmt(r, 'late_goal_pct', 1)} | {fmt(r, 'late_collision_pct', 1)} | "
             f"{fmt(r, 'eval_crash_rate_pct', 1)} | {fmt(r, 'eval_near_miss_rate_pct', 1)} | "
-            f"{fmt(r, 'eval_time_to_goal_s', 2)} | {r['circuits']:,} | {r['shots']:,} |"
+            f"{fmt(r, 'eval_time_to_goal_s', 2)} | {r['circuits']:,} | {r['shots']:,} | {qpu_hours(r)} |"
         )
-    lines += ["", "Cells: mean over seeds [95 % confidence interval, Student t over seeds]."]
+    lines += [
+        "",
+        "Cells: mean over seeds [95 % confidence interval, Student t over seeds]. Circuits, shots and est. QPU h: "
+        "totals over seeds; est. QPU h is qnav.hardware's estimate for backend 'device' ('-' for other backends).",
+    ]
     return "\n".join(lines)
 
 

@@ -169,11 +169,18 @@ class TrainState:
         """Circuits and shots the backend has run so far."""
         return (0, 0) if self.backend is None else (self.backend.stats.circuits, self.backend.stats.shots)
 
+    def backend_qpu_seconds(self) -> float:
+        """Estimated QPU seconds of what the backend has run so far (NaN: not a device backend with shots)."""
+        meter = getattr(self.backend, "meter", None)
+        return float("nan") if meter is None else meter.seconds
+
     def state_dict(self) -> dict:
         backend = self.backend
         backend_state = (
             None if backend is None else {"rng": backend.rng.bit_generator.state, "stats": backend.stats.as_dict()}
         )
+        if hasattr(backend, "mitigation_state"):  # readout calibrations (qnav.mitigation.readout)
+            backend_state["mitigation"] = backend.mitigation_state()
         return {
             "episode": self.episode,
             "agent": self.agent.state_dict(),
@@ -196,6 +203,8 @@ class TrainState:
             self.backend.rng.bit_generator.state = state["backend"]["rng"]
             for key, value in state["backend"]["stats"].items():
                 setattr(self.backend.stats, key, value)
+            if "mitigation" in state["backend"]:
+                self.backend.load_mitigation_state(state["backend"]["mitigation"])
         self.moments.load_state_dict(state["return_moments"])
         self.episode, self.wall_seconds = state["episode"], state["wall_seconds"]
 
@@ -245,6 +254,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
         while state.episode < config.episodes:
             t0 = time.perf_counter()
             circuits_before, shots_before = state.backend_counts()
+            qpu_before = state.backend_qpu_seconds()
             first = state.episode
             batch = range(first, min(first + num_envs, config.episodes))  # the episodes of this update
 
@@ -325,6 +335,8 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
             circuits, shots = state.backend_counts()
             update_circuits = _split(circuits - circuits_before, lengths)
             update_shots = _split(shots - shots_before, lengths)
+            # qnav.hardware's QPU-time estimate of the update, shared over its episodes like the circuits
+            update_qpu = state.backend_qpu_seconds() - qpu_before
             for i, (episode, rollout, scene) in enumerate(zip(batch, rollouts, picks, strict=True)):
                 info = rollout.info
                 row = {
@@ -340,6 +352,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                     "circuits": update_circuits[i],
                     "shots": update_shots[i],
                     "wall_seconds": round(state.wall_seconds, 4),
+                    "est_qpu_seconds": update_qpu * lengths[i] / sum(lengths),
                     **diagnostics,
                 }
                 run.append_metrics(row)
