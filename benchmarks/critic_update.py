@@ -8,9 +8,11 @@ PennyLane QNode call per input with ``diff_method="parameter-shift"``
 inputs and scaled to the batch size.
 
 Hardware-noise rows (thermal relaxation, readout error, ``device``) run on both
-engines and print the PennyLane row's ratio to the Aer row. The noisy row that
-merges each wire's rotations into one ``QubitUnitary`` (the PennyLane default on
-``default.mixed``) is also timed with one operation per rotation, in the same run.
+engines and print the PennyLane row's ratio to the Aer row. Noisy PennyLane rows run
+on the engine's torch density-matrix path (``qnav.backends.density``, the default)
+and are also timed on ``default.mixed`` in the same run (for the depolarizing +
+gate-error + shots row both with each wire's rotations merged into one
+``QubitUnitary`` and with one operation per rotation).
 
     python benchmarks/critic_update.py [--inputs 500] [--baseline-inputs 10] [--repeats 3] [--json]
 """
@@ -112,22 +114,57 @@ def noise_rows(circuit, n_inputs, repeats, aer=True) -> list[dict]:
             aer_seconds, _ = qnav_update({**kwargs, "engine": "aer"}, "parameter-shift", circuit, n_inputs, repeats)
             rows.append({"engine": "aer", "backend": label, "diff_method": "parameter-shift", "seconds": aer_seconds})
         for method in qnav.make_backend(**kwargs).diff_methods:
+            if method in ("spsa", "finite-diff"):
+                continue  # beside parameter-shift in frugal_rows
             seconds, circuits = qnav_update(kwargs, method, circuit, n_inputs, repeats)
             target = NOISE_TARGETS.get(method)
             if method == "backprop" and kwargs["name"] == "device":
                 target = DEVICE_BACKPROP_TARGET
-            rows.append(
-                {
-                    "engine": "pennylane",
-                    "backend": label,
-                    "diff_method": method,
-                    "seconds": seconds,
-                    "circuits": circuits,
-                    "target_seconds": target,
-                    "vs_aer": seconds / aer_seconds if aer_seconds else None,
-                }
-            )
+            row = {
+                "engine": "pennylane",
+                "backend": label,
+                "diff_method": method,
+                "seconds": seconds,
+                "circuits": circuits,
+                "target_seconds": target,
+                "vs_aer": seconds / aer_seconds if aer_seconds else None,
+            }
+            if qnav.make_backend(**kwargs).noisy:
+                # the same update on default.mixed (the engine's option mixed="default.mixed")
+                mixed, _ = qnav_update({**kwargs, "mixed": "default.mixed"}, method, circuit, n_inputs, repeats)
+                row["note"] = f"default.mixed {mixed:.3f} s, {mixed / seconds:.1f}x the torch path"
+            rows.append(row)
     return rows
+
+
+def density_rows(rows, circuit, n_inputs, repeats) -> list[dict]:
+    """The torch density-matrix path (the default on noise) beside default.mixed, same settings, same run:
+    default.mixed with each wire's rotations merged into one QubitUnitary (its previous default) and with
+    one operation per rotation."""
+    label, kwargs, _, _ = SETTINGS[-1]
+    fast = next(r for r in rows if r["backend"] == label and r["diff_method"] == "parameter-shift")
+    out = []
+    for name, merge in (("default.mixed, merged QubitUnitary", True), ("default.mixed, one op per rotation", False)):
+        ref = qnav.make_backend(**kwargs, seed=0, mixed="default.mixed")
+        backend = Backend(
+            ref.name,
+            PennyLaneEngine(ref.engine.noise, merge_rotations=merge, mixed="default.mixed"),
+            shots=ref.shots,
+            gate_error=ref.gate_error,
+            seed=0,
+        )
+        seconds, circuits = qnav_update(kwargs, "parameter-shift", circuit, n_inputs, repeats, backend)
+        out.append(
+            {
+                "engine": "pennylane",
+                "backend": f"{label} ({name})",
+                "diff_method": "parameter-shift",
+                "seconds": seconds,
+                "circuits": circuits,
+                "note": f"torch density path {seconds / fast['seconds']:.1f}x faster",
+            }
+        )
+    return out
 
 
 def main(argv=None):
@@ -165,28 +202,7 @@ def main(argv=None):
                     "target_speedup": target_x if method == "parameter-shift" else None,
                 }
             )
-    # The merged-rotation path against one operation per rotation, same settings, same run.
-    label, kwargs, _, _ = SETTINGS[-1]
-    merged = next(r for r in rows if r["backend"] == label and r["diff_method"] == "parameter-shift")
-    ref = qnav.make_backend(**kwargs, seed=0)
-    plain = Backend(
-        ref.name,
-        PennyLaneEngine(ref.engine.noise, merge_rotations=False),
-        shots=ref.shots,
-        gate_error=ref.gate_error,
-        seed=0,
-    )
-    seconds, circuits = qnav_update(kwargs, "parameter-shift", circuit, args.inputs, args.repeats, plain)
-    rows.append(
-        {
-            "engine": "pennylane",
-            "backend": label + " (one op per rotation)",
-            "diff_method": "parameter-shift",
-            "seconds": seconds,
-            "circuits": circuits,
-            "note": f"merged QubitUnitary path {seconds / merged['seconds']:.2f}x faster",
-        }
-    )
+    rows += density_rows(rows, circuit, args.inputs, args.repeats)
     rows += noise_rows(circuit, args.inputs, args.repeats, aer=not args.no_aer)
     if not args.no_aer:
         try:

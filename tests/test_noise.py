@@ -288,16 +288,19 @@ def test_readout_keeps_adjoint():
 
 @pytest.mark.parametrize("kwargs", [dict(name="depolarizing"), dict(name="depolarizing", gate_error=0.05)])
 def test_merged_rotations_unchanged(kwargs):
-    """One QubitUnitary per wire and run of rotations gives the same values and gradients as the
-    five separate rotations, to 1e-12."""
+    """On default.mixed, one QubitUnitary per wire and run of rotations gives the same values and
+    gradients as the five separate rotations, to 1e-12."""
     from qnav.backends import Backend
     from qnav.backends.pennylane import PennyLaneEngine
 
     c, x0, w0 = _random_problem((3, 2, 10), batch=3)
-    merged = qnav.make_backend(**kwargs, seed=1)
+    merged = qnav.make_backend(**kwargs, seed=1, mixed="default.mixed")
     assert merged.engine.merge_rotations
     plain = Backend(
-        merged.name, PennyLaneEngine(merged.engine.noise, merge_rotations=False), gate_error=merged.gate_error, seed=1
+        merged.name,
+        PennyLaneEngine(merged.engine.noise, merge_rotations=False, mixed="default.mixed"),
+        gate_error=merged.gate_error,
+        seed=1,
     )
     for method in ("backprop", "parameter-shift"):
         res = []
@@ -358,3 +361,75 @@ def test_invalid_relaxation_and_readout(kwargs, match):
     kwargs = {"name": "exact", **kwargs}
     with pytest.raises(ValueError, match=match):
         qnav.make_backend(**kwargs)
+
+
+# -- the torch density-matrix path (qnav.backends.density), the PennyLane engine's default for noise ----------
+
+
+def test_transfer_matrices_are_the_textbook_ones():
+    """Pauli transfer matrices of the channels against their closed forms (Greenbaum, arXiv:1509.02921):
+    depolarizing ``diag(1, 1 - lam, 1 - lam, 1 - lam)``; amplitude damping scales x, y by sqrt(1 - g) and
+    maps z -> (1 - g) z + g; a rotation turns the Bloch vector."""
+    from qnav.backends import density
+
+    lam, g = 0.3, 0.2
+    np.testing.assert_allclose(
+        density.transfer_matrix(qnav.noise.Depolarizing.kraus(lam, 1)),
+        np.diag([1, 1 - lam, 1 - lam, 1 - lam]),
+        atol=1e-15,
+    )
+    r = np.diag([1, math.sqrt(1 - g), math.sqrt(1 - g), 1 - g])
+    r[3, 0] = g
+    np.testing.assert_allclose(density.transfer_matrix(density.amplitude_damping_kraus(g)), r, atol=1e-15)
+    # two-qubit depolarizing: identity on I (x) I, 1 - lam on the 15 other Pauli strings
+    np.testing.assert_allclose(
+        density.transfer_matrix(qnav.noise.Depolarizing.kraus(lam, 2)), np.diag([1] + [1 - lam] * 15), atol=1e-15
+    )
+    # SX = RX(pi/2) up to a phase: y -> -z ... z -> y
+    sx = density.transfer_matrix([density.SX])
+    np.testing.assert_allclose(sx, [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, -1], [0, 0, 1, 0]], atol=1e-15)
+
+
+TORCH_CASES = {
+    "depolarizing+gate error": dict(name="depolarizing", p1=0.02, p2=0.05, gate_error=0.05),
+    "thermal T2<T1": dict(name="exact", t1=40e-6, t2=30e-6, gate_times=(1e-6, 4e-6)),
+    "all channels": CHANNELS["all"][0],
+    "device": dict(name="device"),
+    "device thermal": dict(name="device", device_noise=("thermal",)),
+}
+
+
+@pytest.mark.parametrize("size", [(1, 2, 3), (3, 2, 10)], ids=["1-qubit", "3-qubit ring"])
+@pytest.mark.parametrize("case", list(TORCH_CASES))
+def test_torch_density_path_matches_default_mixed(case, size):
+    """The torch path (default) against default.mixed, values and backprop gradients on the same seed.
+    default.mixed itself is about 1e-12 off the numpy reference here (its complex einsums), hence 1e-10;
+    the values against the reference are checked to 1e-12 below and in test_channels_match_...."""
+    kwargs = TORCH_CASES[case]
+    c, x0, w0 = _random_problem(size, batch=3)
+    res = []
+    for mixed in ("torch", "default.mixed"):
+        b = qnav.make_backend(**kwargs, seed=3, mixed=mixed)
+        assert b.engine.mixed == mixed
+        x, w = x0.clone().requires_grad_(), w0.clone().requires_grad_()
+        e = b.expvals(c, x, w, "backprop")
+        weights = torch.linspace(1.0, -0.5, size[0], dtype=e.dtype)
+        res.append((e.detach(), *torch.autograd.grad((e * weights).sum(), [x, w])))
+    for a, r in zip(*res, strict=True):
+        torch.testing.assert_close(a, r, atol=1e-10, rtol=0)
+
+
+@pytest.mark.parametrize("noise", ["thermal", "all"])
+def test_torch_density_path_matches_reference_to_1e12(noise):
+    kwargs, ref_kwargs = CHANNELS[noise]
+    c, x, w = _random_problem((3, 2, 10), batch=2)
+    got = qnav.make_backend(**{"name": "exact", **kwargs}).expvals(c, x, w).numpy()
+    for row in range(x.shape[0]):
+        truth = reference_sim.expvals(c, reference_sim.angles(c, x[row].numpy(), w.numpy()), **ref_kwargs)
+        np.testing.assert_allclose(got[row], truth, atol=1e-12, rtol=0)
+
+
+def test_mixed_option_is_checked():
+    with pytest.raises(ValueError, match="unknown mixed 'fast'; valid: torch, default.mixed"):
+        qnav.make_backend("depolarizing", mixed="fast")
+    assert qnav.make_backend("depolarizing", mixed="default.mixed").config()["mixed"] == "default.mixed"

@@ -28,11 +28,13 @@ from __future__ import annotations
 import functools
 import importlib.util
 
+import numpy as np
 import pennylane as qml
 import torch
 
 from ..circuit import QIDEP
 from ..noise import Depolarizing, Noise
+from . import density
 from .engine import CIRCUIT_METHODS, Engine
 from .sampling import apply_readout, readout_expvals, sample_expvals, z_signs
 from .snapshot import device_gate_errors, device_readout, load_snapshot
@@ -58,6 +60,9 @@ def rotation_matrix(name: str, t: torch.Tensor) -> torch.Tensor:
 class PennyLaneEngine(Engine):
     name = "pennylane"
     bases = ("exact", "depolarizing", "device")
+    # How a noisy circuit's density matrix is simulated: "torch", qnav's batched superoperator program
+    # (qnav.backends.density), or PennyLane's "default.mixed"; the same values to 1e-12 (tests/test_noise.py).
+    options = {"mixed": ("torch", "default.mixed")}
 
     def __init__(self, noise: Noise | None = None, *, merge_rotations: bool = True, **options):
         super().__init__(noise, **options)
@@ -76,6 +81,7 @@ class PennyLaneEngine(Engine):
         # QubitUnitary (their product) instead of one operation per rotation: the same state,
         # a fifth of the density-matrix updates (benchmarks/critic_update.py).
         self.merge_rotations = merge_rotations and noise.depolarizing is not None and not noise.relaxation
+        self.mixed = options.get("mixed", self.options["mixed"][0])
 
     @classmethod
     def supports(cls, method: str, *, shots: int | None, noisy: bool) -> str | None:
@@ -214,6 +220,91 @@ class PennyLaneEngine(Engine):
 
         return body, wires
 
+    # -- the torch density-matrix path (qnav.backends.density) ------------------------------
+    def _relaxation_kraus(self, num_wires: int) -> list:
+        """Kraus lists of the relaxation channels that follow a gate on ``num_wires`` qubits, on each
+        of its qubits, in order; thermal relaxation is amplitude then phase damping (qnav.noise)."""
+        noise, out = self.noise, []
+        if noise.thermal is not None:
+            gamma, lam = noise.thermal.damping(num_wires)
+            out += [density.amplitude_damping_kraus(gamma), density.phase_damping_kraus(lam)]
+        if noise.amplitude_damping is not None:
+            out.append(density.amplitude_damping_kraus(noise.amplitude_damping.gamma))
+        if noise.phase_damping is not None:
+            out.append(density.phase_damping_kraus(noise.phase_damping.gamma))
+        return out
+
+    def _torch_probs(self, circuit: QIDEP, angles: torch.Tensor) -> torch.Tensor:
+        """Outcome probabilities ``[B, 2^n]`` of the noisy circuit, the same channels in the same order as
+        :meth:`_body` (one-qubit depolarizing deferred to the next CZ, as there)."""
+        angles = angles.to(torch.float64)  # once, not per gate
+        if self.snapshot is not None:
+            return self._torch_device_probs(circuit, angles)
+        n, dep = circuit.n_qubits, self.depolarizing
+        defer = dep is not None and self._defer_depolarizing
+        one = self._relaxation_kraus(1)
+        two = self._relaxation_kraus(2)
+        prog = density.Program(n, angles.shape[0])
+        survival = [1.0] * n
+
+        def flush_depolarizing(wire):
+            if survival[wire] < 1.0:
+                prog.channel(wire, Depolarizing.kraus(1 - survival[wire], 1))
+                survival[wire] = 1.0
+
+        for g in circuit.gates:
+            if g.is_rotation:
+                wire = g.wires[0]
+                prog.rotation(wire, g.name, angles[..., g.angle])
+                if defer:
+                    survival[wire] *= 1 - dep.p1
+                elif dep is not None:
+                    prog.channel(wire, self._kraus[1])
+                for kraus in one:
+                    prog.channel(wire, kraus)
+            else:
+                for wire in g.wires:
+                    flush_depolarizing(wire)
+                channels = [(g.wires, self._kraus[2])] if dep is not None else []
+                channels += [((wire,), kraus) for wire in g.wires for kraus in two]
+                prog.multi(g.wires, density.CZ, channels)
+        for wire in range(n):
+            flush_depolarizing(wire)
+        return prog.probs(list(range(n)))
+
+    def _torch_device_probs(self, circuit: QIDEP, angles: torch.Tensor) -> torch.Tensor:
+        """The transpiled circuit with the snapshot's per-gate Kraus channels, as :meth:`_device_body`."""
+        prog_c = self.compiled(circuit)
+        ops = [op for op in prog_c.instructions() if op[0] != "barrier"]
+        wires = sorted({q for _, qubits, _ in ops for q in qubits} | set(prog_c.qubits))
+        index = {q: i for i, q in enumerate(wires)}
+        names = tuple(sorted({name for name, _, _ in prog_c.instructions()}))
+        kraus = _device_kraus(self.noise.device, self.noise.device_noise, tuple(wires), names)
+        unknown = sorted({name for name, _, _ in ops} - {"rz", "sx", "x", "id", "cx"})
+        if unknown:
+            raise NotImplementedError(f"transpiled gates {unknown} have no counterpart here")
+        coef, offset = torch.from_numpy(prog_c.coef), torch.from_numpy(prog_c.offset)
+        values = angles @ coef.T + offset
+        fixed = {"sx": density.SX, "x": density.X, "id": np.eye(2, dtype=complex)}
+        prog = density.Program(len(wires), angles.shape[0])
+        for name, qubits, params in ops:
+            channel = kraus.get((name, qubits))
+            if len(qubits) == 1:
+                wire = index[qubits[0]]
+                if name == "rz":
+                    p = params[0]
+                    prog.rotation(wire, "RZ", values[..., p] if isinstance(p, int) else p)
+                else:
+                    prog.channel(wire, [fixed[name]])
+                if channel is not None:
+                    prog.channel(wire, channel)
+            else:
+                local = tuple(index[q] for q in qubits)
+                # Qiskit's matrices are little-endian (the first qubit the least significant bit): the
+                # channel acts on the qubits reversed in this big-endian order.
+                prog.multi(local, density.CNOT, [(local[::-1], channel)] if channel is not None else [])
+        return prog.probs([index[q] for q in prog_c.qubits])
+
     @staticmethod
     def _measure(measure: str, wires: list):
         if measure == "probs":
@@ -247,7 +338,9 @@ class PennyLaneEngine(Engine):
         # One probability vector per row serves exact <Z_j> (probs @ signs, differentiable
         # for backprop) and shot sampling alike; on default.mixed it is also cheaper than
         # n separate expectation values.
-        if self.noise.noisy:
+        if self.noise.noisy and self.mixed == "torch":
+            probs = self._torch_probs(circuit, angles)
+        elif self.noise.noisy:
             # default.mixed returns its density matrices about twice as fast as it post-processes
             # qml.probs over a broadcast batch; the diagonal is the same probabilities.
             rho = self._qnode(circuit, diff_method, "density")(angles)
