@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from qnav.study import Preset, Variant, compare, executor_options, markdown_table, run_study, study_main
+from qnav.study import Preset, Variant, collect, compare, executor_options, markdown_table, run_study, study_main
 
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
@@ -69,6 +69,14 @@ SWEEP += [
     for i, parts in enumerate(DEVICE_PARTS)
 ]
 VARIANTS = [Variant(label, {**BASE, **over}) for _, label, _, over in SWEEP]
+# Execution order: the hardware-noise axes and their references first, strongest settings first, so a study
+# cut short already answers them; summary.md, the CSVs and the figure are rewritten after every stage.
+STAGES = [
+    ["exact", f"amplitude damping gamma={AMPLITUDE_DAMPING[-1]:g}", f"readout error p={READOUT_ERROR[-1]:g}"],
+    ["1000 shots", *(device_label(parts) for parts in DEVICE_PARTS)],
+    [f"amplitude damping gamma={g:g}" for g in AMPLITUDE_DAMPING[:-1]]
+    + [f"readout error p={p:g}" for p in READOUT_ERROR[:-1]],
+]
 METRICS = (("final_return", "final return"), ("auc", "AUC (smoothed return)"), ("late_entropy", "late entropy"))
 # Swept axes drawn against strength (log x); the device ablation is drawn per part.
 STRENGTH_AXES = {
@@ -87,10 +95,18 @@ def plot_sweep(result, path):
     import matplotlib.pyplot as plt
 
     rows = {r["variant"]: r for r in result.table}
-    columns = [*STRENGTH_AXES, "device"]
+    # Axes with a point and its reference (a study cut short has some variants still to run).
+    columns = [
+        axis
+        for axis in [*STRENGTH_AXES, "device"]
+        if any(a == axis and label in rows for a, label, _, _ in SWEEP)
+        and ("1000 shots" if axis == "device" else "exact") in rows
+    ]
+    if not columns:
+        return
     fig, axes = plt.subplots(len(METRICS), len(columns), figsize=(3.1 * len(columns), 8), squeeze=False)
     for j, axis in enumerate(columns):
-        points = [(s, label) for a, label, s, _ in SWEEP if a == axis]
+        points = [(s, label) for a, label, s, _ in SWEEP if a == axis and label in rows]
         for i, (key, name) in enumerate(METRICS):
             ax = axes[i][j]
             xs = np.array([s for s, _ in points], dtype=float)
@@ -104,11 +120,12 @@ def plot_sweep(result, path):
                 ref[f"{key}_mean"] - ref[f"{key}_std"], ref[f"{key}_mean"] + ref[f"{key}_std"], color="k", alpha=0.08
             )
             if axis == "device":
-                ax.set_xticks(xs, ["gate", "readout", "thermal", "all"])
+                ax.set_xticks(xs, [("gate", "readout", "thermal", "all")[int(x)] for x in xs])
                 ax.set_xlabel(f"{DEVICE} part, 1000 shots")
-            else:
+            elif DEVICE_ALL in rows:
                 dev = rows[DEVICE_ALL]
                 ax.axhline(dev[f"{key}_mean"], color="tab:red", lw=0.8, ls=":", label=f"device {DEVICE}")
+            if axis != "device":
                 ax.set_xscale("log")
                 ax.set_xlabel(STRENGTH_AXES[axis])
             if j == 0:
@@ -128,8 +145,22 @@ def plot_sweep(result, path):
 
 def noise_sweep(preset: Preset, out: Path, args) -> str:
     """Sweep noise strengths and shots; plot final return, AUC and late entropy with error bars."""
-    result = run_study(VARIANTS, preset, out, **executor_options(args))
+    by_name = {v.name: v for v in VARIANTS}
+    staged = [name for stage in STAGES for name in stage]
+    stages = [*STAGES, [v.name for v in VARIANTS if v.name not in staged]]
+    done: set[str] = set()
+    for stage in stages:
+        run_study([by_name[name] for name in stage], preset, out, **executor_options(args))
+        done.update(stage)
+        summary = summarise(collect([v for v in VARIANTS if v.name in done], preset, out), preset, out)
+    return summary
+
+
+def summarise(result, preset: Preset, out: Path) -> str:
+    """summary.md and the figure for the variants run so far (every variant once the study is complete)."""
     plot_sweep(result, out / "noise_sweep.png")
+    have = {v.name for v in result.variants}
+    pending = [v.name for v in VARIANTS if v.name not in have]
     # (what, the variant, its noiseless reference): the device parts against the same 1000 shots.
     strongest = [
         ("Strongest depolarizing", f"depolarizing p2={DEPOLARIZING[-1]}", "exact"),
@@ -139,29 +170,22 @@ def noise_sweep(preset: Preset, out: Path, args) -> str:
         ("Strongest readout error", f"readout error p={READOUT_ERROR[-1]:g}", "exact"),
         (f"Device {DEVICE}, all noise", DEVICE_ALL, "exact"),
     ] + [(f"Device part {parts}", device_label(parts), "1000 shots") for parts in DEVICE_PARTS]
-    lines = (
-        [
-            "# Noise sweep",
-            "",
-            f"Nav-Q parameter-shift (2 qubits, 1 layer, latent 6), scenario 1, {preset.episodes} episodes, seeds "
-            f"{list(preset.seeds)}, window {preset.window}; final return and late entropy over the last 10 % of "
-            "training.",
-            "",
-            markdown_table(result),
-            "",
-            "![sweep](noise_sweep.png)",
-            "",
-            "## Does noise raise exploration (entropy)?",
-            "",
-        ]
-        + [f"- {what}: " + compare(result, label, ref, "late_entropy") for what, label, ref in strongest]
-        + [
-            "",
-            "## Does noise hurt trainability (AUC)?",
-            "",
-        ]
-        + [f"- {what}: " + compare(result, label, ref, "auc") for what, label, ref in strongest]
-    )
+    strongest = [(what, a, b) for what, a, b in strongest if a in have and b in have]
+    lines = [
+        "# Noise sweep",
+        "",
+        f"Nav-Q parameter-shift (2 qubits, 1 layer, latent 6), scenario 1, {preset.episodes} episodes, seeds "
+        f"{list(preset.seeds)}, window {preset.window}; final return and late entropy over the last 10 % of "
+        "training.",
+        "",
+    ]
+    if pending:
+        lines += [f"**Partial: {len(pending)} of {len(VARIANTS)} variants not run yet**: {', '.join(pending)}.", ""]
+    lines += [markdown_table(result), "", "![sweep](noise_sweep.png)", ""]
+    lines += ["## Does noise raise exploration (entropy)?", ""]
+    lines += [f"- {what}: " + compare(result, label, ref, "late_entropy") for what, label, ref in strongest]
+    lines += ["", "## Does noise hurt trainability (AUC)?", ""]
+    lines += [f"- {what}: " + compare(result, label, ref, "auc") for what, label, ref in strongest]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     return "\n".join(lines[lines.index("## Does noise raise exploration (entropy)?") :])
 

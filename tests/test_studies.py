@@ -46,13 +46,15 @@ def test_smoothing_and_auc_by_hand():
 def test_smoke_preset_end_to_end(tmp_path, study, figures):
     module = _load(study)
     out = tmp_path / study
+    # noise_sweep runs in stages (one executor call each): one process, not a new pool per stage
+    workers = ["--workers", "1"] if study == "noise_sweep" else []
     assert (
         module.study_main(
             study,
             module.PRESETS,
             getattr(module, study),
             STUDIES / "results",
-            ["--preset", "smoke", "--out", str(out), "--no-progress"],
+            ["--preset", "smoke", "--out", str(out), "--no-progress", *workers],
         )
         == 0
     )
