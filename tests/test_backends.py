@@ -119,9 +119,10 @@ def test_non_finite_critic_inputs_refused(kwargs, bad, where):
 LAYERS = {
     "engine": set(),
     "sampling": set(),
+    "density": set(),
     "snapshot": set(),
     "transpiled": {"snapshot"},
-    "pennylane": {"engine", "sampling", "snapshot", "transpiled"},
+    "pennylane": {"density", "engine", "sampling", "snapshot", "transpiled"},
     "aer": {"engine", "sampling", "snapshot", "transpiled"},
     "runtime": {"engine", "snapshot"},
     "backend": {"engine"},
