@@ -13,8 +13,12 @@ on the engine's torch density-matrix path (``qnav.backends.density``, the defaul
 and are also timed on ``default.mixed`` in the same run (for the depolarizing +
 gate-error + shots row both with each wire's rotations merged into one
 ``QubitUnitary`` and with one operation per rotation).
+The runtime engine in local testing mode (``benchmarks/runtime_local.py``) runs beside
+the Aer device engine on ``--runtime-inputs`` inputs (25: the local path costs tens of ms per
+circuit), ratio printed.
 
-    python benchmarks/critic_update.py [--inputs 500] [--baseline-inputs 10] [--repeats 3] [--json]
+    python benchmarks/critic_update.py [--inputs 500] [--baseline-inputs 10] [--repeats 3] [--runtime-inputs 25]
+        [--no-aer] [--no-frugal] [--json]
 """
 
 from __future__ import annotations
@@ -175,6 +179,12 @@ def main(argv=None):
     parser.add_argument("--json", action="store_true", help="print JSON rows instead of a table")
     parser.add_argument("--no-aer", action="store_true", help="skip the Qiskit Aer rows")
     parser.add_argument("--no-frugal", action="store_true", help="skip the SPSA, finite-diff and mitigation rows")
+    parser.add_argument(
+        "--runtime-inputs",
+        type=int,
+        default=25,
+        help="inputs of the runtime local-testing-mode row and its Aer device row (0: skip; about 20 ms per circuit)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)  # like a training worker; keeps numbers comparable across machines
 
@@ -211,6 +221,19 @@ def main(argv=None):
             print(f"(Aer rows skipped: {err})", file=sys.stderr)
         else:
             rows += aer_rows(args.inputs, args.repeats)
+
+    if not args.no_aer and args.runtime_inputs > 0:
+        # the runtime engine (SamplerV2, local testing mode) beside the Aer device engine, same update
+        # (benchmarks/runtime_local.py; fewer inputs: the local path costs tens of ms per circuit)
+        from runtime_local import runtime_rows
+
+        aer, local = runtime_rows(args.runtime_inputs)
+        for r in (aer, local):
+            r["backend"] += f", {args.runtime_inputs} inputs"
+            r["diff_method"] = "parameter-shift"
+        local["engine"] = "runtime"
+        local["note"] = f"{local['over_aer']:.1f}x the Aer device row (local testing mode)"
+        rows += [aer, local]
 
     frugal = []
     if not args.no_frugal:

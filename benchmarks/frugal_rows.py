@@ -2,12 +2,13 @@
 
 Every row is one episode's critic update (500 inputs, reduced circuit, forward plus
 backward) measured beside its baseline in the same run: the estimators beside
-parameter-shift, each mitigation beside the same update unmitigated. Targets
+parameter-shift, each mitigation beside the same update unmitigated, and ZNE's one engine
+call for all scale factors beside one call per scale (the path before). Targets
 (issue "hardware-frugal gradients"): SPSA with K = 1 at most 1/5 of parameter-shift's
 circuits and 1/3 of its time on the PennyLane noisy path; ZNE (3 scales) at most
 3.5x the unmitigated update.
 
-    python benchmarks/frugal_rows.py [--inputs 500] [--repeats 3] [--json]
+    python benchmarks/frugal_rows.py [--inputs 500] [--repeats 3] [--no-aer] [--mitigation-only] [--json]
 """
 
 from __future__ import annotations
@@ -25,10 +26,19 @@ from common import timed_update  # noqa: E402
 
 import qnav  # noqa: E402
 from qnav.gradients import SPSA, FiniteDiff  # noqa: E402
-from qnav.mitigation import mitigate  # noqa: E402
+from qnav.mitigation import ZNE, MitigatedBackend, mitigate  # noqa: E402
 
 NOISY = ("depolarizing + gate-error + shots=1000", dict(name="depolarizing", gate_error=0.01, shots=1000))
 DEVICE = ("device FakeManilaV2 + shots=1000", dict(name="device", engine="aer", shots=1000))
+
+
+class PerScaleCalls(MitigatedBackend):
+    """ZNE as it ran before every scale went into one engine call: one call per scale factor (the
+    baseline of the one-call path, same circuits, same extrapolation)."""
+
+    def execute(self, circuit, angles, diff_method=None):
+        batches, extrapolate = self.zne.tape(circuit, angles)
+        return extrapolate([self.base_execute(c, a, diff_method) for c, a in batches])
 
 
 def _row(engine, label, method, mitigation, result, base, base_name, target=None, circuit_target=None):
@@ -54,15 +64,15 @@ def _row(engine, label, method, mitigation, result, base, base_name, target=None
     }
 
 
-def frugal_rows(n_inputs: int = 500, repeats: int = 3, aer: bool = True) -> list[dict]:
+def frugal_rows(n_inputs: int = 500, repeats: int = 3, aer: bool = True, estimators: bool = True) -> list[dict]:
     warnings.filterwarnings("ignore", message=".*(no gate noise|no readout error).*", category=UserWarning)
     circuit = qnav.QIDEP(2, 1, 6)
     label, kwargs = NOISY
     rows = []
     ps = timed_update(qnav.make_backend(**kwargs, seed=0), "parameter-shift", circuit, n_inputs, repeats)
-    estimators = [("spsa K=1", SPSA(1), 1 / 3, 1 / 5), ("spsa K=4", SPSA(4), None, None)]
-    estimators.append(("finite-diff", FiniteDiff(), None, None))
-    for name, rule, target, circuit_target in estimators:
+    rules = [("spsa K=1", SPSA(1), 1 / 3, 1 / 5), ("spsa K=4", SPSA(4), None, None)]
+    rules.append(("finite-diff", FiniteDiff(), None, None))
+    for name, rule, target, circuit_target in rules if estimators else []:
         result = timed_update(qnav.make_backend(**kwargs, seed=0), rule, circuit, n_inputs, repeats)
         rows.append(_row("pennylane", label, name, "none", result, ps, "parameter-shift", target, circuit_target))
     for method, base in (("parameter-shift", ps), (SPSA(1), None)):
@@ -71,6 +81,10 @@ def frugal_rows(n_inputs: int = 500, repeats: int = 3, aer: bool = True) -> list
             base = timed_update(qnav.make_backend(**kwargs, seed=0), method, circuit, n_inputs, repeats)
         zne = timed_update(mitigate(qnav.make_backend(**kwargs, seed=0), "zne"), method, circuit, n_inputs, repeats)
         rows.append(_row("pennylane", label, name, "zne 1,3,5", zne, base, "unmitigated", 3.5))
+        if method == "parameter-shift":
+            per_scale = PerScaleCalls(qnav.make_backend(**kwargs, seed=0), zne=ZNE())
+            split = timed_update(per_scale, method, circuit, n_inputs, repeats)
+            rows.append(_row("pennylane", label, name, "zne, 3 calls", split, zne, "zne, one call"))
     if aer:
         label, kwargs = DEVICE
         base = timed_update(qnav.make_backend(**kwargs, seed=0), "parameter-shift", circuit, n_inputs, repeats)
@@ -79,6 +93,10 @@ def frugal_rows(n_inputs: int = 500, repeats: int = 3, aer: bool = True) -> list
             result = timed_update(backend, "parameter-shift", circuit, n_inputs, repeats)
             target = 3.5 if mitigation == "zne" else None
             rows.append(_row("aer", label, "parameter-shift", mitigation, result, base, "unmitigated", target))
+            if mitigation == "zne":
+                per_scale = PerScaleCalls(qnav.make_backend(**kwargs, seed=0), zne=ZNE())
+                split = timed_update(per_scale, "parameter-shift", circuit, n_inputs, repeats)
+                rows.append(_row("aer", label, "parameter-shift", "zne, 3 calls", split, result, "zne, one call"))
     return rows
 
 
@@ -103,9 +121,10 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--no-aer", action="store_true", help="skip the Aer device rows")
+    parser.add_argument("--mitigation-only", action="store_true", help="only the mitigation rows and their baselines")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    rows = frugal_rows(args.inputs, args.repeats, aer=not args.no_aer)
+    rows = frugal_rows(args.inputs, args.repeats, aer=not args.no_aer, estimators=not args.mitigation_only)
     if args.json:
         print(json.dumps(rows, indent=2))
     else:

@@ -44,6 +44,19 @@ def update_seconds(engine: str, circuit, n_inputs: int, shots: int, repeats: int
     return seconds, backend.stats.circuits
 
 
+def runtime_rows(n_inputs: int = 25, shots: int = 1000, repeats: int = 1) -> list[dict]:
+    """The Aer device row and the runtime local-testing-mode row of the same update, in the same run,
+    the runtime row with its ratio to the Aer row (``over_aer``)."""
+    circuit = qnav.QIDEP(2, 1, 6)
+    rows = []
+    for engine in ("aer", "runtime"):
+        seconds, circuits = update_seconds(engine, circuit, n_inputs, shots, repeats)
+        rows.append({"engine": engine, "backend": f"device FakeManilaV2 + shots={shots}", "seconds": seconds})
+        rows[-1].update(circuits=circuits, ms_per_circuit=1e3 * seconds / circuits)
+    rows[1]["over_aer"] = rows[1]["seconds"] / rows[0]["seconds"]
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--inputs", type=int, default=25)
@@ -52,13 +65,7 @@ def main(argv=None):
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    circuit = qnav.QIDEP(2, 1, 6)
-    rows = []
-    for engine in ("aer", "runtime"):
-        seconds, circuits = update_seconds(engine, circuit, args.inputs, args.shots, args.repeats)
-        rows.append({"engine": engine, "backend": f"device FakeManilaV2 + shots={args.shots}", "seconds": seconds})
-        rows[-1].update(circuits=circuits, ms_per_circuit=1e3 * seconds / circuits)
-    rows[1]["over_aer"] = rows[1]["seconds"] / rows[0]["seconds"]
+    rows = runtime_rows(args.inputs, args.shots, args.repeats)
     if args.json:
         print(json.dumps(rows, indent=2))
         return

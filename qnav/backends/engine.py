@@ -92,8 +92,9 @@ class Engine(ABC):
 
         One call is one submission: engines that submit work (Aer's ``AerSimulator.run``, the
         runtime's Sampler job) send every circuit of the call together; the default runs them one
-        after the other, which is what a local simulator would do anyway. Random draws are taken
-        in item order, so the default and an override draw the same numbers.
+        after the other, which is what a local simulator would do anyway. Shots are drawn item after
+        item, so with multinomial sampling an override draws the same numbers as the default (Aer's
+        own sampling and the runtime take one simulator seed per call instead of one per circuit).
         """
         return [self.run(c, a, shots=shots, rng=rng, diff_method=diff_method) for c, a in items]
 
