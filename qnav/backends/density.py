@@ -24,9 +24,10 @@ linear algebra, no approximation). Three things make it cheap:
 
 Outcome probabilities come from the ``I``/``Z`` components: ``p(0) = (v_I + v_Z) / 2``
 per wire (and a wire summed out is its ``I`` component). Everything is torch and
-real ``float64``, so backprop flows through it. Results equal an independent numpy
-density-matrix reference to about 1e-15 and ``default.mixed`` to 1e-12
-(``tests/test_noise.py``).
+real ``float64``, so backprop flows through it. Results equal the independent numpy
+density-matrix reference (``tests/reference_sim.py``) to 1e-12 (measured: a few 1e-15) and
+``default.mixed`` to 1e-10, values and backprop gradients (``default.mixed`` is itself up to about 1e-12
+off the reference; ``tests/test_noise.py``).
 
 Index conventions: wire 0 is the most significant bit (PennyLane's order); a
 matrix on wires ``(a, b)`` is big-endian in that order, as PennyLane's
