@@ -130,6 +130,12 @@ class TrainConfig:
         None, "generalised advantage estimation with this lambda (none: Monte Carlo returns)", min=0, max=1
     )
     max_grad_norm: float | None = setting(None, "clip the gradient norm at this value (none: no clipping)", above=0)
+    # Synchronous parallel A2C: an update is num_envs episodes that start together and are stepped in
+    # lockstep (one batched actor forward per step), then one update on all of them with one critic call.
+    # 1 is the paper's one update per episode. A run cannot change it on resume (another action stream).
+    num_envs: int = setting(
+        1, "envs stepped in lockstep; one update on their episodes (1: one update per episode, the paper)", min=1
+    )
     # which training scene an episode plays (qnav.scene_sampling); evaluation always plays the full grids
     scene_sampling: str = setting(
         "uniform", "uniform over the training grid, or replay scenes whose last attempt failed", choices=SCENE_SAMPLING

@@ -1,16 +1,25 @@
 """A2C training of Nav-Q (quantum critic) and NavA2C (classical critic) on scenario 1.
 
-:func:`train` reads top to bottom, CleanRL style. Per episode:
+:func:`train` reads top to bottom, CleanRL style. Per update of ``config.num_envs`` episodes (N; 1 by
+default, the paper's one update per episode):
 
-1. roll out one episode step by step with the actor (no gradients);
-2. replay it: the encoder on all grids at once, the LSTM through time, the actor on every step,
-   and the critic on every hidden state in ONE batched backend call;
-3. advantages and value targets: discounted returns, clamped and normalised (or GAE);
-4. one A2C update: advantage-weighted policy loss, smooth-L1 value loss, entropy bonus; Adam.
+1. roll out episodes ``k .. k+N-1`` in N envs stepped in lockstep (one batched actor forward per step,
+   no gradients); an env whose episode ended waits until all have;
+2. replay them: the encoder on all grids at once, the LSTM through time batched over the episodes, the
+   actor on every step, and the critic on every hidden state of every episode in ONE backend call;
+3. advantages and value targets per episode: discounted returns, clamped and normalised (or GAE);
+4. one A2C update on the mean of the episodes' losses (advantage-weighted policy loss, smooth-L1 value
+   loss, entropy bonus); Adam.
 
 Every random stream (weights, actions, scenes, shots, gate error) derives from ``config.seed``;
-:class:`TrainState` holds all of them with the agent and optimizer, so a resumed run continues
-exactly where it stopped.
+:class:`TrainState` holds all of them with the agent and optimizer. Checkpoints are written at update
+boundaries only, so a resumed run continues exactly where it stopped.
+
+Streams with N envs: the scenes of episodes ``k .. k+N-1`` are drawn in episode order at the start of
+their update; env ``i`` resets with the episode's seed ``seed * 1_000_003 + k + i`` (as with one env);
+at every lockstep step the actions of the envs still playing are drawn in one ``torch.multinomial``
+call, one draw per env in episode order (torch draws the rows of a batch one after the other, so with
+N = 1 this is exactly the one-env stream).
 """
 
 from __future__ import annotations
@@ -228,8 +237,8 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     torch.set_num_threads(config.threads)
     run = RunDir(out_dir)
     run.acquire_lock()  # one trainer per run directory (RunDirError names the holder)
-    num_envs = 1
-    envs = [make_env(config) for _ in range(num_envs)]
+    num_envs = config.num_envs
+    envs = [make_env(config) for _ in range(num_envs)]  # the lockstep envs; each episode resets one with its seed
     env = envs[0]
     state = TrainState.start(config, env)
     checkpoint = run.load_checkpoint() if resume else None

@@ -195,15 +195,18 @@ def _strip_wall(rows):
 
 
 @pytest.mark.parametrize(
-    "backend",
+    "backend, kill_points",
     [
-        [],
+        ([], (4, 9)),
         # shots and gate error draw from the backend's generator: its state must be restored too
-        ["--backend", "gate-error", "--shots", "100"],
+        (["--backend", "gate-error", "--shots", "100"], (4, 9)),
+        # 3 envs in lockstep: updates end at 3, 6, 9, 12 and 14 (a short last update); checkpoints only where
+        # an update finishes a multiple of 5 (6, 12) and at 14, so a kill may replay a whole update or two
+        (["--backend", "gate-error", "--shots", "100", "--num-envs", "3", "--checkpoint-every", "5"], (7, 11)),
     ],
-    ids=["exact", "gate-error-shots"],
+    ids=["exact", "gate-error-shots", "3-envs-gate-error-shots"],
 )
-def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path, backend):
+def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path, backend, kill_points):
     flags = [
         "--model",
         "navq",
@@ -225,7 +228,7 @@ def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path, backend):
 
     broken = tmp_path / "broken"
     proc = _cli("train", *flags, "--out", str(broken))
-    for kill_after in (4, 9):  # kill -9 twice, at arbitrary points between checkpoints
+    for kill_after in kill_points:  # kill -9 twice, at arbitrary points between checkpoints
         deadline = time.time() + 120
         while len(RunDir(broken).read_metrics()) < kill_after and proc.poll() is None and time.time() < deadline:
             time.sleep(0.02)
