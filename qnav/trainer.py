@@ -252,6 +252,11 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     run.start_metrics(keep_episodes=state.episode)
     if state.episode < config.episodes and run.final_path.exists():
         run.final_path.unlink()  # a run being extended: the old final agent is no longer final
+    if checkpoint is None:
+        # a fresh run's state as its first checkpoint: a run killed before its first periodic checkpoint
+        # (--checkpoint-every episodes, or the update that passes it) resumes from episode 0 instead of
+        # holding rows that nothing can resume
+        run.save_checkpoint(state.state_dict())
 
     from torch.utils.tensorboard import SummaryWriter
 

@@ -201,8 +201,9 @@ def _strip_wall(rows):
         # shots and gate error draw from the backend's generator: its state must be restored too
         (["--backend", "gate-error", "--shots", "100"], (4, 9)),
         # 3 envs in lockstep: updates end at 3, 6, 9, 12 and 14 (a short last update); checkpoints only where
-        # an update finishes a multiple of 5 (6, 12) and at 14, so a kill may replay a whole update or two
-        (["--backend", "gate-error", "--shots", "100", "--num-envs", "3", "--checkpoint-every", "5"], (7, 11)),
+        # an update finishes a multiple of 5 (6, 12) and at 14, so a kill may replay a whole update or two;
+        # the first kill comes before the first periodic checkpoint (the run resumes from episode 0's)
+        (["--backend", "gate-error", "--shots", "100", "--num-envs", "3", "--checkpoint-every", "5"], (2, 11)),
     ],
     ids=["exact", "gate-error-shots", "3-envs-gate-error-shots"],
 )
