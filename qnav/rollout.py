@@ -38,7 +38,6 @@ class Episode:
     near_miss: bool  # a near miss at any step
 
 
-@torch.no_grad()
 def collect_episodes(
     envs, agent: Agent, scenes, generator: torch.Generator, seeds, deterministic: bool = False
 ) -> list[Episode]:
@@ -61,20 +60,21 @@ def collect_episodes(
     infos: list[dict | None] = [None] * n
     playing = list(range(n))  # envs whose episode goes on, in scene order; row j of the batch is playing[j]
     while playing:
-        grid = torch.from_numpy(np.stack([obs[i]["grid"] for i in playing]))
-        scalar = torch.from_numpy(np.stack([obs[i]["scalars"] for i in playing]))
-        logits, _, state = agent.step(grid, scalar, state)
-        check_finite("the actor's logits", [logits])
-        if deterministic:
-            actions = logits.argmax(-1)
-        else:
-            actions = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator)[:, 0]
+        grid = np.stack([obs[i]["grid"] for i in playing])  # copies: the record keeps rows of these
+        scalar = np.stack([obs[i]["scalars"] for i in playing])
+        # inference mode: no autograd bookkeeping per op (the replay recomputes with gradients)
+        with torch.inference_mode():
+            logits, _, state = agent.step(torch.from_numpy(grid), torch.from_numpy(scalar), state)
+            check_finite("the actor's logits", [logits])
+            if deterministic:
+                actions = logits.argmax(-1)
+            else:
+                actions = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator)[:, 0]
         still = []
-        for j, i in enumerate(playing):
-            action = int(actions[j])
+        for j, (i, action) in enumerate(zip(playing, actions.tolist(), strict=True)):
             r = record[i]
-            r["grids"].append(grid[j : j + 1])
-            r["scalars"].append(scalar[j : j + 1])
+            r["grids"].append(grid[j])
+            r["scalars"].append(scalar[j])
             r["actions"].append(action)
             obs[i], reward, terminated, truncated, infos[i] = envs[i].step(action)
             r["rewards"].append(reward)
@@ -87,8 +87,8 @@ def collect_episodes(
             playing = [playing[j] for j in still]
     return [
         Episode(
-            torch.cat(r["grids"]),
-            torch.cat(r["scalars"]),
+            torch.from_numpy(np.stack(r["grids"])),
+            torch.from_numpy(np.stack(r["scalars"])),
             torch.tensor(r["actions"]),
             torch.tensor(r["rewards"], dtype=torch.float32),
             info,
