@@ -81,12 +81,14 @@ class Agent(nn.Module):
         return self.unroll_episodes([grids], [scalars])
 
     def unroll_episodes(self, grids: list[torch.Tensor], scalars: list[torch.Tensor]):
-        """Replay episodes ``grids[i] [T_i, ...]``: the encoder runs on all their grids in one batch,
-        the LSTM steps through time once for all episodes (batch = episodes; an episode that has
-        ended is padded with zeros, and its padded steps are dropped). Returns ``(logits, h)`` with
-        the steps of all episodes concatenated in order: ``[sum T_i, 3]`` and ``[sum T_i, latent]``."""
+        """Replay episodes ``grids[i] [T_i, ...]``: the encoder runs on each episode's grids in one batch
+        (one batch of all episodes' grids was slower from 8 episodes on: its activations no longer fit
+        the CPU caches), the LSTM steps through time once for all episodes (batch = episodes; an
+        episode that has ended is padded with zeros, and its padded steps are dropped). Returns
+        ``(logits, h)`` with the steps of all episodes concatenated in order: ``[sum T_i, 3]`` and
+        ``[sum T_i, latent]``."""
         lengths = [len(g) for g in grids]
-        features = torch.cat([self.encoder(torch.cat(grids)), torch.cat(scalars)], dim=1)
+        features = torch.cat([torch.cat([self.encoder(g) for g in grids]), torch.cat(scalars)], dim=1)
         per_episode = features.split(lengths)
         # time-major and padded: [T_max, episodes, features]
         padded = torch.nn.utils.rnn.pad_sequence(per_episode) if len(lengths) > 1 else per_episode[0][:, None]
