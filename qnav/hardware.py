@@ -333,9 +333,11 @@ def hardware_diff_methods(shots: int = 1000) -> tuple[str, ...]:
     return counting_backend(shots).diff_methods
 
 
-def _training_update(diff_method, *, steps, shots, qubits, layers, latent_dim, mitigation, zne_scales, device):
-    """A function running the trainer's update of one ``steps``-decision episode on a counting
-    backend (with the run's mitigation), and that backend."""
+def _training_update(
+    diff_method, *, steps, shots, qubits, layers, latent_dim, mitigation, zne_scales, device, num_envs=1
+):
+    """A function running the trainer's update of ``num_envs`` ``steps``-decision episodes (one update,
+    as ``--num-envs`` runs it) on a counting backend (with the run's mitigation), and that backend."""
     import warnings
 
     from .config import TrainConfig
@@ -367,22 +369,26 @@ def _training_update(diff_method, *, steps, shots, qubits, layers, latent_dim, m
     spaces = env.observation_space
 
     def update():
-        # the loop's replay of a dummy episode: the actor on every step, the critic in one backend call
-        logits, h = agent.unroll(
-            torch.zeros((steps, *spaces["grid"].shape)), torch.zeros((steps, spaces["scalars"].shape[0]))
-        )
+        # the loop's replay of the update's dummy episodes: the actor on every step, the critic of all
+        # their steps in one backend call, the mean of the per-episode losses
+        grids = [torch.zeros((steps, *spaces["grid"].shape)) for _ in range(num_envs)]
+        scalars = [torch.zeros((steps, spaces["scalars"].shape[0])) for _ in range(num_envs)]
+        logits, h = agent.unroll_episodes(grids, scalars)
         values = agent.critic(h).squeeze(1)
-        targets = torch.linspace(-0.01, 0.2, steps, dtype=values.dtype)
-        loss, _ = a2c_loss(
-            logits,
-            values,
-            torch.zeros(steps, dtype=torch.long),
-            targets - values.detach(),
-            targets,
-            value_coef=config.value_coef,
-            entropy_coef=config.entropy_coef_at(0),
-        )
-        loss.backward()
+        losses = []
+        for episode_logits, episode_values in zip(logits.split(steps), values.split(steps), strict=True):
+            targets = torch.linspace(-0.01, 0.2, steps, dtype=values.dtype)
+            loss, _ = a2c_loss(
+                episode_logits,
+                episode_values,
+                torch.zeros(steps, dtype=torch.long),
+                targets - episode_values.detach(),
+                targets,
+                value_coef=config.value_coef,
+                entropy_coef=config.entropy_coef_at(0),
+            )
+            losses.append(loss)
+        torch.stack(losses).mean().backward()
 
     return update, agent.critic.backend
 
@@ -430,11 +436,13 @@ def episode_costs(
     latent_dim: int,
     mitigation: str = "none",
     zne_scales: str = "1,3,5",
+    num_envs: int = 1,
 ) -> tuple[dict, dict]:
-    """``(episode, once)``: what every episode's update runs on ``device`` (calls, circuits, shots,
-    executions, jobs, qpu_seconds, from the same :class:`QPUMeter` a training run's
+    """``(update, once)``: what every update of ``num_envs`` episodes runs on ``device`` (calls,
+    circuits, shots, executions, jobs, qpu_seconds, from the same :class:`QPUMeter` a training run's
     ``est_qpu_seconds`` comes from), and what only the first one adds (readout calibration
     circuits: calibrated once per run and checkpointed, see :mod:`qnav.mitigation.readout`)."""
+    _check_positive_int("num_envs", num_envs)
     update, backend = _training_update(
         diff_method,
         steps=steps,
@@ -445,6 +453,7 @@ def episode_costs(
         mitigation=mitigation,
         zne_scales=zne_scales,
         device=device,
+        num_envs=num_envs,
     )
 
     def snapshot():
@@ -475,8 +484,14 @@ def budget(
     diff_methods: tuple[str, ...] | None = None,
     mitigation: str = "none",
     zne_scales: str = "1,3,5",
+    num_envs: int = 1,
 ) -> dict:
     """QPU budget of a training run: per episode and per run, for each hardware gradient method.
+
+    ``num_envs`` as ``--num-envs`` trains: each update replays ``num_envs`` episodes with one critic
+    call, so a run has ``ceil(episodes / num_envs)`` updates (the last one shorter if ``num_envs`` does
+    not divide ``episodes``; costed as such) and fewer, larger engine calls and jobs. Per-episode
+    ``calls``, ``jobs`` and ``qpu_seconds`` are then an update's divided by ``num_envs``.
 
     ``mitigation`` and ``zne_scales`` as :class:`qnav.config.TrainConfig` takes them: ZNE runs every
     circuit at each scale (folded circuits are longer, costed with their own duration), readout
@@ -489,6 +504,7 @@ def budget(
     _check_positive_int("shots", shots)
     _check_positive_int("episodes", episodes)
     _check_positive_int("steps", steps)
+    _check_positive_int("num_envs", num_envs)
     usable = hardware_diff_methods(shots)
     if diff_methods is None:
         diff_methods = usable
@@ -500,10 +516,10 @@ def budget(
     report = circuit_report(QIDEP(qubits, layers, latent_dim), device)
     t_exec = report.seconds_per_execution
     rows = []
+    keys = ("calls", "circuits", "shots", "executions", "jobs", "qpu_seconds")
+    full, rest = divmod(episodes, num_envs)
     for method in diff_methods:
-        episode, once = episode_costs(
-            method,
-            device,
+        costs = dict(
             steps=steps,
             shots=shots,
             qubits=qubits,
@@ -512,11 +528,15 @@ def budget(
             mitigation=mitigation,
             zne_scales=zne_scales,
         )
+        update, once = episode_costs(method, device, num_envs=num_envs, **costs)
+        last = episode_costs(method, device, num_envs=rest, **costs)[0] if rest else dict.fromkeys(keys, 0)
         row = {"diff_method": method}
-        row.update({k: episode[k] for k in ("calls", "circuits", "shots", "executions", "jobs", "qpu_seconds")})
+        for k in keys:  # per episode; whole numbers stay whole (circuits, shots, executions always do)
+            per = update[k] / num_envs
+            row[k] = int(per) if float(per).is_integer() and k != "qpu_seconds" else per
         row.update({f"once_{k}": once[k] for k in ("circuits", "jobs", "qpu_seconds")})
-        for k in ("calls", "circuits", "shots", "executions", "jobs", "qpu_seconds"):
-            row[f"run_{k}"] = episode[k] * episodes + once.get(k, 0)
+        for k in keys:
+            row[f"run_{k}"] = update[k] * full + last[k] + once.get(k, 0)
         row["run_qpu_hours"] = row["run_qpu_seconds"] / 3600
         rows.append(row)
     return {
@@ -524,6 +544,7 @@ def budget(
         "shots": shots,
         "episodes": episodes,
         "steps": steps,
+        "num_envs": num_envs,
         "qubits": qubits,
         "layers": layers,
         "latent_dim": latent_dim,
@@ -547,7 +568,8 @@ def format_budget(result: dict, selected: str | None = None) -> str:
         f"per execution: rep_delay {c['rep_delay_seconds'] * 1e6:.1f} us + gates {c['gate_seconds'] * 1e6:.3f} us"
         f" + measure {c['measure_seconds'] * 1e6:.3f} us = {result['seconds_per_execution'] * 1e6:.3f} us;"
         f" per job +{result['job_overhead_seconds']:g} s (assumed)",
-        f"{result['shots']} shots per circuit, {result['steps']}-decision episodes, {result['episodes']} episodes;"
+        f"{result['shots']} shots per circuit, {result['steps']}-decision episodes, {result['episodes']} episodes"
+        f" ({result['num_envs']} per update);"
         f" jobs <= {result['max_executions_per_job']:,} executions and <= {result['max_job_seconds'] / 3600:g} h",
     ]
     if result.get("mitigation", "none") != "none":
@@ -566,7 +588,7 @@ def format_budget(result: dict, selected: str | None = None) -> str:
     for r in result["rows"]:
         mark = "*" if r["diff_method"] == selected else " "
         lines.append(
-            f"{mark} {r['diff_method']:<18}{r['circuits']:>12,}{r['executions']:>15,}{r['jobs']:>9,}"
+            f"{mark} {r['diff_method']:<18}{r['circuits']:>12,}{r['executions']:>15,}{r['jobs']:>9,.3g}"
             f"{r['qpu_seconds']:>11.1f}{r['run_circuits']:>15,}{r['run_executions']:>17,}{r['run_jobs']:>10,}"
             f"{r['run_qpu_hours']:>11.1f}"
         )

@@ -152,3 +152,24 @@ def test_budget_bad_input_is_one_line_exit_2(capsys, args, words):
     assert len(lines) == 1, err
     for word in words:
         assert word in lines[0], lines[0]
+
+
+def test_budget_with_parallel_envs_shares_jobs_and_counts_the_short_last_update():
+    """N episodes per update: the same circuits per episode, fewer jobs, and the QPU time saved is
+    exactly the job overhead of the jobs saved (executions are the same)."""
+    one = budget("FakeManilaV2", shots=100, episodes=7, steps=3)["rows"][0]
+    four = budget("FakeManilaV2", shots=100, episodes=7, steps=3, num_envs=4)["rows"][0]
+    assert four["circuits"] == one["circuits"] and four["run_circuits"] == one["run_circuits"]
+    assert four["run_executions"] == one["run_executions"]
+    assert one["run_calls"] == 7 and four["run_calls"] == 2  # updates of 4 and 3 episodes
+    assert four["run_jobs"] == 2 < one["run_jobs"] == 7
+    saved = (one["run_jobs"] - four["run_jobs"]) * JOB_OVERHEAD_SECONDS
+    assert one["run_qpu_seconds"] - four["run_qpu_seconds"] == pytest.approx(saved)
+    assert four["jobs"] == pytest.approx(1 / 4)  # per episode: one job per update of four
+
+
+def test_budget_cli_refuses_a_bad_num_envs(capsys):
+    args = ["budget", "--device", "FakeManilaV2", "--shots", "10", "--steps", "2", "--num-envs", "0"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "num_envs" in err[0]
