@@ -220,3 +220,98 @@ def test_run_summary_averages_the_critic_diagnostics(tmp_path):
     summary = summarise_run(read_run(run.path), window=1)
     assert summary["value_rmse"] == pytest.approx(0.2)
     assert summary["grad_cos_hidden"] == pytest.approx(0.8)
+
+
+@pytest.fixture(scope="module")
+def budget_smoke(tmp_path_factory):
+    """The hardware-budget study's smoke preset, run once for the tests below."""
+    module = _load("hardware_budget")
+    out = tmp_path_factory.mktemp("hardware_budget")
+    argv = ["--preset", "smoke", "--out", str(out), "--no-progress", "--workers", "1"]
+    assert module.study_main("hardware_budget", module.PRESETS, module.hardware_budget, STUDIES / "results", argv) == 0
+    return module, out
+
+
+def _csv(path):
+    import csv
+
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_hardware_budget_smoke_writes_every_variant(budget_smoke):
+    module, out = budget_smoke
+    for f in ["runs.csv", "summary.csv", "summary.md", "budget_runs.csv", "budget_summary.csv"]:
+        assert (out / f).stat().st_size > 0, f
+    for f in ["pareto_qpu_hours.png", "return_vs_qpu_hours.png", "return_vs_episodes.png"]:
+        assert (out / f).stat().st_size > 0, f
+    preset = module.PRESETS["smoke"]
+    assert len(module.VARIANTS) == 12  # 3 gradient estimators x 4 mitigations
+    runs = _csv(out / "budget_runs.csv")
+    assert [r["variant"] for r in runs] == [v.name for v in module.VARIANTS for _ in preset.seeds]
+    summary = (out / "summary.md").read_text()
+    assert "## Finding" in summary and "Most learning per QPU hour" in summary
+    for variant in module.VARIANTS:
+        assert variant.name in summary
+    for r in runs:  # the gain is final minus initial return, here the last and the first episode's
+        returns = [float(m["return"]) for m in RunDir(run_dir_for(out, _variant(module, r), 0)).read_metrics()]
+        assert float(r["gain"]) == pytest.approx(returns[-1] - returns[0])
+        assert float(r["gain_per_qpu_hour"]) == pytest.approx(float(r["gain"]) / float(r["qpu_hours"]))
+
+
+def _variant(module, row):
+    return next(v for v in module.VARIANTS if v.name == row["variant"])
+
+
+def test_hardware_budget_qpu_hours_match_the_cost_model(budget_smoke):
+    """A run's QPU hours from its recorded shots equal qnav.hardware.budget's estimate for episodes of
+    the same lengths (circuits counted there by a counting engine on the trainer's update); ZNE's
+    three folded calls by hand from the circuit report."""
+    from qnav import QIDEP
+    from qnav.hardware import JOB_OVERHEAD_SECONDS, budget, circuit_report
+
+    module, out = budget_smoke
+    runs = {r["variant"]: r for r in _csv(out / "budget_runs.csv")}
+    report = circuit_report(QIDEP(2, 1, 6), "FakeManilaV2")
+    for name, method in (("parameter-shift, none", "parameter-shift"), ("SPSA K=1, none", "spsa")):
+        metrics = RunDir(run_dir_for(out, _variant(module, runs[name]), 0)).read_metrics()
+        expected = sum(
+            budget("FakeManilaV2", shots=1000, episodes=1, steps=int(m["steps"]), diff_methods=(method,))["rows"][0][
+                "qpu_seconds"
+            ]
+            for m in metrics
+        )
+        assert float(runs[name]["qpu_hours"]) == pytest.approx(expected / 3600, rel=1e-12)
+    metrics = RunDir(run_dir_for(out, _variant(module, runs["parameter-shift, zne"]), 0)).read_metrics()
+    expected = 0.0
+    for m in metrics:
+        circuits = 21 * int(m["steps"])  # 1 + 2 S per input, S = 10 angles; one call per scale factor
+        assert int(m["circuits"]) == 3 * circuits
+        for scale in (1, 3, 5):
+            t_exec = report.rep_delay_seconds + scale * report.gate_seconds + report.measure_seconds
+            expected += JOB_OVERHEAD_SECONDS + circuits * 1000 * t_exec
+    assert float(runs["parameter-shift, zne"]["qpu_hours"]) == pytest.approx(expected / 3600, rel=1e-12)
+    # readout mitigation from the snapshot's model costs nothing extra
+    assert runs["parameter-shift, readout"]["qpu_hours"] == runs["parameter-shift, none"]["qpu_hours"]
+    with pytest.raises(ValueError, match="equal calls"):
+        module.qpu_seconds_per_episode(RunDir(run_dir_for(out, module.VARIANTS[2], 0)).read_config(), [1000])
+
+
+def test_hardware_budget_return_at_equal_qpu_time(budget_smoke):
+    module, out = budget_smoke
+    runs = {r["variant"]: r for r in _csv(out / "budget_runs.csv")}
+    cheapest = min(runs.values(), key=lambda r: float(r["qpu_hours"]))
+    returns = [float(m["return"]) for m in RunDir(run_dir_for(out, _variant(module, cheapest), 0)).read_metrics()]
+    assert float(cheapest["return_at_budget"]) == pytest.approx(returns[-1])  # window 1: the last return
+    assert np.isnan(float(runs["parameter-shift, zne"]["return_at_budget"]))  # its first episode costs more
+    hours = np.array([1.0, 2.0, 3.0])
+    assert module.return_at_budget(hours, [0.0, 1.0, 2.0], 1, 2.5) == 1.0
+    assert module.return_at_budget(hours, [0.0, 1.0, 2.0], 2, 3.0) == 1.5
+    assert np.isnan(module.return_at_budget(hours, [0.0, 1.0, 2.0], 1, 0.5))
+
+
+def test_pareto_front_by_hand():
+    module = _load("hardware_budget")
+    points = [(1.0, 1.0, "a"), (2.0, 2.0, "b"), (3.0, 1.5, "c"), (0.5, 0.0, "d"), (2.0, 2.0, "e"), (1.0, 0.5, "f")]
+    # c is dominated by b (cheaper and better), f by a (as cheap, worse); b and e tie and both stay
+    assert module.pareto_front(points) == ["d", "a", "b", "e"]
