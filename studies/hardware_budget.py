@@ -11,10 +11,11 @@ snapshot with 1000 shots per circuit, every combination of
 
 Per variant: the learning curve, its AUC, the final return, the driving metrics on the test grid (also
 on its yield-required scenes, where a 50 km/h cruise collides), the critic gradient's agreement with
-the noiseless one (``grad_cos_*`` diagnostics), circuits, shots and the estimated QPU hours of the run
-(:func:`qpu_seconds_per_episode`). "Learning" is the gain in training return, the mean over the last
-10 % of the episodes minus the mean over the first 10 % (seed ``k`` of every variant starts from the
-same weights and scenes), and "learning per QPU hour" is that gain divided by the run's QPU hours.
+the noiseless one (the critic diagnostics, ``qnav.study.fidelity_table``), circuits, shots and the
+estimated QPU hours of the run (:func:`qpu_seconds_per_episode`). "Learning" is the gain in training
+return, the mean over the last 10 % of the episodes minus the mean over the first 10 % (seed ``k`` of
+every variant starts from the same weights and scenes), and "learning per QPU hour" is that gain
+divided by the run's QPU hours.
 
 Engine: PennyLane (``default.mixed`` with the snapshot's Kraus channels). Both engines run the device
 model; one critic update of a 125-decision episode (FakeManilaV2, 1000 shots, CPU time, one thread)
@@ -41,6 +42,7 @@ from qnav.study import (
     Variant,
     auc,
     executor_options,
+    fidelity_table,
     plot_curves,
     run_dir_for,
     run_study,
@@ -129,11 +131,6 @@ def qpu_seconds_per_episode(config: dict, shots_per_episode) -> np.ndarray:
 # -- per run and per variant ------------------------------------------------------------------------
 
 
-def _float(row: dict, key: str) -> float:
-    value = row.get(key, "")
-    return float(value) if value not in ("", None) else math.nan
-
-
 def budget_run(out: Path, variant: Variant, seed: int, preset: Preset) -> tuple[dict, np.ndarray, np.ndarray]:
     """One run's learning, cost and driving metrics (its row of ``budget_runs.csv``), its cumulative
     QPU hours after each episode and its returns."""
@@ -162,8 +159,6 @@ def budget_run(out: Path, variant: Variant, seed: int, preset: Preset) -> tuple[
         "gain": final - initial,
         "gain_per_qpu_hour": (final - initial) / hours if hours > 0 else math.nan,
         "auc": auc(returns, preset.window),
-        "grad_cos_weights": float(np.nanmean([_float(r, "grad_cos_weights") for r in rows] or [math.nan])),
-        "grad_cos_hidden": float(np.nanmean([_float(r, "grad_cos_hidden") for r in rows] or [math.nan])),
         "eval_goal_pct": metrics["goal_rate_pct"],
         "eval_crash_pct": metrics["crash_rate_pct"],
         "eval_near_miss_pct": metrics["near_miss_rate_pct"],
@@ -203,8 +198,6 @@ SUMMARY_KEYS = (
     "return_at_budget",
     "final_return",
     "auc",
-    "grad_cos_weights",
-    "grad_cos_hidden",
     "eval_goal_pct",
     "eval_crash_pct",
     "yield_goal_pct",
@@ -425,24 +418,26 @@ def hardware_budget(preset: Preset, out: Path, args) -> str:
     lines += [
         "",
         f"Driving on the test grid ({scenes} scenes, sampled actions) and on its yield-required scenes (where "
-        "a 50 km/h cruise collides) and the others; the critic gradient's cosine similarity to the noiseless "
-        "gradient (mean over updates; weights: circuit weights, hidden: the part that trains the LSTM).",
+        "a 50 km/h cruise collides) and the others.",
         "",
-        "| variant | goal % | crash % | yield-required: goal % | collision % | other: goal % | collision % | "
-        "grad cos weights | grad cos hidden |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| variant | goal % | crash % | yield-required: goal % | collision % | other: goal % | collision % |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in table:
         lines.append(
             f"| {r['variant']} | {_cell(r, 'eval_goal_pct', 1)} | {_cell(r, 'eval_crash_pct', 1)} | "
             f"{_cell(r, 'yield_goal_pct', 1)} | {_cell(r, 'yield_collision_pct', 1)} | "
-            f"{_cell(r, 'other_goal_pct', 1)} | {_cell(r, 'other_collision_pct', 1)} | "
-            f"{_cell(r, 'grad_cos_weights', 3)} | {_cell(r, 'grad_cos_hidden', 3)} |"
+            f"{_cell(r, 'other_goal_pct', 1)} | {_cell(r, 'other_collision_pct', 1)} |"
         )
     n_yield = sorted({r["yield_scenes"] for r in runs})
     lines += [
         "",
         f"Yield-required scenes among the evaluated ones: {', '.join(map(str, n_yield))}.",
+        "",
+        "Critic fidelity: the values and gradients each update used against the noiseless twin's on the same "
+        "states (README, critic diagnostics); what mitigation and the gradient estimator change in them.",
+        "",
+        fidelity_table(result),
         "",
         "![Pareto](pareto_qpu_hours.png)",
         "",
