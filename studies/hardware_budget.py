@@ -106,8 +106,10 @@ def qpu_seconds_per_episode(config: dict, shots_per_episode) -> np.ndarray:
     barriers between the copies take no time). Readout mitigation from the device's readout model
     adds no circuits; any calibration circuits are in the shots already.
 
-    The one place this study turns shots into QPU time: swap it for the trainer's own estimate once
-    runs record one."""
+    The one place this study turns shots into QPU time. Runs now also record the trainer's own estimate
+    (``metrics.csv``'s ``est_qpu_seconds``, from ``qnav.hardware.QPUMeter``), which packs ZNE's scales
+    into one call (4 s less per episode, 0.2 %); swap this function for that column once every run of
+    the study has it (the quick runs started before it existed)."""
     from qnav.hardware import qpu_seconds
     from qnav.mitigation import parse_scales
 
