@@ -334,7 +334,17 @@ def hardware_diff_methods(shots: int = 1000) -> tuple[str, ...]:
 
 
 def _training_update(
-    diff_method, *, steps, shots, qubits, layers, latent_dim, mitigation, zne_scales, device, num_envs=1
+    diff_method,
+    *,
+    steps: int,
+    shots: int,
+    qubits: int,
+    layers: int,
+    latent_dim: int,
+    mitigation: str = "none",
+    zne_scales: str = "1,3,5",
+    device=None,
+    num_envs: int = 1,
 ):
     """A function running the trainer's update of ``num_envs`` ``steps``-decision episodes (one update,
     as ``--num-envs`` runs it) on a counting backend (with the run's mitigation), and that backend."""
@@ -393,68 +403,29 @@ def _training_update(
     return update, agent.critic.backend
 
 
-def episode_calls(
-    diff_method: str,
-    *,
-    steps: int,
-    shots: int,
-    qubits: int,
-    layers: int,
-    latent_dim: int,
-    mitigation: str = "none",
-    zne_scales: str = "1,3,5",
-):
+def episode_calls(diff_method: str, **settings):
     """Run the trainer's update of one ``steps``-decision episode on a counting backend.
 
-    Returns ``(calls, stats)``: the circuits of each engine call and ``backend.stats``.
+    ``settings``: ``steps``, ``shots``, ``qubits``, ``layers``, ``latent_dim`` and optionally
+    ``mitigation``, ``zne_scales`` (as :func:`budget` takes them). Returns ``(calls, stats)``: the
+    circuits of each engine call and ``backend.stats``.
     """
-    update, backend = _training_update(
-        diff_method,
-        steps=steps,
-        shots=shots,
-        qubits=qubits,
-        layers=layers,
-        latent_dim=latent_dim,
-        mitigation=mitigation,
-        zne_scales=zne_scales,
-        device=None,
-    )
+    update, backend = _training_update(diff_method, device=None, **settings)
     update()
     engine = backend.engine
     assert sum(engine.calls) == backend.stats.circuits and len(engine.calls) == backend.stats.calls
     return list(engine.calls), backend.stats
 
 
-def episode_costs(
-    diff_method: str,
-    device,
-    *,
-    steps: int,
-    shots: int,
-    qubits: int,
-    layers: int,
-    latent_dim: int,
-    mitigation: str = "none",
-    zne_scales: str = "1,3,5",
-    num_envs: int = 1,
-) -> tuple[dict, dict]:
+def episode_costs(diff_method: str, device, *, num_envs: int = 1, **settings) -> tuple[dict, dict]:
     """``(update, once)``: what every update of ``num_envs`` episodes runs on ``device`` (calls,
     circuits, shots, executions, jobs, qpu_seconds, from the same :class:`QPUMeter` a training run's
     ``est_qpu_seconds`` comes from), and what only the first one adds (readout calibration
-    circuits: calibrated once per run and checkpointed, see :mod:`qnav.mitigation.readout`)."""
+    circuits: calibrated once per run and checkpointed, see :mod:`qnav.mitigation.readout`).
+    ``settings`` as :func:`episode_calls`."""
     _check_positive_int("num_envs", num_envs)
-    update, backend = _training_update(
-        diff_method,
-        steps=steps,
-        shots=shots,
-        qubits=qubits,
-        layers=layers,
-        latent_dim=latent_dim,
-        mitigation=mitigation,
-        zne_scales=zne_scales,
-        device=device,
-        num_envs=num_envs,
-    )
+    shots = settings["shots"]
+    update, backend = _training_update(diff_method, device=device, num_envs=num_envs, **settings)
 
     def snapshot():
         stats, meter = backend.stats, backend.meter
