@@ -64,8 +64,9 @@ def test_folding_equals_pennylane_fold_global(scale):
     assert len(ours) == scale * len(c.gates)
 
 
-def _folded_reference(c, angles_row, scale, p1, p2):
-    """<Z_j> of PennyLane's fold_global sequence under textbook depolarizing after every gate."""
+def _folded_reference(c, angles_row, scale, p1, p2, gamma=0.0):
+    """<Z_j> of PennyLane's fold_global sequence under textbook depolarizing after every gate, then (if
+    ``gamma``) amplitude damping on each of its qubits (Nielsen & Chuang's Kraus operators)."""
     tape = qml.tape.QuantumScript(_ops(c, angles_row), [qml.expval(qml.Z(0))])
     (folded,), _ = qml.noise.fold_global(tape, scale)
     n = c.n_qubits
@@ -75,6 +76,8 @@ def _folded_reference(c, angles_row, scale, p1, p2):
         wires = tuple(op.wires)
         rho = reference_sim._apply(rho, qml.matrix(op), wires, n)
         rho = reference_sim._depolarize(rho, p1 if len(wires) == 1 else p2, wires, n)
+        for w in wires if gamma else ():
+            rho = reference_sim.kraus_channel(rho, reference_sim.amplitude_damping(gamma), (w,), n)
     return np.real(np.diag(rho)) @ z_signs(n)
 
 
@@ -95,6 +98,35 @@ def test_folded_circuit_runs_on_every_engine(engine):
     got = noisy.execute(folded, folded.expand(angles)).numpy()
     for row in range(2):
         np.testing.assert_allclose(got[row], _folded_reference(c, angles[row].numpy(), 3, 0.02, 0.05), atol=1e-10)
+
+
+@pytest.mark.parametrize("gamma", [0.0, 0.03], ids=["depolarizing", "depolarizing+damping"])
+@pytest.mark.parametrize("size", [(2, 1, 6), (3, 2, 7)], ids=["2-qubit", "3-qubit ring"])
+def test_folded_circuits_on_the_torch_density_path(size, gamma):
+    """Scale 3 and 5 on the PennyLane engine's torch density path (the ZNE default) against the textbook
+    reference, to 1e-12. Depolarizing alone is deferred, so every joined wire's run of up to 10 rotations
+    goes through the composed-quaternion path; with amplitude damping after every gate, fixed channels and
+    single rotations alternate. Backprop gradients against default.mixed (an independent engine)."""
+    c, x, w = _problem(*size, batch=2, seed=4)
+    angles = c.angles(x, w).detach()
+    for scale in (3, 5):
+        folded = FoldedCircuit(c, scale)
+        backends = {
+            mixed: qnav.make_backend("depolarizing", p1=0.02, p2=0.05, amplitude_damping=gamma or None, mixed=mixed)
+            for mixed in ("torch", "default.mixed")
+        }
+        assert backends["torch"].engine.mixed == "torch"
+        got = backends["torch"].execute(folded, folded.expand(angles)).numpy()
+        for row in range(2):
+            truth = _folded_reference(c, angles[row].numpy(), scale, 0.02, 0.05, gamma)
+            np.testing.assert_allclose(got[row], truth, atol=1e-12, rtol=0)
+        grads = []
+        for backend in backends.values():
+            a = angles.clone().requires_grad_()
+            e = backend.execute(folded, folded.expand(a), "backprop")
+            grads.append(torch.autograd.grad((e * torch.linspace(1.0, -0.5, c.n_qubits)).sum(), a)[0])
+        torch.testing.assert_close(grads[0], grads[1], atol=1e-10, rtol=0)
+        assert grads[0].abs().max() > 1e-3  # the gradient is not trivially zero
 
 
 @pytest.mark.parametrize("scales", [(1, 3, 5), (1, 3), (1, 3, 5, 7)])

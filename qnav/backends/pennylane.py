@@ -82,6 +82,7 @@ class PennyLaneEngine(Engine):
         # a fifth of the density-matrix updates (benchmarks/critic_update.py).
         self.merge_rotations = merge_rotations and noise.depolarizing is not None and not noise.relaxation
         self.mixed = options.get("mixed", self.options["mixed"][0])
+        self._one_transfer = None  # transfer matrices of the one-qubit relaxation channels (torch path)
 
     @classmethod
     def supports(cls, method: str, *, shots: int | None, noisy: bool) -> str | None:
@@ -242,26 +243,29 @@ class PennyLaneEngine(Engine):
             return self._torch_device_probs(circuit, angles)
         n, dep = circuit.n_qubits, self.depolarizing
         defer = dep is not None and self._defer_depolarizing
-        one = self._relaxation_kraus(1)
+        if self._one_transfer is None:  # the same fixed matrices in every call
+            self._one_transfer = [density.transfer_matrix(k) for k in self._relaxation_kraus(1)]
+        one = self._one_transfer
         two = self._relaxation_kraus(2)
         prog = density.Program(n, angles.shape[0])
+        columns = angles.T.contiguous()  # one contiguous row per gate angle (the simulator's batch is last)
         survival = [1.0] * n
 
         def flush_depolarizing(wire):
             if survival[wire] < 1.0:
-                prog.channel(wire, Depolarizing.kraus(1 - survival[wire], 1))
+                prog.transfer(wire, _depolarizing_transfer(1 - survival[wire]))
                 survival[wire] = 1.0
 
         for g in circuit.gates:
             if g.is_rotation:
                 wire = g.wires[0]
-                prog.rotation(wire, g.name, angles[..., g.angle])
+                prog.rotation(wire, g.name, columns[g.angle])
                 if defer:
                     survival[wire] *= 1 - dep.p1
                 elif dep is not None:
-                    prog.channel(wire, self._kraus[1])
-                for kraus in one:
-                    prog.channel(wire, kraus)
+                    prog.transfer(wire, _depolarizing_transfer(dep.p1))
+                for r in one:
+                    prog.transfer(wire, r)
             else:
                 for wire in g.wires:
                     flush_depolarizing(wire)
@@ -284,7 +288,7 @@ class PennyLaneEngine(Engine):
         if unknown:
             raise NotImplementedError(f"transpiled gates {unknown} have no counterpart here")
         coef, offset = torch.from_numpy(prog_c.coef), torch.from_numpy(prog_c.offset)
-        values = angles @ coef.T + offset
+        values = (angles @ coef.T + offset).T.contiguous()  # one contiguous row per transpiled angle
         fixed = {"sx": density.SX, "x": density.X, "id": np.eye(2, dtype=complex)}
         prog = density.Program(len(wires), angles.shape[0])
         for name, qubits, params in ops:
@@ -293,7 +297,7 @@ class PennyLaneEngine(Engine):
                 wire = index[qubits[0]]
                 if name == "rz":
                     p = params[0]
-                    prog.rotation(wire, "RZ", values[..., p] if isinstance(p, int) else p)
+                    prog.rotation(wire, "RZ", values[p] if isinstance(p, int) else p)
                 else:
                     prog.channel(wire, [fixed[name]])
                 if channel is not None:
@@ -351,6 +355,12 @@ class PennyLaneEngine(Engine):
         if shots is not None:
             return torch.from_numpy(sample_expvals(probs, n, shots, rng))
         return probs @ torch.from_numpy(z_signs(n)).to(probs.dtype)
+
+
+@functools.lru_cache(maxsize=64)
+def _depolarizing_transfer(lam: float) -> np.ndarray:
+    """Transfer matrix of one-qubit depolarizing ``lam`` (the deferred channels come back in every call)."""
+    return density.transfer_matrix(Depolarizing.kraus(lam, 1))
 
 
 @functools.lru_cache(maxsize=16)

@@ -37,6 +37,7 @@ class GateError:
     def perturb(self, angles: torch.Tensor, mask: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
         """Executed angles for a batch ``[B, G]``; ``mask [G]`` marks the perturbed gates.
         Multiplying by a constant keeps the result differentiable in ``angles``."""
-        delta = torch.from_numpy(rng.random(angles.shape)).to(angles.dtype)
-        factor = 1 + self.eps * delta * mask.to(angles.dtype)
+        factor = torch.from_numpy(rng.random(angles.shape)).to(angles.dtype)
+        # 1 + eps * delta * mask, in place: the same roundings without three temporaries of the batch's size
+        factor.mul_(self.eps).mul_(mask.to(angles.dtype)).add_(1)
         return angles * factor
