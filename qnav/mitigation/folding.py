@@ -49,11 +49,13 @@ class FoldedCircuit:
         self.rotations = tuple(x for x in self.gates if x.is_rotation)
         self.num_angles = self.scale * g
         self.barriers = tuple(barriers)
-        self._signs = torch.tensor([(-1.0) ** copy for copy in range(self.scale)]).repeat_interleave(g)
 
     def expand(self, angles: torch.Tensor) -> torch.Tensor:
         """``[B, scale * G]`` angles of the folded circuit for the base circuit's ``[B, G]``."""
-        return angles.repeat(1, self.scale) * self._signs.to(angles.dtype)
+        # [a, -a, a, ...] by concatenation: one write of the folded batch (repeat-then-multiply wrote it twice);
+        # the same values, a sign flip being exact
+        neg = -angles
+        return torch.cat([neg if copy % 2 else angles for copy in range(self.scale)], dim=1)
 
     def angle_mask(self, role: str) -> torch.Tensor:
         return self.base.angle_mask(role).repeat(self.scale)
