@@ -238,9 +238,8 @@ class PennyLaneEngine(Engine):
     def _torch_probs(self, circuit: QIDEP, angles: torch.Tensor) -> torch.Tensor:
         """Outcome probabilities ``[B, 2^n]`` of the noisy circuit, the same channels in the same order as
         :meth:`_body` (one-qubit depolarizing deferred to the next CZ, as there)."""
-        angles = angles.to(torch.float64)  # once, not per gate
         if self.snapshot is not None:
-            return self._torch_device_probs(circuit, angles)
+            return self._torch_device_probs(circuit, angles.to(torch.float64))  # once, not per gate
         n, dep = circuit.n_qubits, self.depolarizing
         defer = dep is not None and self._defer_depolarizing
         if self._one_transfer is None:  # the same fixed matrices in every call
@@ -248,7 +247,8 @@ class PennyLaneEngine(Engine):
         one = self._one_transfer
         two = self._relaxation_kraus(2)
         prog = density.Program(n, angles.shape[0])
-        columns = angles.T.contiguous()  # one contiguous row per gate angle (the simulator's batch is last)
+        # float64 and one contiguous row per gate angle (the simulator's batch is last), in one copy
+        columns = angles.T.to(torch.float64, memory_format=torch.contiguous_format).contiguous()
         survival = [1.0] * n
 
         def flush_depolarizing(wire):
