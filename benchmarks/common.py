@@ -8,15 +8,16 @@ import time
 import torch
 
 
-def median_time(fn, repeats: int) -> float:
+def median_time(fn, repeats: int, clock=time.perf_counter) -> float:
     """Median wall time of ``fn()`` over ``repeats`` calls, after one warm-up call
-    (QNode construction, transpiling, caches)."""
+    (QNode construction, transpiling, caches). ``clock=time.process_time`` measures this process's
+    CPU time instead, which other jobs on a shared machine disturb less."""
     fn()
     times = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        times.append(time.perf_counter() - t)
+        times.append(clock() - t)
     return statistics.median(times)
 
 
@@ -28,7 +29,7 @@ def critic_batch(circuit, n_inputs: int, seed: int = 0):
     return x, w
 
 
-def timed_update(backend, method, circuit, n_inputs: int, repeats: int) -> tuple[float, int]:
+def timed_update(backend, method, circuit, n_inputs: int, repeats: int, clock=time.perf_counter) -> tuple[float, int]:
     """``(median seconds, circuits)`` of one critic update (forward + backward of ``n_inputs`` inputs)."""
     x, w = critic_batch(circuit, n_inputs)
 
@@ -36,7 +37,7 @@ def timed_update(backend, method, circuit, n_inputs: int, repeats: int) -> tuple
         x.grad = w.grad = None
         backend.expvals(circuit, x, w, method).sum().backward()
 
-    seconds = median_time(step, repeats)
+    seconds = median_time(step, repeats, clock)
     backend.stats.reset()
     step()
     return seconds, backend.stats.circuits

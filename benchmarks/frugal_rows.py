@@ -8,21 +8,26 @@ call for all scale factors beside one call per scale (the path before). Targets
 circuits and 1/3 of its time on the PennyLane noisy path; ZNE (3 scales) at most
 3.5x the unmitigated update.
 
-    python benchmarks/frugal_rows.py [--inputs 500] [--repeats 3] [--no-aer] [--mitigation-only] [--json]
+    python benchmarks/frugal_rows.py [--inputs 500] [--repeats 3] [--no-aer] [--mitigation-only] [--cpu-time] [--json]
+
+``--cpu-time`` times this process's CPU time (``time.process_time``) instead of wall time: on a
+machine shared with other jobs the wall-time ratios swing by 2x from run to run.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
+import time
 import warnings
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import timed_update  # noqa: E402
+from common import timed_update as _timed_update  # noqa: E402
 
 import qnav  # noqa: E402
 from qnav.gradients import SPSA, FiniteDiff  # noqa: E402
@@ -64,8 +69,11 @@ def _row(engine, label, method, mitigation, result, base, base_name, target=None
     }
 
 
-def frugal_rows(n_inputs: int = 500, repeats: int = 3, aer: bool = True, estimators: bool = True) -> list[dict]:
+def frugal_rows(
+    n_inputs: int = 500, repeats: int = 3, aer: bool = True, estimators: bool = True, clock=time.perf_counter
+) -> list[dict]:
     warnings.filterwarnings("ignore", message=".*(no gate noise|no readout error).*", category=UserWarning)
+    timed_update = functools.partial(_timed_update, clock=clock)
     circuit = qnav.QIDEP(2, 1, 6)
     label, kwargs = NOISY
     rows = []
@@ -122,13 +130,16 @@ def main(argv=None):
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--no-aer", action="store_true", help="skip the Aer device rows")
     parser.add_argument("--mitigation-only", action="store_true", help="only the mitigation rows and their baselines")
+    parser.add_argument("--cpu-time", action="store_true", help="time process CPU time instead of wall time")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    rows = frugal_rows(args.inputs, args.repeats, aer=not args.no_aer, estimators=not args.mitigation_only)
+    clock = time.process_time if args.cpu_time else time.perf_counter
+    rows = frugal_rows(args.inputs, args.repeats, aer=not args.no_aer, estimators=not args.mitigation_only, clock=clock)
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
-        print(f"critic update: {args.inputs} inputs, 2 qubits, 1 layer; median of {args.repeats}")
+        what = "CPU time" if args.cpu_time else "wall time"
+        print(f"critic update: {args.inputs} inputs, 2 qubits, 1 layer; median {what} of {args.repeats}")
         print_rows(rows)
 
 
