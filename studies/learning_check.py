@@ -33,12 +33,23 @@ import numpy as np
 
 from qnav.study import Preset, Variant, executor_options, plot_curves, run_dir_for, run_study, study_main
 
-# The training settings under test, on top of TrainConfig's defaults (every variant alike).
-TRAINING: dict = {"scene_sampling": "failures"}
+# The training settings under test, on top of TrainConfig's defaults (every variant alike): decisions
+# every 0.5 s with 10 km/h speed steps (the scripted yielding driver passes all 615 training scenes
+# there, against 95.6 % at 0.2 s / 5 km/h), the pedestrian-speed channel, failure replay, 16 envs per
+# update and a constant entropy bonus (docs/learning-check.md, "Learning to yield").
+TRAINING: dict = {
+    "num_envs": 16,
+    "scene_sampling": "failures",
+    "failure_fraction": 0.5,
+    "entropy_coef": 0.005,
+    "entropy_coef_final": 0.005,
+}
+# the env settings under test, in the presets (the scripted reference rows play the preset's env)
+ENV = {"policy_frequency": 2, "max_steps": 50, "speed_step_kmh": 10.0, "ped_speed_channel": True}
 PRESETS = {
-    "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=4, env={"max_steps": 25}, checkpoint_every=2),
-    "quick": Preset(episodes=5000, seeds=(0, 1, 2), window=100, eval_limit=414),
-    "paper": Preset(episodes=10000, seeds=(0, 1, 2), window=200, eval_limit=None),
+    "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=4, env={**ENV, "max_steps": 10}, checkpoint_every=2),
+    "quick": Preset(episodes=10000, seeds=(0, 1, 2), window=100, eval_limit=414, env=ENV),
+    "paper": Preset(episodes=10000, seeds=(0, 1, 2), window=200, eval_limit=None, env=ENV),
 }
 REDUCED = {"qubits": 2, "layers": 1, "latent_dim": 6}
 NOISY = {"diff_method": "parameter-shift", "backend": "depolarizing", "p1": 0.001, "p2": 0.01}
