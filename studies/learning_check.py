@@ -237,13 +237,14 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     n_train = "all" if train_limit(preset) is None else f"an even spread of {train_limit(preset)}"
     n_test = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
     settings = ", ".join(f"`{k}={v}`" for k, v in TRAINING.items()) or "none"
+    env = ", ".join(f"`{k}={v}`" for k, v in preset.env.items()) or "none"
     table = markdown(rows + references)
     lines = [
         "# Learning check: learning to yield",
         "",
         f"Scenario 1, {preset.episodes} episodes, seeds {list(preset.seeds)}, `qnav train` defaults plus "
-        f"{settings}. Every final agent is evaluated greedily on {n_train} training scenes and on {n_test} "
-        "test scenes. Criterion: "
+        f"{settings}; env settings {env}. Every final agent is evaluated greedily on {n_train} training scenes "
+        f"and on {n_test} test scenes. Criterion: "
         + ", ".join(f"{k} {op} {t:g} %" for k, (op, t) in CRITERION.items())
         + ". Yield-required: the training scenes where a cruise at 50 km/h collides.",
         "",
