@@ -138,10 +138,17 @@ class TrainConfig:
     )
     # which training scene an episode plays (qnav.scene_sampling); evaluation always plays the full grids
     scene_sampling: str = setting(
-        "uniform", "uniform over the training grid, or replay scenes whose last attempt failed", choices=SCENE_SAMPLING
+        "uniform",
+        "uniform over the training grid, replay scenes whose last attempt failed (failures), or prioritized "
+        "level replay over the last attempts' failure rate with staleness (plr)",
+        choices=SCENE_SAMPLING,
     )
     failure_fraction: float = setting(
-        0.5, "share of episodes that replay a failed scene (--scene-sampling failures)", min=0, max=1
+        0.5, "share of episodes that replay a failed scene (--scene-sampling failures or plr)", min=0, max=1
+    )
+    replay_window: int = setting(4, "attempts per scene whose failure rate is its plr score (plr only)", min=1)
+    replay_staleness: float = setting(
+        0.1, "weight of the staleness term in plr's replay distribution (plr only)", min=0, max=1
     )
     # bookkeeping
     checkpoint_every: int = setting(10, "episodes between resumable checkpoints", min=1)
@@ -185,11 +192,14 @@ class TrainConfig:
         else:
             self._check_backend()
             self._check_frugal()
-        if self.scene_sampling != "failures" and self.failure_fraction != _default("failure_fraction"):
+        if self.scene_sampling == "uniform" and self.failure_fraction != _default("failure_fraction"):
             raise ConfigError(
                 "failure_fraction",
-                f"failure_fraction applies to scene_sampling 'failures' only, not {self.scene_sampling!r}",
+                "failure_fraction applies to scene_sampling 'failures' or 'plr' only, not 'uniform'",
             )
+        for name in ("replay_window", "replay_staleness"):
+            if self.scene_sampling != "plr" and getattr(self, name) != _default(name):
+                raise ConfigError(name, f"{name} applies to scene_sampling 'plr' only, not {self.scene_sampling!r}")
         from .envs.env_config import validate_env_config  # unknown keys, types and ranges of the env
 
         try:

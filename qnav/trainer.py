@@ -166,6 +166,8 @@ class TrainState:
                 np.random.default_rng(int(scene_seed)),
                 config.scene_sampling,
                 config.failure_fraction,
+                config.replay_window,
+                config.replay_staleness,
             ),
             RunningMoments(),
         )
