@@ -5,6 +5,9 @@
                                                                     \\--> critic -> V(h_t)
 
 The critic's gradient flows into the LSTM and the encoder, as in the paper's architecture.
+
+``actor_input="hidden+features"`` (not the paper's) feeds the actor the step's CNN features and scalars
+beside ``h_t``; the critic still reads ``h_t`` only (its input is bounded by the qubits, the actor's is not).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from torch import nn
 from .critic import ClassicalCritic, QuantumCritic
 
 NUM_ACTIONS = 3
+ACTOR_INPUTS = ("hidden", "hidden+features")
 
 
 class FeatureEncoder(nn.Module):
@@ -56,15 +60,32 @@ class Actor(nn.Module):
 class Agent(nn.Module):
     """``critic=None`` builds the actor part only (evaluation drives with the actor alone)."""
 
-    def __init__(self, grid_shape, num_scalars: int, latent_dim: int, critic: nn.Module | None, feature_dim: int = 32):
+    def __init__(
+        self,
+        grid_shape,
+        num_scalars: int,
+        latent_dim: int,
+        critic: nn.Module | None,
+        feature_dim: int = 32,
+        actor_input: str = "hidden",
+    ):
         super().__init__()
         if critic is not None and not isinstance(critic, (QuantumCritic, ClassicalCritic)):
             raise TypeError(f"critic must be a QuantumCritic, ClassicalCritic or None, got {type(critic).__name__}")
+        if actor_input not in ACTOR_INPUTS:
+            raise ValueError(f"actor_input {actor_input!r} is not one of {ACTOR_INPUTS}")
         self.latent_dim = latent_dim
+        self.actor_input = actor_input
         self.encoder = FeatureEncoder(tuple(grid_shape), feature_dim)
         self.lstm = nn.LSTMCell(feature_dim + num_scalars, latent_dim)
-        self.actor = Actor(latent_dim)
+        extra = feature_dim + num_scalars if actor_input == "hidden+features" else 0
+        self.actor = Actor(latent_dim + extra)
         self.critic = critic
+
+    def _logits(self, h: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        if self.actor_input == "hidden+features":
+            return self.actor(torch.cat([h, features], dim=1))
+        return self.actor(h)
 
     def initial_state(self, batch: int = 1):
         zeros = torch.zeros(batch, self.latent_dim, dtype=self.lstm.weight_hh.dtype)
@@ -74,7 +95,7 @@ class Agent(nn.Module):
         """One time step for a batch of environments: ``(logits, h, new_state)``."""
         features = torch.cat([self.encoder(grid), scalars], dim=1)
         h, c = self.lstm(features, state)
-        return self.actor(h), h, (h, c)
+        return self._logits(h, features), h, (h, c)
 
     def unroll(self, grids: torch.Tensor, scalars: torch.Tensor):
         """Replay one episode ``[T, ...]``: ``(logits [T, 3], h [T, latent])`` (see :meth:`unroll_episodes`)."""
@@ -99,4 +120,4 @@ class Agent(nn.Module):
             hs.append(state[0])
         steps = torch.stack(hs)  # [T_max, episodes, latent]
         h = torch.cat([steps[:n, i] for i, n in enumerate(lengths)])
-        return self.actor(h), h
+        return self._logits(h, features), h

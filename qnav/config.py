@@ -16,6 +16,7 @@ import types
 import typing
 from dataclasses import dataclass, field
 
+from .agent import ACTOR_INPUTS
 from .backends import BACKENDS, DIFF_METHODS
 from .backends.registry import ENGINES
 from .backends.runtime import RUNTIME_MODES
@@ -71,6 +72,10 @@ class TrainConfig:
     layers: int = setting(1, "variational layers of the QIDEP circuit", quantum=True, min=1)
     latent_dim: int = setting(6, "LSTM hidden size = critic input size", min=1)
     feature_dim: int = setting(32, "CNN feature size", min=1)
+    # what the actor reads: the LSTM state (the paper), or also the step's CNN features and scalars
+    actor_input: str = setting(
+        "hidden", "actor input: the LSTM state (paper) or hidden+features (also the CNN features)", choices=ACTOR_INPUTS
+    )
     # quantum backend (navq only); the backend factory checks how they combine
     backend: str = setting("exact", "quantum backend (base noise model)", quantum=True, choices=BACKENDS)
     engine: str = setting("pennylane", "simulator that executes the circuit", quantum=True, choices=tuple(ENGINES))

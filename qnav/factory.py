@@ -46,6 +46,7 @@ def make_agent(config: TrainConfig, env: PedestrianCrossingEnv, *, critic: bool 
             config.latent_dim,
             make_critic(config) if critic else None,
             config.feature_dim,
+            config.actor_input,
         )
 
 

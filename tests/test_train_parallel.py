@@ -60,8 +60,9 @@ def test_lockstep_rollout_equals_playing_each_env_on_its_own():
         collect_episodes(envs()[:2], agent, scenes, torch.Generator(), seeds)
 
 
-def _reference_unroll(agent, grids, scalars):
-    """One episode through the encoder, the LSTM step by step and the actor, on its own."""
+def _reference_unroll(agent, grids, scalars, actor_input="hidden"):
+    """One episode through the encoder, the LSTM step by step and the actor, on its own; with
+    ``hidden+features`` the actor reads [h_t, CNN features_t, scalars_t]."""
     features = torch.cat([agent.encoder(grids), scalars], dim=1)
     state = agent.initial_state(1)
     hs = []
@@ -69,11 +70,13 @@ def _reference_unroll(agent, grids, scalars):
         state = agent.lstm(features[t : t + 1], state)
         hs.append(state[0])
     h = torch.cat(hs)
-    return agent.actor(h), h
+    actor_in = torch.cat([h, features], dim=1) if actor_input == "hidden+features" else h
+    return agent.actor(actor_in), h
 
 
-def test_batched_replay_equals_replaying_each_episode_alone():
-    config = TrainConfig(model="nava2c", seed=2)
+@pytest.mark.parametrize("actor_input", ["hidden", "hidden+features"])
+def test_batched_replay_equals_replaying_each_episode_alone(actor_input):
+    config = TrainConfig(model="nava2c", seed=2, actor_input=actor_input)
     env = make_env(config)
     agent = make_agent(config, env)
     gen = torch.Generator().manual_seed(0)
@@ -85,13 +88,22 @@ def test_batched_replay_equals_replaying_each_episode_alone():
     (logits.sum() + h.square().sum()).backward()
     batched = {n: p.grad.clone() for n, p in agent.named_parameters() if not n.startswith("critic.")}
     agent.zero_grad()
-    ref = [_reference_unroll(agent, g, s) for g, s in zip(grids, scalars, strict=True)]
+    ref = [_reference_unroll(agent, g, s, actor_input) for g, s in zip(grids, scalars, strict=True)]
     ref_logits, ref_h = torch.cat([r[0] for r in ref]), torch.cat([r[1] for r in ref])
     (ref_logits.sum() + ref_h.square().sum()).backward()
     assert logits.shape == (sum(lengths), 3) and h.shape == (sum(lengths), config.latent_dim)
     assert torch.allclose(logits, ref_logits, atol=1e-6) and torch.allclose(h, ref_h, atol=1e-6)
     for name, grad in batched.items():
         assert torch.allclose(grad, dict(agent.named_parameters())[name].grad, atol=1e-5, rtol=1e-5), name
+    # the rollout's step-by-step logits are the replay's (the policy loss's log-probs rely on it)
+    with torch.no_grad():
+        state, stepped = agent.initial_state(1), []
+        for t in range(lengths[1]):
+            step_logits, _, state = agent.step(grids[1][t : t + 1], scalars[1][t : t + 1], state)
+            stepped.append(step_logits)
+    assert torch.allclose(torch.cat(stepped), logits[lengths[0] : lengths[0] + lengths[1]], atol=1e-6)
+    width = config.latent_dim + (config.feature_dim + n_scalars if actor_input == "hidden+features" else 0)
+    assert agent.actor.net[0].in_features == width
 
 
 def test_one_update_on_n_episodes_is_the_mean_of_their_a2c_losses(tmp_path):
