@@ -35,12 +35,15 @@ from qnav.study import Preset, Variant, executor_options, plot_curves, run_dir_f
 
 # The training settings under test, on top of TrainConfig's defaults (every variant alike): decisions
 # every 0.5 s with 10 km/h speed steps (the scripted yielding driver passes all 615 training scenes
-# there, against 95.6 % at 0.2 s / 5 km/h), the pedestrian-speed channel, failure replay, 16 envs per
-# update and a constant entropy bonus (docs/learning-check.md, "Learning to yield").
+# there, against 95.6 % at 0.2 s / 5 km/h), the pedestrian-speed channel, prioritized level replay over
+# the last 4 attempts (a scene stays in the replay set while the agent learns it), an actor that reads
+# the CNN features beside the LSTM state, 16 envs per update and a constant entropy bonus
+# (docs/learning-check.md, "Learning to yield").
 TRAINING: dict = {
     "num_envs": 16,
-    "scene_sampling": "failures",
+    "scene_sampling": "plr",
     "failure_fraction": 0.5,
+    "actor_input": "hidden+features",
     "entropy_coef": 0.005,
     "entropy_coef_final": 0.005,
 }
@@ -108,6 +111,14 @@ def row_from(model: str, seed, episodes, train: dict, test: dict) -> dict:
         "test_near_miss": round(test["near_miss_rate_pct"], 2),
         "ttg_s": round(test["time_to_goal_s"], 2),
     }
+
+
+def late_explained_variance(run_dir: Path, last: int = 1000) -> float:
+    """Mean ``value_explained_variance`` over a run's last ``last`` training episodes (nan if none)."""
+    with open(Path(run_dir) / "metrics.csv") as f:
+        values = [float(r["value_explained_variance"]) for r in csv.DictReader(f)][-last:]
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
 
 
 def greedy_evaluation(run_dir: Path, grid: str, limit: int | None) -> dict:
@@ -252,7 +263,20 @@ def learning_check(preset: Preset, out: Path, args) -> str:
         "",
         "Criterion met: " + "; ".join(f"{name} {n} of {len(preset.seeds)} seeds" for name, n in met.items()) + ".",
         "",
-        "Training curves (sampled actions; with `scene_sampling=failures` a share of the episodes replays "
+        "The critic's explained variance of its value targets (`value_explained_variance` in metrics.csv), "
+        "mean over the last 1000 training episodes (0: the values carry no information about the return; the "
+        "critic is then a constant baseline):",
+        "",
+        "| model | " + " | ".join(f"seed {seed}" for seed in preset.seeds) + " |",
+        "|---|" + "---|" * len(preset.seeds),
+        *(
+            f"| {v.name} | "
+            + " | ".join(f"{late_explained_variance(run_dir_for(out, v, seed)):.3f}" for seed in preset.seeds)
+            + " |"
+            for v in VARIANTS
+        ),
+        "",
+        "Training curves (sampled actions; with scene replay (`failures`, `plr`) a share of the episodes replays "
         "failed scenes, so training rates are lower than on the uniform grid):",
         "",
         "![final agents](final_agents.png)",
