@@ -79,6 +79,7 @@ COLUMNS = (
     "ttg_s",
 )
 REFERENCE_SPEED_KMH = 50
+PROBE_EPISODES = 48
 
 
 def slug(name: str) -> str:
@@ -119,6 +120,51 @@ def late_explained_variance(run_dir: Path, last: int = 1000) -> float:
         values = [float(r["value_explained_variance"]) for r in csv.DictReader(f)][-last:]
     finite = [v for v in values if np.isfinite(v)]
     return float(np.mean(finite)) if finite else float("nan")
+
+
+def affine_explained_variance(features: np.ndarray, targets: np.ndarray) -> float:
+    """``1 - Var(residual) / Var(targets)`` of the least-squares affine fit of ``targets`` on ``features``
+    ``[N, k]``: how much of the return any affine read-out of these features could explain."""
+    design = np.c_[features, np.ones(len(features))]
+    coef, *_ = np.linalg.lstsq(design, targets, rcond=None)
+    return float(1.0 - np.var(targets - design @ coef) / np.var(targets))
+
+
+def critic_probe(run_dir: Path, episodes: int = 48, seed: int = 0) -> dict:
+    """What the final critic and its input carry about the return, on ``episodes`` training episodes
+    played with sampled actions (scenes drawn uniformly, fixed seeds): the explained variance of the
+    discounted return-to-go (the run's gamma, raw rewards) by an affine fit on the critic's values
+    (``ev_values``) and on the LSTM state it reads (``ev_hidden``, the most any critic head on h could
+    reach linearly), and the LSTM state's spread (``hidden_std``, mean over its dimensions of the
+    per-dimension standard deviation over the steps)."""
+    import torch
+
+    from qnav.factory import load_agent
+    from qnav.rollout import collect_episode
+
+    agent, config, env = load_agent(run_dir)
+    scenes = env.train_scenes()
+    rng = np.random.default_rng(seed)
+    hidden, values, returns = [], [], []
+    for k in range(episodes):
+        scene = tuple(scenes[rng.integers(len(scenes))])
+        episode = collect_episode(env, agent, scene, torch.Generator().manual_seed(seed + k), seed=seed + k)
+        with torch.no_grad():
+            _, h = agent.unroll(episode.grids, episode.scalars)
+            v = agent.critic(h).squeeze(-1)
+        to_go, acc = np.zeros(len(episode.rewards)), 0.0
+        for t in range(len(to_go) - 1, -1, -1):
+            acc = float(episode.rewards[t]) + config.gamma * acc
+            to_go[t] = acc
+        hidden.append(h.numpy())
+        values.append(v.numpy())
+        returns.append(to_go)
+    h, v, g = np.concatenate(hidden), np.concatenate(values), np.concatenate(returns)
+    return {
+        "ev_values": affine_explained_variance(v[:, None], g),
+        "ev_hidden": affine_explained_variance(h, g),
+        "hidden_std": float(h.std(axis=0).mean()),
+    }
 
 
 def greedy_evaluation(run_dir: Path, grid: str, limit: int | None) -> dict:
@@ -250,6 +296,15 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     settings = ", ".join(f"`{k}={v}`" for k, v in TRAINING.items()) or "none"
     env = ", ".join(f"`{k}={v}`" for k, v in preset.env.items()) or "none"
     table = markdown(rows + references)
+    probe_lines = []
+    for v in VARIANTS:
+        for seed in preset.seeds:
+            run_dir = run_dir_for(out, v, seed)
+            probe = critic_probe(run_dir, PROBE_EPISODES)
+            probe_lines.append(
+                f"| {v.name} | {seed} | {late_explained_variance(run_dir):.3f} | {probe['ev_values']:.3f} | "
+                f"{probe['ev_hidden']:.3f} | {probe['hidden_std']:.3f} |"
+            )
     lines = [
         "# Learning check: learning to yield",
         "",
@@ -263,18 +318,17 @@ def learning_check(preset: Preset, out: Path, args) -> str:
         "",
         "Criterion met: " + "; ".join(f"{name} {n} of {len(preset.seeds)} seeds" for name, n in met.items()) + ".",
         "",
-        "The critic's explained variance of its value targets (`value_explained_variance` in metrics.csv), "
-        "mean over the last 1000 training episodes (0: the values carry no information about the return; the "
-        "critic is then a constant baseline):",
+        "What the critics learnt. Late EV: the critic's explained variance of its value targets "
+        "(`value_explained_variance` in metrics.csv), mean over the last 1000 training episodes (0: the values "
+        "carry no information about the return, and the critic is a constant baseline). Probe (final agent, "
+        f"{PROBE_EPISODES} training episodes with sampled actions, `critic_probe`): EV of the discounted "
+        "return-to-go by an affine fit on the critic's values and on the LSTM state the critic reads (the most "
+        "any linear head on that state could explain), and the LSTM state's spread (mean per-dimension "
+        "standard deviation over the steps).",
         "",
-        "| model | " + " | ".join(f"seed {seed}" for seed in preset.seeds) + " |",
-        "|---|" + "---|" * len(preset.seeds),
-        *(
-            f"| {v.name} | "
-            + " | ".join(f"{late_explained_variance(run_dir_for(out, v, seed)):.3f}" for seed in preset.seeds)
-            + " |"
-            for v in VARIANTS
-        ),
+        "| model | seed | late EV | probe EV, values | probe EV, LSTM state | LSTM state spread |",
+        "|---|---|---|---|---|---|",
+        *probe_lines,
         "",
         "Training curves (sampled actions; with scene replay (`failures`, `plr`) a share of the episodes replays "
         "failed scenes, so training rates are lower than on the uniform grid):",

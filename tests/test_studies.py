@@ -189,6 +189,20 @@ def test_learning_check_rows_and_criterion():
         assert not module.meets({**row, key: worse}), key
 
 
+def test_learning_check_affine_explained_variance():
+    module = _load("learning_check")
+    rng = np.random.default_rng(0)
+    features = rng.normal(size=(4000, 3))
+    signal = features @ np.array([0.5, -2.0, 1.0]) + 3.0
+    assert module.affine_explained_variance(features, signal) == pytest.approx(1.0, abs=1e-12)
+    # signal + independent noise of equal variance: EV = Var(signal) / (Var(signal) + Var(noise)) = 1/2,
+    # within a few sampling standard errors (about 0.01 at N = 4000)
+    noisy = signal + rng.normal(scale=signal.std(), size=len(signal))
+    assert module.affine_explained_variance(features, noisy) == pytest.approx(0.5, abs=0.05)
+    # unrelated features explain only chance: about k / N
+    assert module.affine_explained_variance(rng.normal(size=(4000, 3)), noisy) < 0.01
+
+
 def test_learning_check_agent_copy_is_small_and_evaluable(tmp_path):
     from qnav.cli import main
 
