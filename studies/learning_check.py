@@ -35,15 +35,14 @@ from qnav.study import Preset, Variant, executor_options, plot_curves, run_dir_f
 
 # The training settings under test, on top of TrainConfig's defaults (every variant alike): decisions
 # every 0.5 s with 10 km/h speed steps (the scripted yielding driver passes all 615 training scenes
-# there, against 95.6 % at 0.2 s / 5 km/h), the pedestrian-speed channel, prioritized level replay over
-# the last 4 attempts (a scene stays in the replay set while the agent learns it), an actor that reads
-# the CNN features beside the LSTM state, 16 envs per update and a constant entropy bonus
-# (docs/learning-check.md, "Learning to yield").
+# there, against 95.6 % at 0.2 s / 5 km/h), the pedestrian-speed channel, failure replay, 16 envs per
+# update and a constant entropy bonus (docs/learning-check.md, "Learning to yield"). The third round's
+# prioritized level replay and feature-reading actor (`scene_sampling="plr"`, `actor_input=
+# "hidden+features"`) did no better there (1 of 3 NavA2C seeds, Nav-Q seed 0 not), so these stay.
 TRAINING: dict = {
     "num_envs": 16,
-    "scene_sampling": "plr",
+    "scene_sampling": "failures",
     "failure_fraction": 0.5,
-    "actor_input": "hidden+features",
     "entropy_coef": 0.005,
     "entropy_coef_final": 0.005,
 }
