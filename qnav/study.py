@@ -111,6 +111,23 @@ def _run_star(args):
     return execute_run(*args)
 
 
+def _exit_with_parent(parent_pid: int, poll_s: float = 1.0) -> None:
+    """Pool-worker initializer: a daemon thread ends this worker once its parent (the study) is gone.
+
+    A study killed with SIGTERM or SIGKILL cannot shut its pool down, and its spawned workers would
+    go on training their runs, holding each run's lock against the resumed study. Ending the worker
+    mid-run loses nothing: the run resumes from its last checkpoint."""
+    import threading
+    import time
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
 def execute(
     jobs: list[tuple],
     executor: str = "local",
@@ -159,7 +176,10 @@ def execute(
                 import multiprocessing as mp
 
                 with ProcessPoolExecutor(
-                    max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn")
+                    max_workers=min(workers, len(jobs)),
+                    mp_context=mp.get_context("spawn"),
+                    initializer=_exit_with_parent,
+                    initargs=(os.getpid(),),
                 ) as pool:
                     for future in as_completed([pool.submit(_run_star, job) for job in jobs]):
                         future.result()

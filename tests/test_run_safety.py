@@ -325,3 +325,42 @@ def test_read_checkpoint_refuses_a_file_that_is_not_a_checkpoint(tmp_path):
     torch.save({"episode": 1}, path)
     with pytest.raises(RunDirError, match="not a qnav checkpoint"):
         RunDir(tmp_path).read_checkpoint(path)
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] == "Z"  # a zombie has exited
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads process states from /proc")
+def test_study_pool_workers_end_when_the_study_is_killed():
+    """A study killed with SIGKILL leaves no worker training on (and holding its run's lock)."""
+    import signal
+    import time
+
+    script = (
+        "import multiprocessing as mp, os, time\n"
+        "from concurrent.futures import ProcessPoolExecutor\n"
+        "from qnav.study import _exit_with_parent\n"
+        "if __name__ == '__main__':\n"
+        "    pool = ProcessPoolExecutor(1, mp_context=mp.get_context('spawn'), initializer=_exit_with_parent,\n"
+        "                               initargs=(os.getpid(),))\n"
+        "    print(pool.submit(os.getpid).result(), flush=True)\n"
+        "    pool.submit(time.sleep, 120)\n"
+        "    time.sleep(120)\n"
+    )
+    study = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        worker = int(study.stdout.readline())
+        assert not _gone(worker)
+        os.kill(study.pid, signal.SIGKILL)
+        study.wait()
+        deadline = time.monotonic() + 15
+        while not _gone(worker) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert _gone(worker), "the pool worker outlived its killed study"
+    finally:
+        study.kill()
