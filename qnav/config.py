@@ -20,6 +20,7 @@ from .agent import ACTOR_INPUTS
 from .backends import BACKENDS, DIFF_METHODS
 from .backends.registry import ENGINES
 from .backends.runtime import RUNTIME_MODES
+from .critic import INPUT_NORMS
 from .gradients import DEFAULT_EPSILON
 from .mitigation import MITIGATION_CHOICES, parse_scales
 from .noise import GateError
@@ -75,6 +76,12 @@ class TrainConfig:
     # what the actor reads: the LSTM state (the paper), or also the step's CNN features and scalars
     actor_input: str = setting(
         "hidden", "actor input: the LSTM state (paper) or hidden+features (also the CNN features)", choices=ACTOR_INPUTS
+    )
+    critic_input_norm: str = setting(
+        "none",
+        "standardise each critic input dimension before the encoding (batch: BatchNorm1d statistics)",
+        quantum=True,
+        choices=INPUT_NORMS,
     )
     # quantum backend (navq only); the backend factory checks how they combine
     backend: str = setting("exact", "quantum backend (base noise model)", quantum=True, choices=BACKENDS)
@@ -252,6 +259,8 @@ class TrainConfig:
     def critic_options(self) -> dict:
         """Keyword arguments of :class:`qnav.QuantumCritic` beyond circuit, backend and diff_method."""
         options = {}
+        if self.critic_input_norm != "none":
+            options["input_norm"] = self.critic_input_norm
         if self.diff_method == "spsa":
             options.update(spsa_directions=self.spsa_directions, spsa_epsilon=self.spsa_epsilon)
         if self.mitigation != "none":

@@ -12,6 +12,8 @@ from .circuit import QIDEP
 from .gradients import SPSA
 from .mitigation import mitigate
 
+INPUT_NORMS = ("none", "batch")
+
 
 class QuantumCritic(nn.Module):
     """Nav-Q's critic: QIDEP circuit ``<Z_j>`` then ``Linear(n, 1)``.
@@ -23,6 +25,11 @@ class QuantumCritic(nn.Module):
     also be a ready :class:`qnav.gradients.Rule`. ``mitigation`` (``"readout"``,
     ``"zne"``, ``"readout+zne"``) wraps the backend with :func:`qnav.mitigation.mitigate`
     (``zne_scales``, default 1, 3, 5), so every circuit the critic runs is mitigated.
+
+    ``input_norm="batch"`` (not the paper's) standardises each input dimension before the encoding, as
+    ``torch.nn.BatchNorm1d(affine=False)`` does: with the batch's mean and variance in training mode
+    (an update's states), with running estimates in eval mode. It lets an LSTM state whose dimensions
+    move by a few hundredths span the encoding's angles (docs/learning-check.md, third round).
     """
 
     def __init__(
@@ -35,8 +42,11 @@ class QuantumCritic(nn.Module):
         spsa_epsilon: float | None = None,
         mitigation=None,
         zne_scales=None,
+        input_norm: str = "none",
     ):
         super().__init__()
+        if input_norm not in INPUT_NORMS:
+            raise ValueError(f"input_norm {input_norm!r} is not one of {INPUT_NORMS}")
         if not isinstance(circuit, QIDEP):
             raise TypeError(f"circuit must be a qnav.QIDEP, got {type(circuit).__name__}")
         if not isinstance(backend, Backend):
@@ -54,10 +64,24 @@ class QuantumCritic(nn.Module):
         backend.engine.check_circuit(circuit)
         self.weights = nn.Parameter(torch.rand(circuit.weight_shape) * 2 * math.pi)
         self.linear = nn.Linear(circuit.n_qubits, 1)
+        # Identity holds no state, so checkpoints without input_norm load unchanged
+        self.input_norm = nn.BatchNorm1d(circuit.input_dim, affine=False) if input_norm == "batch" else nn.Identity()
+
+    def normalized(self, x: torch.Tensor, update: bool = True) -> torch.Tensor:
+        """The circuit's inputs: ``x`` through ``input_norm``; ``update=False`` leaves the running
+        estimates as they are (the noiseless twin of the diagnostics sees the same batch again)."""
+        norm = self.input_norm
+        if isinstance(norm, nn.Identity):
+            return x
+        if self.training and len(x) < 2:  # one state has no batch variance: use the running estimates
+            return nn.functional.batch_norm(x, norm.running_mean, norm.running_var, training=False, eps=norm.eps)
+        if update or not self.training:
+            return norm(x)
+        return nn.functional.batch_norm(x, None, None, training=True, eps=norm.eps)
 
     def expvals(self, x: torch.Tensor) -> torch.Tensor:
         """``<Z_j>`` ``[B, n]`` for inputs ``x [B, input_dim]``."""
-        return self.backend.expvals(self.circuit, x, self.weights, self.diff_method)
+        return self.backend.expvals(self.circuit, self.normalized(x), self.weights, self.diff_method)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.linear(self.expvals(x).to(self.linear.weight.dtype))

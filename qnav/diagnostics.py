@@ -53,7 +53,7 @@ def _exact_backend():
 def noiseless_values(critic, h: torch.Tensor) -> torch.Tensor:
     """The critic's values ``[B]`` on an exact statevector, differentiable (backprop) in ``h`` and in the
     critic's own parameter tensors."""
-    z = _exact_backend().expvals(critic.circuit, h, critic.weights, "backprop")
+    z = _exact_backend().expvals(critic.circuit, critic.normalized(h, update=False), critic.weights, "backprop")
     return critic.linear(z.to(critic.linear.weight.dtype)).squeeze(-1)
 
 

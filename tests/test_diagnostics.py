@@ -9,10 +9,11 @@ import qnav
 from qnav.diagnostics import COLUMNS, critic_diagnostics
 
 
-def _update(backend, diff_method="parameter-shift", seed=0, batch=40):
+def _update(backend, diff_method="parameter-shift", seed=0, batch=40, input_norm="none"):
     """One critic value loss on hidden states that come out of a small torch layer (as from the LSTM)."""
     torch.manual_seed(seed)
-    critic = qnav.QuantumCritic(qnav.QIDEP(2, 1, 6), backend, diff_method=diff_method).double()
+    critic = qnav.QuantumCritic(qnav.QIDEP(2, 1, 6), backend, diff_method=diff_method, input_norm=input_norm)
+    critic = critic.double()
     lstm_out = torch.nn.Linear(3, 6).double()
     h = lstm_out(torch.randn(batch, 3, dtype=torch.float64))
     values = critic(h).squeeze(1)
@@ -20,8 +21,9 @@ def _update(backend, diff_method="parameter-shift", seed=0, batch=40):
     return critic_diagnostics(critic, h, values, targets, F.smooth_l1_loss), values, targets
 
 
-def test_exact_backend_is_its_own_noiseless_twin():
-    d, _, _ = _update(qnav.make_backend("exact"))
+@pytest.mark.parametrize("input_norm", ["none", "batch"])
+def test_exact_backend_is_its_own_noiseless_twin(input_norm):
+    d, _, _ = _update(qnav.make_backend("exact"), input_norm=input_norm)
     assert set(d) == set(COLUMNS)
     assert d["value_rmse"] < 1e-12 and abs(d["value_bias"]) < 1e-12
     for part in ("weights", "head", "hidden"):
@@ -110,3 +112,34 @@ def test_a_run_written_without_the_diagnostic_columns_resumes(tmp_path):
     assert [int(r["episode"]) for r in rows] == [0, 1, 2]
     assert [r["return"] for r in rows[:2]] == [r["return"] for r in old]
     assert rows[0]["value_explained_variance"] == "" and rows[2]["value_explained_variance"] != ""
+
+
+def test_input_norm_standardises_each_dimension_and_the_twin_leaves_the_running_estimates():
+    """``input_norm="batch"`` against BatchNorm's formulas written out: batch mean and biased variance in
+    training mode, running estimates (momentum 0.1, unbiased variance) in eval mode; the diagnostics'
+    noiseless twin sees the normalised batch without updating the estimates."""
+    torch.manual_seed(1)
+    backend = qnav.make_backend("exact")
+    critic = qnav.QuantumCritic(qnav.QIDEP(2, 1, 6), backend, diff_method="backprop", input_norm="batch").double()
+    h = (0.3 + 0.02 * torch.randn(50, 6, dtype=torch.float64)).requires_grad_(True)  # an LSTM state that barely moves
+    values = critic(h).squeeze(1)
+    z = (h - h.mean(0)) / torch.sqrt(h.var(0, unbiased=False) + 1e-5)
+    by_hand = critic.linear(backend.expvals(critic.circuit, z, critic.weights, "backprop")).squeeze(1)
+    torch.testing.assert_close(values, by_hand, rtol=1e-10, atol=1e-12)
+    assert float(z.detach().std(0).min()) > 0.9  # the angles now span the encoding, not +-0.02
+    running = critic.input_norm.running_mean.clone(), critic.input_norm.running_var.clone()
+    torch.testing.assert_close(running[0], 0.1 * h.detach().mean(0))
+    torch.testing.assert_close(running[1], 0.9 + 0.1 * h.detach().var(0, unbiased=True))
+    d = critic_diagnostics(critic, h, values, torch.randn(50, dtype=torch.float64), F.smooth_l1_loss)
+    assert d["value_rmse"] < 1e-12 and d["grad_cos_hidden"] == pytest.approx(1.0, abs=1e-12)
+    assert torch.equal(critic.input_norm.running_mean, running[0]) and int(critic.input_norm.num_batches_tracked) == 1
+    critic.eval()
+    with torch.no_grad():
+        z_eval = (h - running[0]) / torch.sqrt(running[1] + 1e-5)
+        expected = critic.linear(backend.expvals(critic.circuit, z_eval, critic.weights, "backprop"))
+        torch.testing.assert_close(critic(h), expected, rtol=1e-10, atol=1e-12)
+        # a single state in training mode (no batch variance) is standardised with the running estimates
+        critic.train()
+        torch.testing.assert_close(critic(h[:1]), expected[:1], rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="input_norm 'layer'"):
+        qnav.QuantumCritic(qnav.QIDEP(2, 1, 6), backend, input_norm="layer")

@@ -204,8 +204,10 @@ def _strip_wall(rows):
         # an update finishes a multiple of 5 (6, 12) and at 14, so a kill may replay a whole update or two;
         # the first kill comes before the first periodic checkpoint (the run resumes from episode 0's)
         (["--backend", "gate-error", "--shots", "100", "--num-envs", "3", "--checkpoint-every", "5"], (2, 11)),
+        # the critic's input standardisation keeps running estimates: they must come back from the checkpoint
+        (["--critic-input-norm", "batch"], (4, 9)),
     ],
-    ids=["exact", "gate-error-shots", "3-envs-gate-error-shots"],
+    ids=["exact", "gate-error-shots", "3-envs-gate-error-shots", "input-norm"],
 )
 def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path, backend, kill_points):
     flags = [
