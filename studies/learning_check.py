@@ -129,7 +129,7 @@ def affine_explained_variance(features: np.ndarray, targets: np.ndarray) -> floa
     return float(1.0 - np.var(targets - design @ coef) / np.var(targets))
 
 
-def critic_probe(run_dir: Path, episodes: int = 48, seed: int = 0) -> dict:
+def critic_probe(run_dir: Path, episodes: int = PROBE_EPISODES, seed: int = 0) -> dict:
     """What the final critic and its input carry about the return, on ``episodes`` training episodes
     played with sampled actions (scenes drawn uniformly, fixed seeds): the explained variance of the
     discounted return-to-go (the run's gamma, raw rewards) by an affine fit on the critic's values
@@ -140,6 +140,7 @@ def critic_probe(run_dir: Path, episodes: int = 48, seed: int = 0) -> dict:
 
     from qnav.factory import load_agent
     from qnav.rollout import collect_episode
+    from qnav.trainer import discounted_returns
 
     agent, config, env = load_agent(run_dir)
     scenes = env.train_scenes()
@@ -151,13 +152,9 @@ def critic_probe(run_dir: Path, episodes: int = 48, seed: int = 0) -> dict:
         with torch.no_grad():
             _, h = agent.unroll(episode.grids, episode.scalars)
             v = agent.critic(h).squeeze(-1)
-        to_go, acc = np.zeros(len(episode.rewards)), 0.0
-        for t in range(len(to_go) - 1, -1, -1):
-            acc = float(episode.rewards[t]) + config.gamma * acc
-            to_go[t] = acc
         hidden.append(h.numpy())
         values.append(v.numpy())
-        returns.append(to_go)
+        returns.append(discounted_returns(episode.rewards.double(), config.gamma).numpy())
     h, v, g = np.concatenate(hidden), np.concatenate(values), np.concatenate(returns)
     return {
         "ev_values": affine_explained_variance(v[:, None], g),
@@ -299,7 +296,7 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     for v in VARIANTS:
         for seed in preset.seeds:
             run_dir = run_dir_for(out, v, seed)
-            probe = critic_probe(run_dir, PROBE_EPISODES)
+            probe = critic_probe(run_dir)
             probe_lines.append(
                 f"| {v.name} | {seed} | {late_explained_variance(run_dir):.3f} | {probe['ev_values']:.3f} | "
                 f"{probe['ev_hidden']:.3f} | {probe['hidden_std']:.3f} |"

@@ -248,7 +248,7 @@ class PennyLaneEngine(Engine):
         two = self._relaxation_kraus(2)
         prog = density.Program(n, angles.shape[0])
         # float64 and one contiguous row per gate angle (the simulator's batch is last), in one copy
-        columns = angles.T.to(torch.float64, memory_format=torch.contiguous_format).contiguous()
+        columns = angles.T.to(torch.float64, memory_format=torch.contiguous_format)
         survival = [1.0] * n
 
         def flush_depolarizing(wire):
