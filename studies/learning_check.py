@@ -1,8 +1,9 @@
 """Learning check: do NavA2C and the reduced Nav-Q learn to yield to the pedestrian?
 
 Trains NavA2C, Nav-Q (2 qubits, 1 layer, latent 6, exact backend) and the paper's noisy Nav-Q
-(parameter-shift, depolarizing p1 0.001 / p2 0.01, gate error 0.01, 1000 shots) on the same seeds, then
-evaluates every FINAL agent greedily (the most likely action):
+(parameter-shift, depolarizing p1 0.001 / p2 0.01, gate error 0.01, 1000 shots) on the same seeds, both
+Nav-Q variants with the critic's input standardised (``critic_input_norm="batch"``), then evaluates
+every FINAL agent greedily (the most likely action):
 
 - on all training scenes (615 by default), split into the yield-required scenes (those where a
   cruise at 50 km/h collides, ``qnav.envs.yield_required``) and the rest;
@@ -56,10 +57,15 @@ PRESETS = {
 REDUCED = {"qubits": 2, "layers": 1, "latent_dim": 6}
 NOISY = {"diff_method": "parameter-shift", "backend": "depolarizing", "p1": 0.001, "p2": 0.01}
 NOISY |= {"gate_error": 0.01, "shots": 1000}
+# The quantum critic reads its input standardised per dimension (BatchNorm statistics): without it every
+# Nav-Q critic stayed a constant (explained variance <= 0.08; the atan-encoded LSTM state moved <Z> by about
+# 0.02), with it every seed's critic learnt (docs/learning-check.md, third round). NavA2C's classical
+# critic already starts with a LayerNorm.
+STANDARDISED = {"critic_input_norm": "batch"}
 VARIANTS = [
     Variant("NavA2C", {"model": "nava2c", "latent_dim": 6, **TRAINING}),
-    Variant("Nav-Q", {"model": "navq", **REDUCED, **TRAINING}),
-    Variant("Nav-Q noisy", {"model": "navq", **REDUCED, **NOISY, **TRAINING}),
+    Variant("Nav-Q", {"model": "navq", **REDUCED, **STANDARDISED, **TRAINING}),
+    Variant("Nav-Q noisy", {"model": "navq", **REDUCED, **NOISY, **STANDARDISED, **TRAINING}),
 ]
 # column: (comparison, threshold) -- the issue's criterion, percentages
 CRITERION = {"train_goal": (">=", 97.0), "train_collision": ("<=", 3.0), "yield_goal": (">=", 60.0)}
@@ -305,7 +311,9 @@ def learning_check(preset: Preset, out: Path, args) -> str:
         "# Learning check: learning to yield",
         "",
         f"Scenario 1, {preset.episodes} episodes, seeds {list(preset.seeds)}, `qnav train` defaults plus "
-        f"{settings}; env settings {env}. Every final agent is evaluated greedily on {n_train} training scenes "
+        f"{settings} (Nav-Q and Nav-Q noisy also "
+        + ", ".join(f"`{k}={v}`" for k, v in STANDARDISED.items())
+        + f"); env settings {env}. Every final agent is evaluated greedily on {n_train} training scenes "
         f"and on {n_test} test scenes. Criterion: "
         + ", ".join(f"{k} {op} {t:g} %" for k, (op, t) in CRITERION.items())
         + ". Yield-required: the training scenes where a cruise at 50 km/h collides.",
