@@ -84,18 +84,43 @@ def format_split(split: dict) -> str:
     return "\n".join(lines)
 
 
+# How a sampled evaluation draws its actions, saved with it: "per-scene" = scene i (in the order played)
+# draws from its own generator seeded seed + i, and resets its env with seed + i, so its episode is the
+# same whether it plays alone or beside others. (Evaluations saved before had one generator for all
+# scenes, played one after the other: other draws, the same distribution; studies evaluate again.)
+DRAWS = "per-scene"
+EVAL_BATCH = 16  # scenes played in lockstep, one batched actor forward per step
+
+
 @torch.no_grad()
-def run_episodes(agent, env, scenes, *, deterministic: bool, seed: int = 0, progress: bool = False) -> list[dict]:
-    """Play each scene once with the actor; per-episode outcomes."""
+def run_episodes(
+    agent, env, scenes, *, deterministic: bool, seed: int = 0, progress: bool = False, batch: int = EVAL_BATCH
+) -> list[dict]:
+    """Play each scene once with the actor; per-episode outcomes, in the order of ``scenes``.
+
+    ``batch`` scenes play in lockstep (``env`` and ``batch - 1`` copies of it), each with its own
+    action generator and env seed (:data:`DRAWS`), so the outcomes do not depend on ``batch``."""
     from tqdm import tqdm
 
-    from .rollout import collect_episode
+    from .envs import PedestrianCrossingEnv
+    from .rollout import collect_episodes
 
-    generator = torch.Generator().manual_seed(seed)
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ValueError(f"batch must be a positive integer, got {batch!r}")
+    scenes = list(scenes)
+    envs = [env] + [PedestrianCrossingEnv(config=dict(env.config)) for _ in range(min(batch, len(scenes)) - 1)]
     outcomes = []
-    for i, scene in enumerate(tqdm(scenes, disable=not progress, unit="scene", desc="eval", dynamic_ncols=True)):
-        ep = collect_episode(env, agent, scene, generator, seed=seed + i, deterministic=deterministic)
-        outcomes.append(_outcome(scene, len(ep.actions), float(ep.rewards.sum()), ep.info, ep.near_miss))
+    with tqdm(total=len(scenes), disable=not progress, unit="scene", desc="eval", dynamic_ncols=True) as bar:
+        for first in range(0, len(scenes), batch):
+            chunk = scenes[first : first + batch]
+            seeds = [seed + first + k for k in range(len(chunk))]
+            generators = [torch.Generator().manual_seed(s) for s in seeds]
+            episodes = collect_episodes(envs, agent, chunk, generators, seeds, deterministic)
+            for scene, ep in zip(chunk, episodes, strict=True):
+                outcomes.append(_outcome(scene, len(ep.actions), float(ep.rewards.sum()), ep.info, ep.near_miss))
+            bar.update(len(chunk))
+    for extra in envs[1:]:
+        extra.close()
     return outcomes
 
 
@@ -184,6 +209,7 @@ def evaluate_run(
         "deterministic": deterministic,
         "limit": limit,
         "seed": seed,
+        "draws": DRAWS,
         "metrics": metrics,
         "episodes": outcomes,
     }

@@ -38,19 +38,22 @@ class Episode:
     near_miss: bool  # a near miss at any step
 
 
-def collect_episodes(
-    envs, agent: Agent, scenes, generator: torch.Generator, seeds, deterministic: bool = False
-) -> list[Episode]:
+def collect_episodes(envs, agent: Agent, scenes, generator, seeds, deterministic: bool = False) -> list[Episode]:
     """Play one episode per scene, ``scenes[i]`` in ``envs[i]`` reset with ``seeds[i]``, all in lockstep.
 
     Every step runs the actor once on the batch of the envs still playing (an env whose episode
-    ended drops out of the batch), and draws their actions in one ``torch.multinomial`` call on
-    ``generator``, one draw per playing env in the order of ``scenes`` (or greedy). With one env
-    this is the draw sequence of playing the episodes one after the other.
+    ended drops out of the batch). ``generator``, one ``torch.Generator``: the playing envs' actions
+    are drawn in one ``torch.multinomial`` call, one draw per playing env in the order of ``scenes``
+    (training's stream; with one env this is the draw sequence of playing the episodes one after the
+    other). A list of generators, one per scene: each scene's actions come from its own generator, so
+    its episode does not depend on which scenes play beside it (evaluation). ``deterministic``: greedy.
     """
     n = len(scenes)
     if n == 0 or len(seeds) != n or len(envs) < n:
         raise ValueError(f"need one seed and one env per scene: {n} scenes, {len(seeds)} seeds, {len(envs)} envs")
+    per_scene = not isinstance(generator, torch.Generator)
+    if per_scene and len(generator) != n:
+        raise ValueError(f"need one generator per scene (or one torch.Generator): {n} scenes, {len(generator)}")
     obs = [
         env.reset(seed=seed, options={"ped_speed": scene[0], "ped_distance": scene[1]})[0]
         for env, scene, seed in zip(envs, scenes, seeds, strict=False)
@@ -68,6 +71,10 @@ def collect_episodes(
             check_finite("the actor's logits", [logits])
             if deterministic:
                 actions = logits.argmax(-1)
+            elif per_scene:
+                probs = torch.softmax(logits, -1)
+                draws = [torch.multinomial(probs[j], 1, generator=generator[i]) for j, i in enumerate(playing)]
+                actions = torch.cat(draws)
             else:
                 actions = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator)[:, 0]
         still = []

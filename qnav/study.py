@@ -69,7 +69,10 @@ def run_is_finished(run_dir: Path, config: dict | None = None, eval_limit: int |
 
 
 def _saved_eval(run_dir: Path, eval_limit: int | None, deterministic: bool = False) -> dict | None:
-    """The metrics of a saved test-grid evaluation made with these settings (seed 0), else None."""
+    """The metrics of a saved test-grid evaluation made with these settings (seed 0, and for sampled
+    actions today's :data:`qnav.evaluation.DRAWS`), else None."""
+    from .evaluation import DRAWS
+
     path = RunDir(run_dir).eval_path("test", deterministic=deterministic, limit=eval_limit)
     if not path.exists():
         return None
@@ -78,6 +81,7 @@ def _saved_eval(run_dir: Path, eval_limit: int | None, deterministic: bool = Fal
         saved.get("limit") == eval_limit
         and saved.get("seed") == 0
         and bool(saved.get("deterministic")) == deterministic
+        and (deterministic or saved.get("draws") == DRAWS)  # greedy evaluations draw nothing
     ):
         return saved["metrics"]
     return None

@@ -167,6 +167,16 @@ def test_test_grid_evaluation_is_reused_only_with_the_same_settings(tmp_path):
     assert evaluate_on_test_grid(run, 3)["episodes"] == 3  # another limit: evaluated again, its own file
     assert json.loads(RunDir(run).eval_path("test", limit=3).read_text())["limit"] == 3
     assert saved.stat().st_mtime_ns == stamp
+    # a sampled evaluation saved before per-scene draws is evaluated again; a greedy one drew nothing, kept
+    for path in (saved, RunDir(run).eval_path("test", deterministic=True, limit=2)):
+        data = json.loads(path.read_text())
+        del data["draws"]
+        path.write_text(json.dumps(data))
+    greedy_stamp = RunDir(run).eval_path("test", deterministic=True, limit=2).stat().st_mtime_ns
+    evaluate_on_test_grid(run, 2)
+    evaluate_on_test_grid(run, 2, deterministic=True)
+    assert json.loads(saved.read_text())["draws"] == "per-scene"
+    assert RunDir(run).eval_path("test", deterministic=True, limit=2).stat().st_mtime_ns == greedy_stamp
 
 
 def test_learning_check_rows_and_criterion():

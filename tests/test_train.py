@@ -175,6 +175,25 @@ def test_eval_on_a_run_with_known_outcomes(tmp_path, monkeypatch):
     assert RunDir(run).eval_path("test", limit=6).exists()  # a partial evaluation has its own file
 
 
+@pytest.mark.parametrize("deterministic", [False, True])
+def test_evaluation_outcomes_do_not_depend_on_how_many_scenes_play_in_lockstep(deterministic):
+    from qnav.envs import paper_test_scenes
+    from qnav.evaluation import run_episodes
+
+    config = TrainConfig(model="nava2c", seed=3, env={"max_steps": 30})
+    env = make_env(config)
+    agent = make_agent(config, env)
+    scenes = paper_test_scenes()[::97][:7]
+    alone = run_episodes(agent, env, scenes, deterministic=deterministic, seed=5, batch=1)
+    assert run_episodes(agent, env, scenes, deterministic=deterministic, seed=5, batch=3) == alone
+    assert run_episodes(agent, env, scenes, deterministic=deterministic, seed=5) == alone  # EVAL_BATCH, one chunk
+    if not deterministic:  # another seed draws other actions (a random-init actor: near-uniform policy)
+        other = run_episodes(agent, env, scenes, deterministic=False, seed=6, batch=3)
+        assert [o["return"] for o in other] != [o["return"] for o in alone]
+    with pytest.raises(ValueError, match="batch must be a positive integer"):
+        run_episodes(agent, env, scenes, deterministic=deterministic, batch=0)
+
+
 # -- resume --------------------------------------------------------------------------------
 
 

@@ -60,6 +60,27 @@ def test_lockstep_rollout_equals_playing_each_env_on_its_own():
         collect_episodes(envs()[:2], agent, scenes, torch.Generator(), seeds)
 
 
+def test_lockstep_rollout_with_a_generator_per_scene_equals_each_scene_played_alone():
+    # evaluation's draws: each scene from its own generator, so a scene's episode is the same beside others
+    config = TrainConfig(model="nava2c", seed=7)
+    agent = make_agent(config, make_env(config))
+    scenes, seeds = [(1.2, 20.0), (0.8, 10.0), (1.6, 30.0), (1.2, 20.0)], [11, 12, 13, 14]
+    limits = [9, 17, 4, 12]
+
+    def env(n):
+        return make_env(TrainConfig(model="nava2c", env={"max_steps": n}))
+
+    generators = [torch.Generator().manual_seed(s) for s in seeds]
+    episodes = collect_episodes([env(n) for n in limits], agent, scenes, generators, seeds)
+    for episode, scene, seed, n in zip(episodes, scenes, seeds, limits, strict=True):
+        (alone,) = _reference_rollout([env(n)], agent, [scene], torch.Generator().manual_seed(seed), [seed])
+        assert episode.actions.tolist() == alone["actions"]
+        assert torch.equal(episode.rewards, torch.tensor(alone["rewards"], dtype=torch.float32))
+    assert episodes[0].actions.tolist()[:9] != episodes[3].actions.tolist()[:9]  # same scene, other generator
+    with pytest.raises(ValueError, match="one generator per scene"):
+        collect_episodes([env(n) for n in limits], agent, scenes, generators[:3], seeds)
+
+
 def _reference_unroll(agent, grids, scalars, actor_input="hidden"):
     """One episode through the encoder, the LSTM step by step and the actor, on its own; with
     ``hidden+features`` the actor reads [h_t, CNN features_t, scalars_t]."""
