@@ -85,6 +85,7 @@ COLUMNS = (
 )
 REFERENCE_SPEED_KMH = 50
 PROBE_EPISODES = 48
+LATE_EPISODES = 1000  # the summary's "last training episodes" window
 
 
 def slug(name: str) -> str:
@@ -125,6 +126,23 @@ def late_explained_variance(run_dir: Path, last: int = 1000) -> float:
         values = [float(r["value_explained_variance"]) for r in csv.DictReader(f)][-last:]
     finite = [v for v in values if np.isfinite(v)]
     return float(np.mean(finite)) if finite else float("nan")
+
+
+def late_training(rows: list[dict], required: set, last: int = 1000) -> dict:
+    """What a run's last ``last`` training episodes did (sampled actions, replay-weighted scenes), from
+    its ``metrics.csv`` rows: yield-required episodes played and passed, the goal rate of the other
+    episodes (%, nan if none), and the mean entropy. ``required``: the yield-required ``(ped_speed,
+    ped_distance)`` scenes."""
+    rows = rows[-last:]
+    hit = [(float(r["ped_speed"]), float(r["ped_distance"])) in required for r in rows]
+    goals = [int(r["goal"]) for r in rows]
+    others = [g for g, h in zip(goals, hit, strict=True) if not h]
+    return {
+        "yield_episodes": sum(hit),
+        "yield_goals": sum(g for g, h in zip(goals, hit, strict=True) if h),
+        "other_goal_pct": 100.0 * sum(others) / len(others) if others else float("nan"),
+        "entropy": float(np.mean([float(r["entropy"]) for r in rows])) if rows else float("nan"),
+    }
 
 
 def affine_explained_variance(features: np.ndarray, targets: np.ndarray) -> float:
@@ -178,6 +196,18 @@ def greedy_evaluation(run_dir: Path, grid: str, limit: int | None) -> dict:
     if path.exists():
         return json.loads(path.read_text())["metrics"]
     return evaluate_run(run_dir, scenes=grid, deterministic=True, limit=limit, seed=0)["metrics"]
+
+
+def yield_required_set(preset: Preset) -> set:
+    """The yield-required training scenes of the preset's env, as ``(ped_speed, ped_distance)`` floats."""
+    from qnav.config import TrainConfig
+    from qnav.envs import yield_required_scenes
+    from qnav.factory import make_env
+
+    env = make_env(TrainConfig(env=preset.env))
+    required = {(float(a), float(b)) for a, b in yield_required_scenes(env.train_scenes(), env.config)}
+    env.close()
+    return required
 
 
 def reference_rows(preset: Preset) -> list[dict]:
@@ -298,7 +328,8 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     settings = ", ".join(f"`{k}={v}`" for k, v in TRAINING.items()) or "none"
     env = ", ".join(f"`{k}={v}`" for k, v in preset.env.items()) or "none"
     table = markdown(rows + references)
-    probe_lines = []
+    probe_lines, late_lines = [], []
+    required = yield_required_set(preset)
     for v in VARIANTS:
         for seed in preset.seeds:
             run_dir = run_dir_for(out, v, seed)
@@ -306,6 +337,12 @@ def learning_check(preset: Preset, out: Path, args) -> str:
             probe_lines.append(
                 f"| {v.name} | {seed} | {late_explained_variance(run_dir):.3f} | {probe['ev_values']:.3f} | "
                 f"{probe['ev_hidden']:.3f} | {probe['hidden_std']:.3f} |"
+            )
+            with open(run_dir / "metrics.csv") as f:
+                late = late_training(list(csv.DictReader(f)), required, LATE_EPISODES)
+            late_lines.append(
+                f"| {v.name} | {seed} | {late['yield_goals']} of {late['yield_episodes']} | "
+                f"{late['other_goal_pct']:.1f} | {late['entropy']:.3f} |"
             )
     lines = [
         "# Learning check: learning to yield",
@@ -333,6 +370,15 @@ def learning_check(preset: Preset, out: Path, args) -> str:
         "| model | seed | late EV | probe EV, values | probe EV, LSTM state | LSTM state spread |",
         "|---|---|---|---|---|---|",
         *probe_lines,
+        "",
+        f"The last {LATE_EPISODES} training episodes (sampled actions, scenes as the replay drew them): "
+        "yield-required episodes passed, the goal rate of the others, and the policy's mean entropy (uniform "
+        "over the 3 actions: ln 3 = 1.10). A greedy final agent turns a policy that still explores into its "
+        "most likely action at every step, which can differ from what these sampled episodes did.",
+        "",
+        "| model | seed | yield-required goals | other scenes goal % | entropy |",
+        "|---|---|---|---|---|",
+        *late_lines,
         "",
         "Training curves (sampled actions; with scene replay (`failures`, `plr`) a share of the episodes replays "
         "failed scenes, so training rates are lower than on the uniform grid):",
