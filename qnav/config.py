@@ -129,6 +129,13 @@ class TrainConfig:
     entropy_coef_final: float | None = setting(
         0.0, "entropy bonus at the last episode, linear schedule (none or = --entropy-coef: constant)", min=0
     )
+    # a late decay keeps the early exploration and still sharpens the final policy (docs/learning-check.md)
+    entropy_decay_start: float = setting(
+        0.0,
+        "fraction of the run before the entropy bonus starts its linear decay (0: from the first episode)",
+        min=0,
+        max=1,
+    )
     return_floor: float | None = setting(-1.0, "discounted returns are clamped at this floor (authors' code)")
     # "running": with the mean and variance of all returns seen so far, which keeps "this episode
     # went better than the last ones" in the advantage; "episode": zero mean / unit variance within
@@ -310,9 +317,16 @@ class TrainConfig:
 
     # -- schedule and serialisation ----------------------------------------------------
     def entropy_coef_at(self, episode: int) -> float:
+        """``entropy_coef`` until episode ``s = entropy_decay_start * (episodes - 1)``, then linear to
+        ``entropy_coef_final`` at the last episode (constant if that is None)."""
         if self.entropy_coef_final is None or self.episodes == 1:
             return self.entropy_coef
-        frac = min(episode / (self.episodes - 1), 1.0)
+        last = self.episodes - 1
+        start = self.entropy_decay_start * last
+        if start >= last:  # no room for a decay: the final value at the last episode only
+            frac = 1.0 if episode >= last else 0.0
+        else:
+            frac = min(max((episode - start) / (last - start), 0.0), 1.0)
         return self.entropy_coef + frac * (self.entropy_coef_final - self.entropy_coef)
 
     def to_dict(self) -> dict:

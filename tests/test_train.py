@@ -573,3 +573,11 @@ def test_entropy_schedule_is_linear_from_first_to_last_episode():
     assert [config.entropy_coef_at(e) for e in (0, 5, 10)] == pytest.approx([0.002, 0.001, 0.0])
     constant = TrainConfig(episodes=11, entropy_coef=0.002, entropy_coef_final=None)
     assert constant.entropy_coef_at(10) == 0.002
+    # a late decay: constant for the first 60 % of the run (episodes 0-6 of 0-10), then linear to 0
+    late = TrainConfig(episodes=11, entropy_coef=0.002, entropy_coef_final=0.0, entropy_decay_start=0.6)
+    assert [late.entropy_coef_at(e) for e in (0, 6, 8, 10)] == pytest.approx([0.002, 0.002, 0.001, 0.0])
+    end = TrainConfig(episodes=11, entropy_coef=0.002, entropy_coef_final=0.0, entropy_decay_start=1.0)
+    assert [end.entropy_coef_at(e) for e in (0, 9, 10)] == [0.002, 0.002, 0.0]
+    with pytest.raises(ValueError, match="entropy_decay_start"):
+        TrainConfig(entropy_decay_start=1.5).validate()
+    assert main(["train", "--entropy-decay-start", "-0.1", "--out", "x"]) == 2
