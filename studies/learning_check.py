@@ -120,28 +120,24 @@ def row_from(model: str, seed, episodes, train: dict, test: dict) -> dict:
     }
 
 
-def late_explained_variance(run_dir: Path, last: int = 1000) -> float:
-    """Mean ``value_explained_variance`` over a run's last ``last`` training episodes (nan if none)."""
-    with open(Path(run_dir) / "metrics.csv") as f:
-        values = [float(r["value_explained_variance"]) for r in csv.DictReader(f)][-last:]
-    finite = [v for v in values if np.isfinite(v)]
-    return float(np.mean(finite)) if finite else float("nan")
-
-
 def late_training(rows: list[dict], required: set, last: int = 1000) -> dict:
     """What a run's last ``last`` training episodes did (sampled actions, replay-weighted scenes), from
     its ``metrics.csv`` rows: yield-required episodes played and passed, the goal rate of the other
-    episodes (%, nan if none), and the mean entropy. ``required``: the yield-required ``(ped_speed,
-    ped_distance)`` scenes."""
+    episodes (%, nan if none), the mean entropy, and the mean ``value_explained_variance`` over the
+    episodes that have one (nan if none). ``required``: the yield-required ``(ped_speed, ped_distance)``
+    scenes."""
     rows = rows[-last:]
     hit = [(float(r["ped_speed"]), float(r["ped_distance"])) in required for r in rows]
     goals = [int(r["goal"]) for r in rows]
     others = [g for g, h in zip(goals, hit, strict=True) if not h]
+    ev = [float(r["value_explained_variance"]) for r in rows if r.get("value_explained_variance", "") != ""]
+    ev = [v for v in ev if np.isfinite(v)]
     return {
         "yield_episodes": sum(hit),
         "yield_goals": sum(g for g, h in zip(goals, hit, strict=True) if h),
         "other_goal_pct": 100.0 * sum(others) / len(others) if others else float("nan"),
         "entropy": float(np.mean([float(r["entropy"]) for r in rows])) if rows else float("nan"),
+        "explained_variance": float(np.mean(ev)) if ev else float("nan"),
     }
 
 
@@ -333,13 +329,13 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     for v in VARIANTS:
         for seed in preset.seeds:
             run_dir = run_dir_for(out, v, seed)
-            probe = critic_probe(run_dir)
-            probe_lines.append(
-                f"| {v.name} | {seed} | {late_explained_variance(run_dir):.3f} | {probe['ev_values']:.3f} | "
-                f"{probe['ev_hidden']:.3f} | {probe['hidden_std']:.3f} |"
-            )
             with open(run_dir / "metrics.csv") as f:
                 late = late_training(list(csv.DictReader(f)), required, LATE_EPISODES)
+            probe = critic_probe(run_dir)
+            probe_lines.append(
+                f"| {v.name} | {seed} | {late['explained_variance']:.3f} | {probe['ev_values']:.3f} | "
+                f"{probe['ev_hidden']:.3f} | {probe['hidden_std']:.3f} |"
+            )
             late_lines.append(
                 f"| {v.name} | {seed} | {late['yield_goals']} of {late['yield_episodes']} | "
                 f"{late['other_goal_pct']:.1f} | {late['entropy']:.3f} |"

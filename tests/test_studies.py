@@ -203,15 +203,23 @@ def test_learning_check_late_training_counts_the_last_episodes():
     module = _load("learning_check")
     required = {(1.5, 30.0)}
 
-    def row(speed, distance, goal, entropy):
-        return {"ped_speed": str(speed), "ped_distance": str(distance), "goal": str(goal), "entropy": str(entropy)}
+    def row(speed, distance, goal, entropy, ev=""):
+        return {
+            "ped_speed": str(speed),
+            "ped_distance": str(distance),
+            "goal": str(goal),
+            "entropy": str(entropy),
+            "value_explained_variance": str(ev),
+        }
 
-    # 2 early rows outside the window, then 2 yield-required episodes (1 passed) and 3 others (2 passed)
-    rows = [row(1.5, 30.0, 1, 9.0), row(1.0, 20.0, 0, 9.0)]
-    rows += [row(1.5, 30.0, 1, 0.2), row(1.5, 30.0, 0, 0.4), row(1.0, 20.0, 1, 0.6)]
-    rows += [row(1.0, 20.0, 0, 0.8), row(2.0, 30.0, 1, 1.0)]
+    # 2 early rows outside the window, then 2 yield-required episodes (1 passed) and 3 others (2 passed);
+    # the explained variance is the mean of the finite values in the window (a blank and a nan are skipped)
+    rows = [row(1.5, 30.0, 1, 9.0, 9.0), row(1.0, 20.0, 0, 9.0, 9.0)]
+    rows += [row(1.5, 30.0, 1, 0.2, 0.1), row(1.5, 30.0, 0, 0.4, "nan"), row(1.0, 20.0, 1, 0.6, 0.3)]
+    rows += [row(1.0, 20.0, 0, 0.8), row(2.0, 30.0, 1, 1.0, -0.1)]
     late = module.late_training(rows, required, last=5)
-    assert late == {"yield_episodes": 2, "yield_goals": 1, "other_goal_pct": pytest.approx(200 / 3), "entropy": 0.6}
+    expected = {"yield_episodes": 2, "yield_goals": 1, "other_goal_pct": pytest.approx(200 / 3), "entropy": 0.6}
+    assert late == {**expected, "explained_variance": pytest.approx(0.1)}
     assert np.isnan(module.late_training(rows[2:4], required)["other_goal_pct"])  # no other episode
 
 
