@@ -97,14 +97,77 @@ def evaluate_on_test_grid(run_dir: Path, eval_limit: int | None, deterministic: 
     return evaluate_run(run_dir, scenes="test", deterministic=deterministic, limit=eval_limit, seed=0)["metrics"]
 
 
-def execute_run(run_dir: str, config: dict, eval_limit: int | None) -> str:
-    """Train (or resume) one run and evaluate it on the test grid. Safe to call again after a kill."""
+# -- runs shared between studies ---------------------------------------------------------------
+
+COPIED_FROM = "copied_from.txt"  # in a run directory copied from another study: the source folder
+
+
+def _same_config(saved: dict, config: dict) -> bool:
+    """True if a saved ``config.json`` resolves to exactly ``config``: a setting added since the
+    saved run was made takes its default, which reproduces the old behaviour (``TrainConfig``)."""
+    try:
+        resolved = TrainConfig.from_dict(saved).to_dict()
+    except (TypeError, ValueError):  # a key this version does not know: another configuration
+        return False
+    return json.dumps(resolved, sort_keys=True, default=str) == json.dumps(config, sort_keys=True, default=str)
+
+
+def find_equal_run(config: dict, studies) -> Path | None:
+    """A finished run (``final.pt`` written) under ``<study>/runs/*/seed<seed>/`` of one of the
+    ``studies`` folders whose configuration equals ``config``; the first in the order given, else None.
+
+    Training is deterministic given the configuration (seeded scenes, actions and initialisation; the
+    resume test checks an interrupted run against an unbroken one), so such a run is the run this
+    study would train."""
+    for study in studies:
+        for candidate in sorted(Path(study).glob(f"runs/*/seed{config['seed']}")):
+            run = RunDir(candidate)
+            if not (run.exists() and run.final_path.exists()):
+                continue
+            try:
+                saved = run.read_config()
+            except ValueError:  # RunDirError: unreadable, not a qnav run
+                continue
+            if _same_config(saved, config):
+                return candidate
+    return None
+
+
+def copy_equal_run(run_dir: Path, config: dict, studies) -> Path | None:
+    """Copy a finished run with this configuration from another study into ``run_dir`` (which must
+    not exist yet), so that it is not trained again; its test-grid evaluations come with it. The copy
+    is written beside ``run_dir`` and renamed into place, so a kill leaves no half copy. Returns the
+    source, or None when there is none (or ``run_dir`` already exists)."""
+    import shutil
+
+    run_dir = Path(run_dir)
+    if run_dir.exists():
+        return None
+    source = find_equal_run(config, studies)
+    if source is None:
+        return None
+    partial = run_dir.with_name(f".{run_dir.name}.copying")
+    shutil.rmtree(partial, ignore_errors=True)
+    shutil.copytree(source, partial, ignore=shutil.ignore_patterns(RunDir.LOCK))
+    (partial / COPIED_FROM).write_text(f"{source.resolve()}\n")
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(partial, run_dir)
+    return source
+
+
+def execute_run(run_dir: str, config: dict, eval_limit: int | None, reuse: tuple = ()) -> str:
+    """Train (or resume) one run and evaluate it on the test grid. Safe to call again after a kill.
+    With ``reuse`` (other studies' folders), a finished run with the same configuration there is
+    copied instead of trained (:func:`copy_equal_run`); it is looked for when the job starts, so a
+    run that another study finishes meanwhile is found."""
     import torch
 
     from .trainer import train
 
     torch.set_num_threads(1)
     run_dir = Path(run_dir)
+    if reuse:
+        copy_equal_run(run_dir, config, reuse)
     if not RunDir(run_dir).final_path.exists():
         train(TrainConfig.from_dict(config), run_dir, resume=RunDir(run_dir).exists(), progress=False)
     evaluate_on_test_grid(run_dir, eval_limit)
@@ -295,8 +358,12 @@ def run_study(
     workers: int | None = None,
     address: str | None = None,
     progress: bool = True,
+    reuse=(),
 ) -> StudyResult:
-    """Train every variant x seed (skipping finished runs, resuming interrupted ones), then aggregate."""
+    """Train every variant x seed (skipping finished runs, resuming interrupted ones), then aggregate.
+    ``reuse``: other studies' folders whose finished runs with a run's exact configuration are copied
+    rather than trained again (:func:`copy_equal_run`)."""
+    reuse = tuple(str(Path(d)) for d in reuse)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = []
@@ -313,7 +380,7 @@ def run_study(
             ).validate()
             run_dir = run_dir_for(out_dir, variant, seed)
             if not run_is_finished(run_dir, config.to_dict(), preset.eval_limit):
-                jobs.append((str(run_dir), config.to_dict(), preset.eval_limit))
+                jobs.append((str(run_dir), config.to_dict(), preset.eval_limit, reuse))
     execute(jobs, executor=executor, workers=workers, address=address, progress=progress)
     return collect(variants, preset, out_dir)
 
@@ -498,7 +565,13 @@ def compare(result: StudyResult, a: str, b: str, key: str = "auc") -> str:
 
 def executor_options(args) -> dict:
     """:func:`run_study`'s execution keywords from the shared study command line (:func:`add_study_arguments`)."""
-    return dict(executor=args.executor, workers=args.workers, address=args.address, progress=not args.no_progress)
+    return dict(
+        executor=args.executor,
+        workers=args.workers,
+        address=args.address,
+        progress=not args.no_progress,
+        reuse=tuple(args.reuse or ()),
+    )
 
 
 def add_study_arguments(parser, presets: dict) -> None:
@@ -519,6 +592,14 @@ def add_study_arguments(parser, presets: dict) -> None:
     parser.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPU count)")
     parser.add_argument(
         "--seeds", type=int, default=None, help="number of seeds (0..N-1), overriding the preset's seed count"
+    )
+    parser.add_argument(
+        "--reuse",
+        action="append",
+        metavar="DIR",
+        default=None,
+        help="another study's folder (repeatable): its finished runs whose settings equal one of this "
+        "study's runs are copied instead of trained again",
     )
     parser.add_argument("--no-progress", action="store_true")
 
@@ -545,6 +626,9 @@ def study_main(name: str, presets: dict, body, results_root, argv=None, add_argu
         parser.error(f"--workers must be >= 1, got {args.workers}")
     if args.seeds is not None and args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    for folder in args.reuse or ():
+        if not Path(folder).is_dir():
+            parser.error(f"--reuse must name a study folder, got {folder!r} (not a folder)")
     if args.out is not None and not args.out.strip():
         parser.error("--out must name a folder, got an empty string")
     out = Path(args.out) if args.out else Path(results_root) / f"{name}-{args.preset}"

@@ -113,6 +113,53 @@ def test_interrupted_study_resumes_without_rerunning(tmp_path):
     assert strip(resumed) == strip(RunDir(unbroken).read_metrics())
 
 
+def test_a_finished_run_with_the_same_settings_is_copied_from_another_study(tmp_path, monkeypatch):
+    import qnav.trainer
+    from qnav.study import COPIED_FROM
+
+    preset = Preset(episodes=2, seeds=(0, 1), window=1, eval_limit=1, env={"max_steps": 15}, checkpoint_every=1)
+    first = tmp_path / "first"
+    run_study([Variant("NavA2C", {"model": "nava2c"})], preset, first, progress=False, workers=1)
+    source = run_dir_for(first, Variant("NavA2C", {}), 0)
+    # a run saved before a setting existed: the setting takes its default, which reproduces the old run
+    saved = json.loads((source / "config.json").read_text())
+    del saved["replay_window"]
+    (source / "config.json").write_text(json.dumps(saved))
+    unfinished = run_dir_for(first, Variant("NavA2C", {}), 1)
+    RunDir(unfinished).final_path.unlink()  # seed 1 is not finished there: trained, not copied
+
+    trained, train = [], qnav.trainer.train
+    monkeypatch.setattr(
+        qnav.trainer, "train", lambda config, run_dir, **kw: trained.append(run_dir) or train(config, run_dir, **kw)
+    )
+    same, other = Variant("same settings", {"model": "nava2c"}), Variant("other lr", {"model": "nava2c", "lr": 1e-3})
+    second = tmp_path / "second"
+    result = run_study([same, other], preset, second, progress=False, workers=1, reuse=[first])
+    copied = run_dir_for(second, same, 0)
+    assert sorted(map(str, trained)) == sorted(
+        str(run_dir_for(second, v, s)) for v, s in [(same, 1), (other, 0), (other, 1)]
+    )
+    assert (copied / "metrics.csv").read_bytes() == (source / "metrics.csv").read_bytes()
+    assert (copied / COPIED_FROM).read_text().strip() == str(source.resolve())
+    assert RunDir(copied).eval_path("test", limit=1).exists() and not (copied / RunDir.LOCK).exists()
+    assert [r["episodes"] for r in result.runs] == [2, 2, 2, 2]
+    # what makes the copy valid: the same settings train the same run in another study (wall time aside)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rows]  # noqa: E731
+    retrained = run_dir_for(second, same, 1)
+    assert strip(RunDir(retrained).read_metrics()) == strip(RunDir(unfinished).read_metrics())
+    assert not (retrained / COPIED_FROM).exists()
+
+
+def test_reuse_that_is_no_folder_exits_2_with_one_line(tmp_path, capsys):
+    module = _load("noisy_training")
+    argv = ["--preset", "smoke", "--out", str(tmp_path / "out"), "--reuse", str(tmp_path / "missing"), "--no-progress"]
+    with pytest.raises(SystemExit) as exc:
+        module.study_main("noisy_training", module.PRESETS, module.noisy_training, tmp_path, argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--reuse" in err[0] and "missing" in err[0], err
+
+
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (pip install 'qnav[ray]')")
 def test_ray_executor_runs_a_smoke_study(tmp_path):
     preset = Preset(episodes=2, seeds=(0, 1), window=1, eval_limit=1, env={"max_steps": 15}, checkpoint_every=1)
