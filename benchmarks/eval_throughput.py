@@ -18,13 +18,12 @@ import json
 import time
 
 import torch
+from common import median_time
 
 from qnav.config import TrainConfig
 from qnav.envs import paper_test_scenes
 from qnav.evaluation import EVAL_BATCH, run_episodes, spread
 from qnav.factory import make_agent, make_env
-
-from common import median_time
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -60,7 +59,8 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{result['scenes']} test scenes, {result['decisions']} decisions, sampled actions, one thread")
         for row in result["rows"]:
             print(f"  batch {row['batch']:>3}: {row['scenes_per_cpu_s']:7.2f} scenes per CPU s ({row['cpu_s']:.2f} s)")
-        print(f"  batch {args.batch} vs 1: {result['speedup']:.2f}x; identical outcomes: {result['identical_outcomes']}")
+        same = result["identical_outcomes"]
+        print(f"  batch {args.batch} vs 1: {result['speedup']:.2f}x; identical outcomes: {same}")
     return result
 
 

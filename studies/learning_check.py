@@ -141,6 +141,24 @@ def late_training(rows: list[dict], required: set, last: int = 1000) -> dict:
     }
 
 
+def best_window(rows: list[dict], required: set, window: int = 1000, step: int = 100) -> dict:
+    """The trailing ``window``-episode stretch of training (ending every ``step`` episodes, sampled
+    actions) in which the policy passed the largest share of its yield-required episodes (ties: the
+    larger share of the others): where it ends and both goal rates (%, nan where none). A run whose best
+    stretch stays low never found the yield in training, so no earlier agent of it yields either."""
+    hit = np.array([(float(r["ped_speed"]), float(r["ped_distance"])) in required for r in rows], dtype=bool)
+    goal = np.array([int(r["goal"]) for r in rows], dtype=float)
+    best = {"end": 0, "yield_goal_pct": float("nan"), "other_goal_pct": float("nan")}
+    key = (-1.0, -1.0)
+    for end in range(min(window, len(rows)), len(rows) + 1, step):
+        h, g = hit[max(0, end - window) : end], goal[max(0, end - window) : end]
+        rates = [100.0 * g[m].mean() if m.any() else float("nan") for m in (h, ~h)]
+        candidate = tuple(-1.0 if np.isnan(r) else r for r in rates)
+        if candidate > key:
+            key, best = candidate, {"end": end, "yield_goal_pct": rates[0], "other_goal_pct": rates[1]}
+    return best
+
+
 def affine_explained_variance(features: np.ndarray, targets: np.ndarray) -> float:
     """``1 - Var(residual) / Var(targets)`` of the least-squares affine fit of ``targets`` on ``features``
     ``[N, k]``: how much of the return any affine read-out of these features could explain."""
@@ -330,7 +348,9 @@ def learning_check(preset: Preset, out: Path, args) -> str:
         for seed in preset.seeds:
             run_dir = run_dir_for(out, v, seed)
             with open(run_dir / "metrics.csv") as f:
-                late = late_training(list(csv.DictReader(f)), required, LATE_EPISODES)
+                history = list(csv.DictReader(f))
+            late = late_training(history, required, LATE_EPISODES)
+            best = best_window(history, required, LATE_EPISODES)
             probe = critic_probe(run_dir)
             probe_lines.append(
                 f"| {v.name} | {seed} | {late['explained_variance']:.3f} | {probe['ev_values']:.3f} | "
@@ -338,7 +358,8 @@ def learning_check(preset: Preset, out: Path, args) -> str:
             )
             late_lines.append(
                 f"| {v.name} | {seed} | {late['yield_goals']} of {late['yield_episodes']} | "
-                f"{late['other_goal_pct']:.1f} | {late['entropy']:.3f} |"
+                f"{late['other_goal_pct']:.1f} | {late['entropy']:.3f} | {best['yield_goal_pct']:.1f} / "
+                f"{best['other_goal_pct']:.1f} (episodes {best['end'] - LATE_EPISODES}-{best['end'] - 1}) |"
             )
     lines = [
         "# Learning check: learning to yield",
@@ -370,10 +391,14 @@ def learning_check(preset: Preset, out: Path, args) -> str:
         f"The last {LATE_EPISODES} training episodes (sampled actions, scenes as the replay drew them): "
         "yield-required episodes passed, the goal rate of the others, and the policy's mean entropy (uniform "
         "over the 3 actions: ln 3 = 1.10). A greedy final agent turns a policy that still explores into its "
-        "most likely action at every step, which can differ from what these sampled episodes did.",
+        "most likely action at every step, which can differ from what these sampled episodes did. Best "
+        f"stretch: the {LATE_EPISODES} consecutive training episodes (ending every 100) with the highest "
+        "yield-required goal rate, and the others' goal rate there (`best_window`): a run whose best stretch "
+        "stays low never found the yield while training.",
         "",
-        "| model | seed | yield-required goals | other scenes goal % | entropy |",
-        "|---|---|---|---|---|",
+        "| model | seed | yield-required goals | other scenes goal % | entropy | best stretch: yield-required / "
+        "others goal % |",
+        "|---|---|---|---|---|---|",
         *late_lines,
         "",
         "Training curves (sampled actions; with scene replay (`failures`, `plr`) a share of the episodes replays "

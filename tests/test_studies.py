@@ -270,6 +270,25 @@ def test_learning_check_late_training_counts_the_last_episodes():
     assert np.isnan(module.late_training(rows[2:4], required)["other_goal_pct"])  # no other episode
 
 
+def test_learning_check_best_window_by_hand():
+    module = _load("learning_check")
+    required = {(1.5, 30.0)}
+    row = lambda speed, goal: {"ped_speed": str(speed), "ped_distance": "30.0", "goal": str(goal)}  # noqa: E731
+    # windows of 4 ending at 4, 6, 8: yield-required passed 0/2, 1/2, 2/2 (others 2/2, 1/2, 0/2)
+    rows = [row(1.5, 0), row(2.0, 1), row(1.5, 0), row(2.0, 1), row(1.5, 1), row(2.0, 0), row(1.5, 1), row(2.0, 0)]
+    best = module.best_window(rows, required, window=4, step=2)
+    assert best == {"end": 8, "yield_goal_pct": 100.0, "other_goal_pct": 0.0}
+    # a tie on the yield-required rate goes to the larger share of the others
+    rows += [row(1.5, 1), row(2.0, 1)]  # window 7-10: yield 2/2, others 1/2
+    assert module.best_window(rows, required, window=4, step=2) == {
+        "end": 10,
+        "yield_goal_pct": 100.0,
+        "other_goal_pct": 50.0,
+    }
+    short = module.best_window(rows[:3], required, window=4, step=2)  # fewer rows than a window: all of them
+    assert short == {"end": 3, "yield_goal_pct": 0.0, "other_goal_pct": 100.0}
+
+
 def test_learning_check_affine_explained_variance():
     module = _load("learning_check")
     rng = np.random.default_rng(0)
