@@ -541,6 +541,25 @@ def fidelity_table(result: StudyResult) -> str:
     return "\n".join(lines)
 
 
+def first_divergence(result: StudyResult, reference: str, others, tol: float = 1e-6) -> list[tuple[int, int | None]]:
+    """Per seed, the first episode whose return differs by more than ``tol`` between ``reference`` and
+    any of the ``others`` (None: never). Variants that compute the same gradient on an exact simulator
+    train the same run until a floating-point difference flips one sampled action."""
+    base = result.curves[reference]["return"]
+    seeds = [r["seed"] for r in result.runs if r["variant"] == reference]
+    out = []
+    for i, seed in enumerate(seeds):
+        differs = np.zeros(base.shape[1], dtype=bool)
+        for name in others:
+            differs |= np.abs(result.curves[name]["return"][i] - base[i]) > tol
+        out.append((seed, int(np.argmax(differs)) if differs.any() else None))
+    return out
+
+
+def divergence_text(pairs: list[tuple[int, int | None]]) -> str:
+    return ", ".join(f"seed {s}: {'never' if e is None else f'episode {e}'}" for s, e in pairs)
+
+
 def per_seed(result: StudyResult, variant: str, key: str) -> dict[int, float]:
     """``{seed: value}`` of one summary column for one variant."""
     return {r["seed"]: float(r[key]) for r in result.runs if r["variant"] == variant}

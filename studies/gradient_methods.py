@@ -20,7 +20,9 @@ from qnav.study import (
     Preset,
     Variant,
     compare,
+    divergence_text,
     executor_options,
+    first_divergence,
     markdown_table,
     plot_curves,
     run_study,
@@ -148,13 +150,7 @@ def gradient_methods(preset: Preset, out: Path, args) -> str:
     exact = [result.curves[n]["return"] for n in ("backprop", "adjoint", "parameter-shift")]
     gap = max(float(np.abs(c - exact[0]).max()) for c in exact[1:])
     # first episode (per seed) where adjoint or parameter-shift returns differ from backprop's
-    diverge = []
-    for i, seed in enumerate(preset.seeds):
-        differs = np.zeros(preset.episodes, dtype=bool)
-        for c in exact[1:]:
-            differs |= np.abs(c[i] - exact[0][i]) > 1e-6
-        diverge.append((seed, int(np.argmax(differs)) if differs.any() else None))
-    diverge_text = ", ".join(f"seed {s}: {'never' if e is None else f'episode {e}'}" for s, e in diverge)
+    diverge_text = divergence_text(first_divergence(result, "backprop", ["adjoint", "parameter-shift"]))
     lines = (
         [
             "# Gradient methods: does parameter-shift learn slower than backprop?",

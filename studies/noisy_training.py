@@ -15,8 +15,10 @@ from qnav.study import (
     Preset,
     Variant,
     compare,
+    divergence_text,
     executor_options,
     fidelity_table,
+    first_divergence,
     markdown_table,
     plot_curves,
     run_study,
@@ -101,7 +103,8 @@ def noisy_training(preset: Preset, out: Path, args) -> str:
         "",
         "On an exact simulator parameter-shift and backprop compute the same gradient (tests/test_train.py "
         "checks the first update), so any gap between those two curves comes from floating-point differences "
-        "that eventually flip a sampled action, not from the method.",
+        "that eventually flip a sampled action, not from the method. First episode whose return differs (by "
+        "more than 1e-6) between the two: " + divergence_text(first_divergence(result, names[1], [names[2]])) + ".",
     ]
     (out / "summary.md").write_text("\n".join(text) + "\n")
     return "\n".join(text[text.index("## What the numbers show") :])

@@ -68,6 +68,22 @@ def test_smoke_preset_end_to_end(tmp_path, study, figures):
         assert variant.name in summary
 
 
+def test_first_divergence_by_hand():
+    from qnav.study import StudyResult, divergence_text, first_divergence
+
+    same = np.array([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0]])
+    curves = {
+        "a": {"return": same},
+        "b": {"return": same + np.array([[0.0, 0.0, 1e-7], [0.0, 0.5, 0.0]])},  # seed 0 within tol
+        "c": {"return": same + np.array([[0.0, 0.0, 1e-3], [0.0, 0.0, 0.0]])},
+    }
+    runs = [{"variant": v, "seed": s} for v in "abc" for s in (3, 7)]
+    result = StudyResult(Path("."), [], curves, runs, [])
+    assert first_divergence(result, "a", ["b"]) == [(3, None), (7, 1)]
+    assert first_divergence(result, "a", ["b", "c"]) == [(3, 2), (7, 1)]
+    assert divergence_text(first_divergence(result, "a", ["b"])) == "seed 3: never, seed 7: episode 1"
+
+
 def test_plot_has_every_series(tmp_path):
     module = _load("noisy_training")
     preset = module.PRESETS["smoke"]
