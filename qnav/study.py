@@ -582,6 +582,39 @@ def compare(result: StudyResult, a: str, b: str, key: str = "auc") -> str:
     return text
 
 
+def study_status(variants: list[Variant], preset: Preset, out_dir) -> str:
+    """Where a study stands, read from its folder (nothing is trained or written): per variant, the seeds
+    finished (trained and evaluated as the preset asks), trained but not evaluated, in progress (with the
+    episodes logged so far) and not started, and the total."""
+    out_dir = Path(out_dir)
+    lines = [
+        f"{out_dir}: {len(variants)} variants x {len(preset.seeds)} seeds, {preset.episodes} episodes per run",
+    ]
+    width = max(len(v.name) for v in variants)
+    done_total = 0
+    for variant in variants:
+        finished, unevaluated, running, waiting = [], [], [], []
+        for seed in preset.seeds:
+            run = RunDir(run_dir_for(out_dir, variant, seed))
+            if run.final_path.exists():
+                (finished if _saved_eval(run.path, preset.eval_limit) is not None else unevaluated).append(seed)
+            elif run.exists():
+                running.append(f"seed {seed} at episode {len(run.read_metrics())}")
+            else:
+                waiting.append(seed)
+        done_total += len(finished)
+        parts = [f"{len(finished)} finished"]
+        if unevaluated:
+            parts.append(f"trained, not evaluated: seeds {unevaluated}")
+        if running:
+            parts.append("in progress: " + ", ".join(running))
+        if waiting:
+            parts.append(f"not started: seeds {waiting}")
+        lines.append(f"  {variant.name:<{width}}  " + "; ".join(parts))
+    lines.append(f"  {done_total} of {len(variants) * len(preset.seeds)} runs finished")
+    return "\n".join(lines)
+
+
 def executor_options(args) -> dict:
     """:func:`run_study`'s execution keywords from the shared study command line (:func:`add_study_arguments`)."""
     return dict(
@@ -623,9 +656,10 @@ def add_study_arguments(parser, presets: dict) -> None:
     parser.add_argument("--no-progress", action="store_true")
 
 
-def study_main(name: str, presets: dict, body, results_root, argv=None, add_arguments=None) -> int:
+def study_main(name: str, presets: dict, body, results_root, argv=None, add_arguments=None, variants=None) -> int:
     """Shared command line of the study scripts: one-line errors, exit status 2. ``add_arguments(parser)``
-    adds a study's own flags (the body reads them from ``args``)."""
+    adds a study's own flags (the body reads them from ``args``). A training study passes its
+    ``variants``, which adds ``--status`` (:func:`study_status`)."""
     import argparse
     import sys
 
@@ -638,6 +672,12 @@ def study_main(name: str, presets: dict, body, results_root, argv=None, add_argu
 
     parser = Parser(prog=f"studies/{name}.py", description=(body.__doc__ or "").strip())
     add_study_arguments(parser, presets)
+    if variants is not None:
+        parser.add_argument(
+            "--status",
+            action="store_true",
+            help="print which runs of the preset are finished, in progress or not started, and exit",
+        )
     if add_arguments is not None:
         add_arguments(parser)
     args = parser.parse_args(argv)
@@ -651,14 +691,21 @@ def study_main(name: str, presets: dict, body, results_root, argv=None, add_argu
     if args.out is not None and not args.out.strip():
         parser.error("--out must name a folder, got an empty string")
     out = Path(args.out) if args.out else Path(results_root) / f"{name}-{args.preset}"
+    preset = presets[args.preset]
+    if args.seeds is not None:
+        preset = dataclasses.replace(preset, seeds=tuple(range(args.seeds)))
+    if getattr(args, "status", False):
+        try:
+            print(study_status(variants, preset, out))
+        except ValueError as err:  # RunDirError: a run folder that cannot be read
+            print(f"studies/{name}.py: error: {err}", file=sys.stderr)
+            return 2
+        return 0
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:  # a file, or below one, or unwritable
         parser.error(f"cannot use --out {out}: {err.strerror or err}")
     try:
-        preset = presets[args.preset]
-        if args.seeds is not None:
-            preset = dataclasses.replace(preset, seeds=tuple(range(args.seeds)))
         summary = body(preset, out, args)
     except ValueError as err:
         print(f"studies/{name}.py: error: {err}", file=sys.stderr)

@@ -214,4 +214,12 @@ def gradient_methods(preset: Preset, out: Path, args) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(study_main("gradient_methods", PRESETS, gradient_methods, Path(__file__).resolve().parent / "results"))
+    sys.exit(
+        study_main(
+            "gradient_methods",
+            PRESETS,
+            gradient_methods,
+            Path(__file__).resolve().parent / "results",
+            variants=VARIANTS,
+        )
+    )

@@ -519,4 +519,8 @@ def _paired(runs: list[dict], a: str, b: str, keys=None) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(study_main("hardware_budget", PRESETS, hardware_budget, Path(__file__).resolve().parent / "results"))
+    sys.exit(
+        study_main(
+            "hardware_budget", PRESETS, hardware_budget, Path(__file__).resolve().parent / "results", variants=VARIANTS
+        )
+    )

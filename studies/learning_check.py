@@ -414,4 +414,8 @@ def learning_check(preset: Preset, out: Path, args) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(study_main("learning_check", PRESETS, learning_check, Path(__file__).resolve().parent / "results"))
+    sys.exit(
+        study_main(
+            "learning_check", PRESETS, learning_check, Path(__file__).resolve().parent / "results", variants=VARIANTS
+        )
+    )

@@ -191,4 +191,6 @@ def summarise(result, preset: Preset, out: Path) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(study_main("noise_sweep", PRESETS, noise_sweep, Path(__file__).resolve().parent / "results"))
+    sys.exit(
+        study_main("noise_sweep", PRESETS, noise_sweep, Path(__file__).resolve().parent / "results", variants=VARIANTS)
+    )

@@ -111,4 +111,8 @@ def noisy_training(preset: Preset, out: Path, args) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(study_main("noisy_training", PRESETS, noisy_training, Path(__file__).resolve().parent / "results"))
+    sys.exit(
+        study_main(
+            "noisy_training", PRESETS, noisy_training, Path(__file__).resolve().parent / "results", variants=VARIANTS
+        )
+    )

@@ -1,5 +1,6 @@
 """Study scripts: smoke presets end to end, AUC, plots, resume, and the Ray executor."""
 
+import dataclasses
 import importlib.util
 import json
 from pathlib import Path
@@ -174,6 +175,35 @@ def test_reuse_that_is_no_folder_exits_2_with_one_line(tmp_path, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--reuse" in err[0] and "missing" in err[0], err
+
+
+def test_status_reads_where_a_study_stands_without_running_it(tmp_path, capsys):
+    from qnav.config import TrainConfig
+    from qnav.study import study_status
+    from qnav.trainer import train
+
+    module = _load("noisy_training")
+    preset = module.PRESETS["smoke"]
+    out = tmp_path / "study"
+    argv = ["--preset", "smoke", "--out", str(out), "--status"]
+    assert (
+        module.study_main(
+            "noisy_training", module.PRESETS, module.noisy_training, tmp_path, argv, variants=module.VARIANTS
+        )
+        == 0
+    )
+    assert not out.exists()  # nothing written
+    assert "0 of 8 runs finished" in capsys.readouterr().out
+    # NavA2C: seed 0 finished and evaluated, seed 1 interrupted after 2 episodes; the rest not started
+    nava2c = module.VARIANTS[0]
+    run_study([nava2c], dataclasses.replace(preset, seeds=(0,)), out, progress=False, workers=1)
+    config = TrainConfig(**{**nava2c.config, "episodes": 2, "seed": 1, "checkpoint_every": 2, "env": preset.env})
+    train(config, run_dir_for(out, nava2c, 1), progress=False)
+    RunDir(run_dir_for(out, nava2c, 1)).final_path.unlink()
+    lines = study_status(module.VARIANTS, preset, out).splitlines()
+    assert lines[1].split() == ["NavA2C", "1", "finished;", "in", "progress:", "seed", "1", "at", "episode", "2"]
+    assert lines[2].endswith("0 finished; not started: seeds [0, 1]")
+    assert lines[-1].strip() == "1 of 8 runs finished"
 
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (pip install 'qnav[ray]')")
