@@ -14,7 +14,17 @@ from pathlib import Path
 
 import numpy as np
 
-from qnav.study import Preset, Variant, collect, compare, executor_options, markdown_table, run_study, study_main
+from qnav.study import (
+    Preset,
+    Variant,
+    collect,
+    compare,
+    executor_options,
+    fidelity_table,
+    markdown_table,
+    run_study,
+    study_main,
+)
 
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=2, env={"max_steps": 25}, checkpoint_every=2),
@@ -78,6 +88,12 @@ STAGES = [
     + [f"readout error p={p:g}" for p in READOUT_ERROR[:-1]],
 ]
 METRICS = (("final_return", "final return"), ("auc", "AUC (smoothed return)"), ("late_entropy", "late entropy"))
+# The critic diagnostics (README, "Critic diagnostics"): where the noise acts before it reaches learning.
+FIDELITY_METRICS = (
+    ("value_rmse", "value RMSE vs noiseless"),
+    ("grad_cos_weights", "grad cosine: circuit weights"),
+    ("grad_cos_hidden", "grad cosine: hidden states"),
+)
 # Swept axes drawn against strength (log x); the device ablation is drawn per part.
 STRENGTH_AXES = {
     "depolarizing": "p2 (p1 = p2/10)",
@@ -88,7 +104,12 @@ STRENGTH_AXES = {
 }
 
 
-def plot_sweep(result, path):
+def _interval(row: dict, key: str) -> tuple[float, float, float]:
+    """(mean, lower, upper) of a summary row's metric; the bounds are NaN with fewer than 2 seeds."""
+    return row[f"{key}_mean"], row[f"{key}_ci_low"], row[f"{key}_ci_high"]
+
+
+def plot_sweep(result, path, metrics=METRICS, title="Noise sweep"):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -104,21 +125,24 @@ def plot_sweep(result, path):
     ]
     if not columns:
         return
-    fig, axes = plt.subplots(len(METRICS), len(columns), figsize=(3.1 * len(columns), 8), squeeze=False)
+    fig, axes = plt.subplots(
+        len(metrics), len(columns), figsize=(3.1 * len(columns), 2.7 * len(metrics)), squeeze=False
+    )
     for j, axis in enumerate(columns):
         points = [(s, label) for a, label, s, _ in SWEEP if a == axis and label in rows]
-        for i, (key, name) in enumerate(METRICS):
+        for i, (key, name) in enumerate(metrics):
             ax = axes[i][j]
             xs = np.array([s for s, _ in points], dtype=float)
-            ys = np.array([rows[label][f"{key}_mean"] for _, label in points])
-            es = np.array([rows[label][f"{key}_std"] for _, label in points])
+            mean, low, high = np.array([_interval(rows[label], key) for _, label in points], dtype=float).T
+            # error bars: the 95 % interval of the mean over seeds (none where it is undefined)
+            bars = np.nan_to_num(np.stack([mean - low, high - mean]), nan=0.0)
             # The device ablation is compared with the same sampling without channel noise.
             ref = rows["1000 shots" if axis == "device" else "exact"]
-            ax.errorbar(xs, ys, yerr=es, fmt="o" if axis == "device" else "o-", capsize=3, label=axis)
-            ax.axhline(ref[f"{key}_mean"], color="k", lw=0.8, ls="--", label=ref["variant"] + " (noiseless)")
-            ax.axhspan(
-                ref[f"{key}_mean"] - ref[f"{key}_std"], ref[f"{key}_mean"] + ref[f"{key}_std"], color="k", alpha=0.08
-            )
+            ax.errorbar(xs, mean, yerr=bars, fmt="o" if axis == "device" else "o-", capsize=3, label=axis)
+            ref_mean, ref_low, ref_high = _interval(ref, key)
+            ax.axhline(ref_mean, color="k", lw=0.8, ls="--", label=ref["variant"] + " (noiseless)")
+            if np.isfinite(ref_low) and np.isfinite(ref_high):
+                ax.axhspan(ref_low, ref_high, color="k", alpha=0.08)
             if axis == "device":
                 ax.set_xticks(xs, [("gate", "readout", "thermal", "all")[int(x)] for x in xs])
                 ax.set_xlabel(f"{DEVICE} part, 1000 shots")
@@ -134,10 +158,8 @@ def plot_sweep(result, path):
             if i == 0:
                 ax.set_title(axis, fontsize=10)
                 ax.legend(fontsize=6)
-    fig.suptitle(
-        f"Noise sweep (mean ± std over {len(result.table and result.runs) and result.table[0]['seeds']} seeds)",
-        fontsize=11,
-    )
+    seeds = result.table[0]["seeds"] if result.table else 0
+    fig.suptitle(f"{title} (mean over {seeds} seeds, 95 % interval)", fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -156,9 +178,32 @@ def noise_sweep(preset: Preset, out: Path, args) -> str:
     return summary
 
 
+def ranking(result, key: str, largest: bool = False, top: int = 4) -> str:
+    """The ``top`` variants by a metric's mean over seeds (largest or lowest first), each with its 95 %
+    interval, and whether the first one's interval separates it from the second's."""
+    rows = [r for r in result.table if np.isfinite(r.get(f"{key}_mean", np.nan))]
+    if not rows:
+        return "no runs with this diagnostic yet."
+    rows.sort(key=lambda r: r[f"{key}_mean"], reverse=largest)
+    cells = []
+    for r in rows[:top]:
+        mean, low, high = _interval(r, key)
+        cells.append(f"{r['variant']} {mean:.3g} [{low:.3g}, {high:.3g}]")
+    text = "; ".join(cells)
+    if len(rows) > 1:
+        (_, a_low, a_high), (_, b_low, b_high) = _interval(rows[0], key), _interval(rows[1], key)
+        apart = a_low > b_high if largest else a_high < b_low
+        text += (
+            f". The first is {'apart from' if apart else 'not resolved from'} the second "
+            f"(intervals {'disjoint' if apart else 'overlap'}, {rows[0]['seeds']} seeds)."
+        )
+    return text
+
+
 def summarise(result, preset: Preset, out: Path) -> str:
     """summary.md and the figure for the variants run so far (every variant once the study is complete)."""
     plot_sweep(result, out / "noise_sweep.png")
+    plot_sweep(result, out / "fidelity_sweep.png", FIDELITY_METRICS, "Critic fidelity under noise")
     have = {v.name for v in result.variants}
     pending = [v.name for v in VARIANTS if v.name not in have]
     # (what, the variant, its noiseless reference): the device parts against the same 1000 shots.
@@ -186,6 +231,22 @@ def summarise(result, preset: Preset, out: Path) -> str:
     lines += [f"- {what}: " + compare(result, label, ref, "late_entropy") for what, label, ref in strongest]
     lines += ["", "## Does noise hurt trainability (AUC)?", ""]
     lines += [f"- {what}: " + compare(result, label, ref, "auc") for what, label, ref in strongest]
+    lines += [
+        "",
+        "## Which noise hurts the critic's values and gradients most?",
+        "",
+        "Per update, the values and gradients the noisy critic used against the same critic's noiseless "
+        'values and analytic gradients on the same hidden states (README, "Critic diagnostics").',
+        "",
+        fidelity_table(result),
+        "",
+        "![fidelity](fidelity_sweep.png)",
+        "",
+        "- Value RMSE, largest first: " + ranking(result, "value_rmse", largest=True),
+        "- Gradient cosine for the circuit weights, lowest first: " + ranking(result, "grad_cos_weights"),
+        "- Gradient cosine for the hidden states (what trains the LSTM and encoder), lowest first: "
+        + ranking(result, "grad_cos_hidden"),
+    ]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     return "\n".join(lines[lines.index("## Does noise raise exploration (entropy)?") :])
 

@@ -37,7 +37,7 @@ def test_smoothing_and_auc_by_hand():
     [
         ("noisy_training", ["return_vs_episodes.png", "entropy_vs_episodes.png"]),
         ("gradient_methods", ["return_vs_episodes.png", "entropy_vs_episodes.png", "gradient_variance.png"]),
-        ("noise_sweep", ["noise_sweep.png"]),
+        ("noise_sweep", ["noise_sweep.png", "fidelity_sweep.png"]),
         (
             "learning_check",
             ["return_vs_episodes.png", "goal_vs_episodes.png", "collision_vs_episodes.png", "final_agents.png"],
@@ -83,6 +83,30 @@ def test_first_divergence_by_hand():
     assert first_divergence(result, "a", ["b"]) == [(3, None), (7, 1)]
     assert first_divergence(result, "a", ["b", "c"]) == [(3, 2), (7, 1)]
     assert divergence_text(first_divergence(result, "a", ["b"])) == "seed 3: never, seed 7: episode 1"
+
+
+def test_noise_sweep_ranking_by_hand():
+    from qnav.study import StudyResult
+
+    module = _load("noise_sweep")
+
+    def row(name, mean, low, high):
+        return {
+            "variant": name,
+            "seeds": 5,
+            "value_rmse_mean": mean,
+            "value_rmse_ci_low": low,
+            "value_rmse_ci_high": high,
+        }
+
+    rows = [row("a", 0.1, 0.05, 0.15), row("b", 0.3, 0.2, 0.4), row("c", 0.12, 0.1, 0.25), row("d", np.nan, 0, 0)]
+    result = StudyResult(Path("."), [], {}, [], rows)
+    text = module.ranking(result, "value_rmse", largest=True, top=2)
+    # b first, then c (d has no value); b's lower bound 0.2 is below c's upper 0.25: overlap
+    assert text.startswith("b 0.3 [0.2, 0.4]; c 0.12 [0.1, 0.25].") and "not resolved" in text
+    assert "not resolved" in module.ranking(result, "value_rmse", top=2)  # lowest first: a, c; 0.15 > 0.1
+    lowest = module.ranking(StudyResult(Path("."), [], {}, [], rows[:2]), "value_rmse")
+    assert lowest.startswith("a 0.1 [0.05, 0.15]; b 0.3") and "apart from" in lowest  # 0.15 < 0.2
 
 
 def test_plot_has_every_series(tmp_path):
