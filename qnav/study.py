@@ -686,8 +686,8 @@ def study_main(name: str, presets: dict, body, results_root, argv=None, add_argu
     if args.seeds is not None and args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
     for folder in args.reuse or ():
-        if not Path(folder).is_dir():
-            parser.error(f"--reuse must name a study folder, got {folder!r} (not a folder)")
+        if not (Path(folder) / "runs").is_dir():
+            parser.error(f"--reuse must name a study folder (one that holds runs/), got {folder!r}")
     if args.out is not None and not args.out.strip():
         parser.error("--out must name a folder, got an empty string")
     out = Path(args.out) if args.out else Path(results_root) / f"{name}-{args.preset}"

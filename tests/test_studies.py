@@ -191,14 +191,17 @@ def test_a_finished_run_with_the_same_settings_is_copied_from_another_study(tmp_
     assert not (retrained / COPIED_FROM).exists()
 
 
-def test_reuse_that_is_no_folder_exits_2_with_one_line(tmp_path, capsys):
+@pytest.mark.parametrize("folder", ["missing", "no-runs"])
+def test_reuse_that_is_no_study_folder_exits_2_with_one_line(tmp_path, capsys, folder):
+    (tmp_path / "no-runs").mkdir()  # a folder, but not a study's (a typo'd path one level too deep, say)
     module = _load("noisy_training")
-    argv = ["--preset", "smoke", "--out", str(tmp_path / "out"), "--reuse", str(tmp_path / "missing"), "--no-progress"]
+    argv = ["--preset", "smoke", "--out", str(tmp_path / "out"), "--reuse", str(tmp_path / folder), "--no-progress"]
     with pytest.raises(SystemExit) as exc:
         module.study_main("noisy_training", module.PRESETS, module.noisy_training, tmp_path, argv)
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--reuse" in err[0] and "missing" in err[0], err
+    assert len(err) == 1 and "--reuse" in err[0] and folder in err[0], err
+    assert not (tmp_path / "out").exists()
 
 
 def test_status_reads_where_a_study_stands_without_running_it(tmp_path, capsys):
