@@ -15,15 +15,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from pathlib import Path
 
 import torch
-from common import median_time
 
 from qnav.config import TrainConfig
 from qnav.envs import paper_test_scenes
 from qnav.evaluation import EVAL_BATCH, run_episodes, spread
 from qnav.factory import make_agent, make_env
+
+# the benchmarks' shared helpers, importable however this script is started
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import median_time  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> dict:
