@@ -473,6 +473,91 @@ def plot_curves(result: StudyResult, key: str, window: int, path: Path, ylabel: 
     return fig
 
 
+# the per-run scores an IQM table and the performance profiles summarise: (key, label, digits)
+AGGREGATES = (
+    ("auc", "AUC (smoothed return)", 1),
+    ("final_return", "final return", 3),
+    ("late_goal_pct", "late goal %", 1),
+    ("late_entropy", "late entropy", 3),
+)
+
+
+def _run_scores(result: StudyResult, variant: str, key: str) -> np.ndarray:
+    values = np.array([r[key] for r in result.runs if r["variant"] == variant], dtype=float)
+    return values[np.isfinite(values)]
+
+
+def iqm_table(result: StudyResult, keys=AGGREGATES) -> str:
+    """Per variant, each score's interquartile mean over the seeds with its 95 % stratified-bootstrap
+    interval (rliable, :func:`qnav.statistics.aggregate_interval`): robust to the one run that
+    collapses, which drags the mean."""
+    head = "| variant | seeds | " + " | ".join(label for _, label, _ in keys) + " |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for variant in result.variants:
+        cells = []
+        for key, _, digits in keys:
+            scores = _run_scores(result, variant.name, key)
+            if scores.size == 0:
+                cells.append("n/a")
+                continue
+            ci = statistics.aggregate_interval(scores, "iqm")
+            cells.append(
+                f"{ci.estimate:.{digits}f}"
+                if math.isnan(ci.low)
+                else f"{ci.estimate:.{digits}f} [{ci.low:.{digits}f}, {ci.high:.{digits}f}]"
+            )
+        lines.append(
+            f"| {variant.name} | {len(_run_scores(result, variant.name, keys[0][0]))} | " + " | ".join(cells) + " |"
+        )
+    lines += [
+        "",
+        "Cells: interquartile mean over seeds (the mean of the middle 50 % of the runs) [95 % stratified "
+        "bootstrap interval, rliable].",
+    ]
+    return "\n".join(lines)
+
+
+def plot_profiles(result: StudyResult, keys, path: Path, title: str, points: int = 101):
+    """Performance profiles (rliable's ``create_performance_profile``): for each score in ``keys``
+    (``(key, label)`` pairs), the fraction of a variant's runs that score above each threshold, with
+    its 95 % bootstrap band; one panel per score."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(keys), figsize=(5.2 * len(keys), 3.8), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, (key, label) in zip(axes[0], keys, strict=True):
+        scores = {v.name: _run_scores(result, v.name, key) for v in result.variants}
+        scores = {name: s for name, s in scores.items() if s.size}
+        if not scores:
+            continue
+        every = np.concatenate(list(scores.values()))
+        taus = np.linspace(every.min(), every.max(), points)
+        profiles, bands = statistics.performance_profile(scores, taus)
+        for i, name in enumerate(scores):
+            color = colors[i % len(colors)]
+            ax.plot(
+                taus,
+                profiles[name],
+                color=color,
+                lw=1.6,
+                label=f"{name} ({scores[name].size} run{'s' * (scores[name].size != 1)})",
+            )
+            ax.fill_between(taus, bands[name][0], bands[name][1], color=color, alpha=0.15, lw=0)
+        ax.set_xlabel(f"{label} threshold")
+        ax.set_ylabel("fraction of runs above")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{title}\nline: fraction of runs above the threshold; band: 95 % bootstrap CI", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return fig
+
+
 def fmt(row: dict, key: str, digits: int = 3) -> str:
     """``mean [low, high]``: the mean over seeds and its 95 % interval (no interval for one seed)."""
     mean, low, high = row[f"{key}_mean"], row.get(f"{key}_ci_low", math.nan), row.get(f"{key}_ci_high", math.nan)

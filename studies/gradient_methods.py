@@ -23,8 +23,10 @@ from qnav.study import (
     divergence_text,
     executor_options,
     first_divergence,
+    iqm_table,
     markdown_table,
     plot_curves,
+    plot_profiles,
     run_study,
     study_main,
     write_csv,
@@ -127,6 +129,12 @@ def plot_variance(rows, path):
 def gradient_methods(preset: Preset, out: Path, args) -> str:
     """Backprop vs adjoint vs parameter-shift on exact simulation, then parameter-shift with shots."""
     result = run_study(VARIANTS, preset, out, **executor_options(args))
+    plot_profiles(
+        result,
+        [("final_return", "final return"), ("late_goal_pct", "late goal %")],
+        out / "profiles.png",
+        f"Gradient methods: performance profiles over {len(preset.seeds)} seeds",
+    )
     plot_curves(
         result,
         "return",
@@ -159,6 +167,12 @@ def gradient_methods(preset: Preset, out: Path, args) -> str:
             f"{list(preset.seeds)} (the same seeds for every method), smoothing window {preset.window}.",
             "",
             markdown_table(result),
+            "",
+            "The same runs as robust aggregates (one collapsed run drags a mean but not an IQM):",
+            "",
+            iqm_table(result),
+            "",
+            "![profiles](profiles.png)",
             "",
             "![return](return_vs_episodes.png)",
             "",

@@ -19,8 +19,10 @@ from qnav.study import (
     executor_options,
     fidelity_table,
     first_divergence,
+    iqm_table,
     markdown_table,
     plot_curves,
+    plot_profiles,
     run_study,
     study_main,
 )
@@ -54,6 +56,12 @@ VARIANTS = [
 def noisy_training(preset: Preset, out: Path, args) -> str:
     """Reproduce the paper's noisy-training experiment: return and entropy curves, AUC, driving metrics."""
     result = run_study(VARIANTS, preset, out, **executor_options(args))
+    plot_profiles(
+        result,
+        [("final_return", "final return"), ("late_goal_pct", "late goal %")],
+        out / "profiles.png",
+        f"Noisy training: performance profiles over {len(preset.seeds)} seeds",
+    )
     plot_curves(
         result,
         "return",
@@ -81,6 +89,12 @@ def noisy_training(preset: Preset, out: Path, args) -> str:
         f"from `qnav eval` on {preset.eval_limit or 1242} test scenes (sampled actions).",
         "",
         markdown_table(result),
+        "",
+        "The same runs as robust aggregates (one collapsed run drags a mean but not an IQM):",
+        "",
+        iqm_table(result),
+        "",
+        "![profiles](profiles.png)",
         "",
         "Critic fidelity (the values and gradients each update used against the same critic's noiseless "
         "values and analytic gradients on the same hidden states):",

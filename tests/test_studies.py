@@ -35,8 +35,11 @@ def test_smoothing_and_auc_by_hand():
 @pytest.mark.parametrize(
     "study, figures",
     [
-        ("noisy_training", ["return_vs_episodes.png", "entropy_vs_episodes.png"]),
-        ("gradient_methods", ["return_vs_episodes.png", "entropy_vs_episodes.png", "gradient_variance.png"]),
+        ("noisy_training", ["return_vs_episodes.png", "entropy_vs_episodes.png", "profiles.png"]),
+        (
+            "gradient_methods",
+            ["return_vs_episodes.png", "entropy_vs_episodes.png", "gradient_variance.png", "profiles.png"],
+        ),
         ("noise_sweep", ["noise_sweep.png", "fidelity_sweep.png"]),
         (
             "learning_check",
@@ -123,6 +126,29 @@ def test_plot_has_every_series(tmp_path):
     mean_line = ax.get_lines()[0]
     expected = np.stack([smooth(c, preset.window) for c in result.curves[variants[0].name]["return"]]).mean(0)
     assert np.allclose(mean_line.get_ydata(), expected)
+
+
+def test_iqm_table_and_performance_profiles_by_hand(tmp_path):
+    from qnav import statistics
+    from qnav.study import StudyResult, iqm_table, plot_profiles
+
+    # 8 runs of "a": the IQM is the mean of the middle four (3, 4, 5, 6), whatever the outliers do
+    runs = [{"variant": "a", "seed": k, "final_return": v} for k, v in enumerate([-100.0, 3, 4, 5, 6, 2, 7, 100.0])]
+    runs += [{"variant": "b", "seed": 0, "final_return": 1.0}]
+    result = StudyResult(tmp_path, [Variant("a", {}), Variant("b", {})], {}, runs, [])
+    lines = iqm_table(result, keys=(("final_return", "final return", 2),)).splitlines()
+    ci = statistics.aggregate_interval([-100.0, 3, 4, 5, 6, 2, 7, 100.0], "iqm")
+    assert lines[2] == f"| a | 8 | 4.50 [{ci.low:.2f}, {ci.high:.2f}] |" and ci.low < 4.5 < ci.high
+    assert lines[3] == "| b | 1 | 1.00 |"  # one run: no interval
+    fig = plot_profiles(result, [("final_return", "final return")], tmp_path / "p.png", "t")
+    ax = fig.axes[0]
+    a, b = ax.get_lines()
+    assert a.get_label() == "a (8 runs)" and b.get_label() == "b (1 run)" and (tmp_path / "p.png").exists()
+    taus = a.get_xdata()
+    assert taus[0] == -100.0 and taus[-1] == 100.0
+    # the profile is the fraction of runs above each threshold
+    expected = [np.mean(np.array([-100.0, 3, 4, 5, 6, 2, 7, 100.0]) > t) for t in taus]
+    assert np.allclose(a.get_ydata(), expected)
 
 
 def test_interrupted_study_resumes_without_rerunning(tmp_path):
