@@ -512,7 +512,8 @@ def iqm_table(result: StudyResult, keys=AGGREGATES) -> str:
     lines += [
         "",
         "Cells: interquartile mean over seeds (the mean of the middle 50 % of the runs) [95 % stratified "
-        "bootstrap interval, rliable].",
+        "bootstrap interval, rliable]. A bootstrap interval never reaches beyond the runs' own range, so with "
+        "few seeds it is narrower than the Student-t interval of the mean, and less to be trusted.",
     ]
     return "\n".join(lines)
 

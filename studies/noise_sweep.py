@@ -21,6 +21,7 @@ from qnav.study import (
     compare,
     executor_options,
     fidelity_table,
+    iqm_table,
     markdown_table,
     run_study,
     study_main,
@@ -227,6 +228,8 @@ def summarise(result, preset: Preset, out: Path) -> str:
     if pending:
         lines += [f"**Partial: {len(pending)} of {len(VARIANTS)} variants not run yet**: {', '.join(pending)}.", ""]
     lines += [markdown_table(result), "", "![sweep](noise_sweep.png)", ""]
+    lines += ["The same runs as robust aggregates (one collapsed run drags a mean but not an IQM):", ""]
+    lines += [iqm_table(result), ""]
     lines += ["## Does noise raise exploration (entropy)?", ""]
     lines += [f"- {what}: " + compare(result, label, ref, "late_entropy") for what, label, ref in strongest]
     lines += ["", "## Does noise hurt trainability (AUC)?", ""]
