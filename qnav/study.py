@@ -13,6 +13,8 @@ import json
 import math
 import os
 import re
+import sys
+import uuid
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -102,14 +104,22 @@ def evaluate_on_test_grid(run_dir: Path, eval_limit: int | None, deterministic: 
 COPIED_FROM = "copied_from.txt"  # in a run directory copied from another study: the source folder
 
 
+def _normalised(value) -> str:
+    return json.dumps(value, sort_keys=True, default=str)
+
+
 def _same_config(saved: dict, config: dict) -> bool:
-    """True if a saved ``config.json`` resolves to exactly ``config``: a setting added since the
-    saved run was made takes its default, which reproduces the old behaviour (``TrainConfig``)."""
+    """True if a saved ``config.json`` resolves to exactly ``config``. A setting added since the saved
+    run was made takes its default, which reproduces the old behaviour (``TrainConfig``). The env
+    settings must match as written: ``TrainConfig`` merges today's training env defaults into any env
+    it is given, which would make a run trained under older env defaults look equal."""
     try:
         resolved = TrainConfig.from_dict(saved).to_dict()
     except (TypeError, ValueError):  # a key this version does not know: another configuration
         return False
-    return json.dumps(resolved, sort_keys=True, default=str) == json.dumps(config, sort_keys=True, default=str)
+    return _normalised(resolved) == _normalised(config) and _normalised(saved.get("env")) == _normalised(
+        config.get("env")
+    )
 
 
 def find_equal_run(config: dict, studies) -> Path | None:
@@ -133,11 +143,26 @@ def find_equal_run(config: dict, studies) -> Path | None:
     return None
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
 def copy_equal_run(run_dir: Path, config: dict, studies) -> Path | None:
     """Copy a finished run with this configuration from another study into ``run_dir`` (which must
-    not exist yet), so that it is not trained again; its test-grid evaluations come with it. The copy
-    is written beside ``run_dir`` and renamed into place, so a kill leaves no half copy. Returns the
-    source, or None when there is none (or ``run_dir`` already exists)."""
+    not exist yet), so that it is not trained again; its test-grid evaluations come with it.
+
+    The copy is written beside ``run_dir`` under a name of this process's own and renamed into place,
+    so neither a kill nor a second study copying the same run at once leaves a half copy: the second
+    rename fails, and its copy is removed. Copies left by killed processes are removed too.
+    ``copied_from.txt`` names the run that was trained (the source's own source, for a copy of a
+    copy). A copy that fails (a source removed meanwhile, a full disk) is removed and the run is
+    trained instead. Returns the source, or None when nothing was copied."""
     import shutil
 
     run_dir = Path(run_dir)
@@ -146,12 +171,23 @@ def copy_equal_run(run_dir: Path, config: dict, studies) -> Path | None:
     source = find_equal_run(config, studies)
     if source is None:
         return None
-    partial = run_dir.with_name(f".{run_dir.name}.copying")
-    shutil.rmtree(partial, ignore_errors=True)
-    shutil.copytree(source, partial, ignore=shutil.ignore_patterns(RunDir.LOCK))
-    (partial / COPIED_FROM).write_text(f"{source.resolve()}\n")
-    run_dir.parent.mkdir(parents=True, exist_ok=True)
-    os.replace(partial, run_dir)
+    for stale in run_dir.parent.glob(f".{run_dir.name}.copying-*"):
+        pid = stale.name.rsplit("-", 2)[-2]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(stale, ignore_errors=True)
+    partial = run_dir.with_name(f".{run_dir.name}.copying-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    origin = source / COPIED_FROM
+    trained = origin.read_text().strip() if origin.exists() else str(source.resolve())
+    try:
+        run_dir.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copytree(source, partial, ignore=shutil.ignore_patterns(RunDir.LOCK, ".*.tmp"))
+        (partial / COPIED_FROM).write_text(f"{trained}\n")
+        os.replace(partial, run_dir)
+    except OSError as err:  # shutil.Error too; or run_dir appeared meanwhile (another copier won)
+        shutil.rmtree(partial, ignore_errors=True)
+        if not run_dir.exists():
+            print(f"qnav: could not copy {source} ({err}); training the run instead", file=sys.stderr)
+        return None
     return source
 
 
@@ -363,7 +399,7 @@ def run_study(
     """Train every variant x seed (skipping finished runs, resuming interrupted ones), then aggregate.
     ``reuse``: other studies' folders whose finished runs with a run's exact configuration are copied
     rather than trained again (:func:`copy_equal_run`)."""
-    reuse = tuple(str(Path(d)) for d in reuse)
+    reuse = tuple(str(Path(d).resolve()) for d in reuse)  # workers may start elsewhere (Ray)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = []
@@ -489,8 +525,9 @@ def _run_scores(result: StudyResult, variant: str, key: str) -> np.ndarray:
 
 def iqm_table(result: StudyResult, keys=AGGREGATES) -> str:
     """Per variant, each score's interquartile mean over the seeds with its 95 % stratified-bootstrap
-    interval (rliable, :func:`qnav.statistics.aggregate_interval`): robust to the one run that
-    collapses, which drags the mean."""
+    interval (rliable, :func:`qnav.statistics.aggregate_interval`). rliable's IQM is
+    ``scipy.stats.trim_mean(scores, 0.25)``: it drops ``int(n / 4)`` runs at each end, so from 4 seeds on
+    one collapsed run drags the mean but not the IQM, and below 4 seeds the IQM is the mean."""
     head = "| variant | seeds | " + " | ".join(label for _, label, _ in keys) + " |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for variant in result.variants:
@@ -511,9 +548,10 @@ def iqm_table(result: StudyResult, keys=AGGREGATES) -> str:
         )
     lines += [
         "",
-        "Cells: interquartile mean over seeds (the mean of the middle 50 % of the runs) [95 % stratified "
-        "bootstrap interval, rliable]. A bootstrap interval never reaches beyond the runs' own range, so with "
-        "few seeds it is narrower than the Student-t interval of the mean, and less to be trusted.",
+        "Cells: interquartile mean over seeds [95 % stratified bootstrap interval, rliable]: the mean after "
+        "dropping int(n / 4) runs at each end (none below 4 seeds, where it is the mean; 2 of 10 at each end). "
+        "A bootstrap interval never reaches beyond the runs' own range, so with few seeds it is narrower than "
+        "the Student-t interval of the mean, and less to be trusted.",
     ]
     return "\n".join(lines)
 
@@ -671,7 +709,8 @@ def compare(result: StudyResult, a: str, b: str, key: str = "auc") -> str:
 def study_status(variants: list[Variant], preset: Preset, out_dir) -> str:
     """Where a study stands, read from its folder (nothing is trained or written): per variant, the seeds
     finished (trained and evaluated as the preset asks), trained but not evaluated, in progress (with the
-    episodes logged so far) and not started, and the total."""
+    episodes logged so far), not started, and those whose folder holds a run of another length (another
+    preset's), and the total."""
     out_dir = Path(out_dir)
     lines = [
         f"{out_dir}: {len(variants)} variants x {len(preset.seeds)} seeds, {preset.episodes} episodes per run",
@@ -679,10 +718,13 @@ def study_status(variants: list[Variant], preset: Preset, out_dir) -> str:
     width = max(len(v.name) for v in variants)
     done_total = 0
     for variant in variants:
-        finished, unevaluated, running, waiting = [], [], [], []
+        finished, unevaluated, running, waiting, other = [], [], [], [], []
         for seed in preset.seeds:
             run = RunDir(run_dir_for(out_dir, variant, seed))
-            if run.final_path.exists():
+            episodes = run.read_config().get("episodes") if run.exists() else preset.episodes
+            if episodes != preset.episodes:
+                other.append(f"seed {seed} ({episodes} episodes)")
+            elif run.final_path.exists():
                 (finished if _saved_eval(run.path, preset.eval_limit) is not None else unevaluated).append(seed)
             elif run.exists():
                 running.append(f"seed {seed} at episode {len(run.read_metrics())}")
@@ -696,6 +738,8 @@ def study_status(variants: list[Variant], preset: Preset, out_dir) -> str:
             parts.append("in progress: " + ", ".join(running))
         if waiting:
             parts.append(f"not started: seeds {waiting}")
+        if other:
+            parts.append("another run in the folder: " + ", ".join(other))
         lines.append(f"  {variant.name:<{width}}  " + "; ".join(parts))
     lines.append(f"  {done_total} of {len(variants) * len(preset.seeds)} runs finished")
     return "\n".join(lines)
@@ -747,7 +791,6 @@ def study_main(name: str, presets: dict, body, results_root, argv=None, add_argu
     adds a study's own flags (the body reads them from ``args``). A training study passes its
     ``variants``, which adds ``--status`` (:func:`study_status`)."""
     import argparse
-    import sys
 
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 

@@ -168,7 +168,7 @@ def gradient_methods(preset: Preset, out: Path, args) -> str:
             "",
             markdown_table(result),
             "",
-            "The same runs as robust aggregates (one collapsed run drags a mean but not an IQM):",
+            "The same runs as robust aggregates (from 4 seeds on, one collapsed run drags the mean but not the IQM):",
             "",
             iqm_table(result),
             "",

@@ -145,17 +145,28 @@ def best_window(rows: list[dict], required: set, window: int = 1000, step: int =
     """The trailing ``window``-episode stretch of training (ending every ``step`` episodes, sampled
     actions) in which the policy passed the largest share of its yield-required episodes (ties: the
     larger share of the others): where it ends and both goal rates (%, nan where none). A run whose best
-    stretch stays low never found the yield in training, so no earlier agent of it yields either."""
+    stretch stays low never found the yield in training, so no earlier agent of it yields either. The
+    stretch that ends at the last episode is always among those compared; with fewer rows than
+    ``window``, all rows are the one stretch. ``start``/``end``: its episodes ``start .. end - 1``."""
     hit = np.array([(float(r["ped_speed"]), float(r["ped_distance"])) in required for r in rows], dtype=bool)
     goal = np.array([int(r["goal"]) for r in rows], dtype=float)
-    best = {"end": 0, "yield_goal_pct": float("nan"), "other_goal_pct": float("nan")}
+    best = {"start": 0, "end": 0, "yield_goal_pct": float("nan"), "other_goal_pct": float("nan")}
     key = (-1.0, -1.0)
-    for end in range(min(window, len(rows)), len(rows) + 1, step):
+    ends = sorted({*range(min(window, len(rows)), len(rows) + 1, step), len(rows)})  # the last stretch too
+    for end in ends:
         h, g = hit[max(0, end - window) : end], goal[max(0, end - window) : end]
         rates = [100.0 * g[m].mean() if m.any() else float("nan") for m in (h, ~h)]
         candidate = tuple(-1.0 if np.isnan(r) else r for r in rates)
         if candidate > key:
-            key, best = candidate, {"end": end, "yield_goal_pct": rates[0], "other_goal_pct": rates[1]}
+            key, best = (
+                candidate,
+                {
+                    "start": max(0, end - window),
+                    "end": end,
+                    "yield_goal_pct": rates[0],
+                    "other_goal_pct": rates[1],
+                },
+            )
     return best
 
 
@@ -359,7 +370,7 @@ def learning_check(preset: Preset, out: Path, args) -> str:
             late_lines.append(
                 f"| {v.name} | {seed} | {late['yield_goals']} of {late['yield_episodes']} | "
                 f"{late['other_goal_pct']:.1f} | {late['entropy']:.3f} | {best['yield_goal_pct']:.1f} / "
-                f"{best['other_goal_pct']:.1f} (episodes {best['end'] - LATE_EPISODES}-{best['end'] - 1}) |"
+                f"{best['other_goal_pct']:.1f} (episodes {best['start']}-{best['end'] - 1}) |"
             )
     lines = [
         "# Learning check: learning to yield",

@@ -189,9 +189,11 @@ def ranking(result, key: str, largest: bool = False, top: int = 4) -> str:
     cells = []
     for r in rows[:top]:
         mean, low, high = _interval(r, key)
-        cells.append(f"{r['variant']} {mean:.3g} [{low:.3g}, {high:.3g}]")
+        cells.append(f"{r['variant']} {mean:.3g}" + ("" if np.isnan(low) else f" [{low:.3g}, {high:.3g}]"))
     text = "; ".join(cells)
-    if len(rows) > 1:
+    if np.isnan(_interval(rows[0], key)[1]):
+        text += f" (no interval from {rows[0]['seeds']} seed)."
+    elif len(rows) > 1:
         (_, a_low, a_high), (_, b_low, b_high) = _interval(rows[0], key), _interval(rows[1], key)
         apart = a_low > b_high if largest else a_high < b_low
         text += (
@@ -228,7 +230,10 @@ def summarise(result, preset: Preset, out: Path) -> str:
     if pending:
         lines += [f"**Partial: {len(pending)} of {len(VARIANTS)} variants not run yet**: {', '.join(pending)}.", ""]
     lines += [markdown_table(result), "", "![sweep](noise_sweep.png)", ""]
-    lines += ["The same runs as robust aggregates (one collapsed run drags a mean but not an IQM):", ""]
+    lines += [
+        "The same runs as robust aggregates (from 4 seeds on, one collapsed run drags the mean but not the IQM):",
+        "",
+    ]
     lines += [iqm_table(result), ""]
     lines += ["## Does noise raise exploration (entropy)?", ""]
     lines += [f"- {what}: " + compare(result, label, ref, "late_entropy") for what, label, ref in strongest]

@@ -3,6 +3,7 @@
 import dataclasses
 import importlib.util
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -208,6 +209,10 @@ def test_a_finished_run_with_the_same_settings_is_copied_from_another_study(tmp_
     )
     assert (copied / "metrics.csv").read_bytes() == (source / "metrics.csv").read_bytes()
     assert (copied / COPIED_FROM).read_text().strip() == str(source.resolve())
+    # a copy of that copy still names the run that was trained
+    third = tmp_path / "third"
+    run_study([same], Preset(**{**preset.__dict__, "seeds": (0,)}), third, progress=False, workers=1, reuse=[second])
+    assert (run_dir_for(third, same, 0) / COPIED_FROM).read_text().strip() == str(source.resolve())
     assert RunDir(copied).eval_path("test", limit=1).exists() and not (copied / RunDir.LOCK).exists()
     assert [r["episodes"] for r in result.runs] == [2, 2, 2, 2]
     # what makes the copy valid: the same settings train the same run in another study (wall time aside)
@@ -215,6 +220,59 @@ def test_a_finished_run_with_the_same_settings_is_copied_from_another_study(tmp_
     retrained = run_dir_for(second, same, 1)
     assert strip(RunDir(retrained).read_metrics()) == strip(RunDir(unfinished).read_metrics())
     assert not (retrained / COPIED_FROM).exists()
+
+
+def test_a_run_trained_under_older_env_defaults_is_not_copied(tmp_path):
+    from qnav.config import TrainConfig
+    from qnav.study import _same_config
+
+    config = TrainConfig(model="nava2c", episodes=2).validate().to_dict()
+    assert _same_config(json.loads(json.dumps(config)), config)
+    # before the training env defaults existed, a run saved env {} and drove with the env's own defaults;
+    # TrainConfig would merge today's defaults into it, so only the env as written tells the two apart
+    assert not _same_config({**config, "env": {}}, config)
+    assert not _same_config({**config, "lr": 1e-3}, config)
+    assert not _same_config({**config, "no_such_setting": 1}, config)
+
+
+def test_a_failed_or_lost_copy_leaves_no_half_copy(tmp_path, monkeypatch, capsys):
+    import shutil
+
+    from qnav.study import copy_equal_run
+
+    preset = Preset(episodes=1, seeds=(0,), window=1, eval_limit=1, env={"max_steps": 10})
+    variant = Variant("NavA2C", {"model": "nava2c"})
+    run_study([variant], preset, tmp_path / "first", progress=False, workers=1)
+    config = json.loads((run_dir_for(tmp_path / "first", variant, 0) / "config.json").read_text())
+    target = tmp_path / "second" / "runs" / "nava2c" / "seed0"
+    # a partial copy of a process that died is removed; one of a live process is left alone
+    target.parent.mkdir(parents=True)
+    dead = target.with_name(".seed0.copying-999999999-0000aaaa")
+    live = target.with_name(f".seed0.copying-{os.getpid()}-0000bbbb")
+    dead.mkdir()
+    live.mkdir()
+    copytree = shutil.copytree
+
+    def full_disk(src, dst, *args, **kwargs):  # shutil.copytree calls itself for subfolders
+        copytree(src, dst, *args, **kwargs)
+        if Path(dst).name.startswith(".seed0.copying"):
+            raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(shutil, "copytree", full_disk)
+    assert copy_equal_run(target, config, [tmp_path / "first"]) is None
+    assert "training the run instead" in capsys.readouterr().err
+    assert sorted(p.name for p in target.parent.iterdir()) == [live.name]  # no half copy, no run dir
+
+    def another_study_wins(src, dst, *args, **kwargs):
+        copytree(src, dst, *args, **kwargs)
+        if Path(dst).name.startswith(".seed0.copying"):
+            (target / "theirs").mkdir(parents=True)  # its rename landed while this copy was written
+
+    monkeypatch.setattr(shutil, "copytree", another_study_wins)
+    assert copy_equal_run(target, config, [tmp_path / "first"]) is None
+    assert sorted(p.name for p in target.iterdir()) == ["theirs"]  # theirs is kept, this copy removed
+    assert sorted(p.name for p in target.parent.iterdir()) == [live.name, "seed0"]
+    assert capsys.readouterr().err == ""  # nothing went wrong: the run is there
 
 
 @pytest.mark.parametrize("folder", ["missing", "no-runs"])
@@ -251,12 +309,19 @@ def test_status_reads_where_a_study_stands_without_running_it(tmp_path, capsys):
     nava2c = module.VARIANTS[0]
     run_study([nava2c], dataclasses.replace(preset, seeds=(0,)), out, progress=False, workers=1)
     config = TrainConfig(**{**nava2c.config, "episodes": 2, "seed": 1, "checkpoint_every": 2, "env": preset.env})
-    train(config, run_dir_for(out, nava2c, 1), progress=False)
-    RunDir(run_dir_for(out, nava2c, 1)).final_path.unlink()
+    cut = RunDir(run_dir_for(out, nava2c, 1))
+    train(config, cut.path, progress=False)
+    # as a run of the preset's 3 episodes killed after its second: its config asks for 3
+    cut.final_path.unlink()
+    cut.write_config({**cut.read_config(), "episodes": preset.episodes})
     lines = study_status(module.VARIANTS, preset, out).splitlines()
     assert lines[1].split() == ["NavA2C", "1", "finished;", "in", "progress:", "seed", "1", "at", "episode", "2"]
     assert lines[2].endswith("0 finished; not started: seeds [0, 1]")
     assert lines[-1].strip() == "1 of 8 runs finished"
+    # a folder that holds a run of another length (another preset's) is neither finished nor in progress
+    cut.write_config({**cut.read_config(), "episodes": 500})
+    line = study_status(module.VARIANTS, preset, out).splitlines()[1]
+    assert line.endswith("1 finished; another run in the folder: seed 1 (500 episodes)"), line
 
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (pip install 'qnav[ray]')")
@@ -376,16 +441,26 @@ def test_learning_check_best_window_by_hand():
     # windows of 4 ending at 4, 6, 8: yield-required passed 0/2, 1/2, 2/2 (others 2/2, 1/2, 0/2)
     rows = [row(1.5, 0), row(2.0, 1), row(1.5, 0), row(2.0, 1), row(1.5, 1), row(2.0, 0), row(1.5, 1), row(2.0, 0)]
     best = module.best_window(rows, required, window=4, step=2)
-    assert best == {"end": 8, "yield_goal_pct": 100.0, "other_goal_pct": 0.0}
+    assert best == {"start": 4, "end": 8, "yield_goal_pct": 100.0, "other_goal_pct": 0.0}
     # a tie on the yield-required rate goes to the larger share of the others
     rows += [row(1.5, 1), row(2.0, 1)]  # window 7-10: yield 2/2, others 1/2
     assert module.best_window(rows, required, window=4, step=2) == {
+        "start": 6,
         "end": 10,
         "yield_goal_pct": 100.0,
         "other_goal_pct": 50.0,
     }
     short = module.best_window(rows[:3], required, window=4, step=2)  # fewer rows than a window: all of them
-    assert short == {"end": 3, "yield_goal_pct": 0.0, "other_goal_pct": 100.0}
+    assert short == {"start": 0, "end": 3, "yield_goal_pct": 0.0, "other_goal_pct": 100.0}
+    # the stretch that ends at the last episode is compared even off the step grid (ends 4, 6, 8, 9)
+    # episodes 5-8: yield-required 1/1, others 1/3, which beats episodes 4-7 (2/2, 0/2) on the tie-break
+    last = rows[:8] + [row(2.0, 1)]
+    assert module.best_window(last, required, window=4, step=2) == {
+        "start": 5,
+        "end": 9,
+        "yield_goal_pct": 100.0,
+        "other_goal_pct": pytest.approx(100 / 3),
+    }
 
 
 def test_learning_check_affine_explained_variance():
