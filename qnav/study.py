@@ -665,6 +665,18 @@ def fidelity_table(result: StudyResult) -> str:
     return "\n".join(lines)
 
 
+def stopped_runs(result: StudyResult) -> str:
+    """Per variant, the seeds whose policy no longer reaches the goal at the end of training (late goal
+    rate 0 %, the last 10 % of episodes): a run that stopped driving, which no mean over seeds shows by
+    itself. One sentence, for a summary."""
+    parts = []
+    for variant in result.variants:
+        rows = [r for r in result.runs if r["variant"] == variant.name]
+        seeds = [r["seed"] for r in rows if r["late_goal_pct"] == 0.0]
+        parts.append(f"{variant.name} {len(seeds)} of {len(rows)}" + (f" (seeds {seeds})" if seeds else ""))
+    return "Runs that no longer reach the goal at the end (late goal rate 0 %): " + "; ".join(parts) + "."
+
+
 def first_divergence(result: StudyResult, reference: str, others, tol: float = 1e-6) -> list[tuple[int, int | None]]:
     """Per seed, the first episode whose return differs by more than ``tol`` between ``reference`` and
     any of the ``others`` (None: never). Variants that compute the same gradient on an exact simulator

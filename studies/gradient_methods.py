@@ -28,6 +28,7 @@ from qnav.study import (
     plot_curves,
     plot_profiles,
     run_study,
+    stopped_runs,
     study_main,
     write_csv,
 )
@@ -171,6 +172,8 @@ def gradient_methods(preset: Preset, out: Path, args) -> str:
             "The same runs as robust aggregates (from 4 seeds on, one collapsed run drags the mean but not the IQM):",
             "",
             iqm_table(result),
+            "",
+            stopped_runs(result),
             "",
             "![profiles](profiles.png)",
             "",

@@ -24,6 +24,7 @@ from qnav.study import (
     iqm_table,
     markdown_table,
     run_study,
+    stopped_runs,
     study_main,
 )
 
@@ -234,7 +235,7 @@ def summarise(result, preset: Preset, out: Path) -> str:
         "The same runs as robust aggregates (from 4 seeds on, one collapsed run drags the mean but not the IQM):",
         "",
     ]
-    lines += [iqm_table(result), ""]
+    lines += [iqm_table(result), "", stopped_runs(result), ""]
     lines += ["## Does noise raise exploration (entropy)?", ""]
     lines += [f"- {what}: " + compare(result, label, ref, "late_entropy") for what, label, ref in strongest]
     lines += ["", "## Does noise hurt trainability (AUC)?", ""]

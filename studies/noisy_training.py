@@ -24,6 +24,7 @@ from qnav.study import (
     plot_curves,
     plot_profiles,
     run_study,
+    stopped_runs,
     study_main,
 )
 
@@ -93,6 +94,8 @@ def noisy_training(preset: Preset, out: Path, args) -> str:
         "The same runs as robust aggregates (from 4 seeds on, one collapsed run drags the mean but not the IQM):",
         "",
         iqm_table(result),
+        "",
+        stopped_runs(result),
         "",
         "![profiles](profiles.png)",
         "",

@@ -152,6 +152,18 @@ def test_iqm_table_and_performance_profiles_by_hand(tmp_path):
     assert np.allclose(a.get_ydata(), expected)
 
 
+def test_stopped_runs_by_hand():
+    from qnav.study import StudyResult, stopped_runs
+
+    runs = [{"variant": "a", "seed": k, "late_goal_pct": g} for k, g in enumerate([93.0, 0.0, 0.4, 0.0])]
+    runs += [{"variant": "b", "seed": 0, "late_goal_pct": 90.0}]
+    result = StudyResult(Path("."), [Variant("a", {}), Variant("b", {})], {}, runs, [])
+    # 0.4 % still reaches the goal now and then: only exact zeros count
+    assert stopped_runs(result) == (
+        "Runs that no longer reach the goal at the end (late goal rate 0 %): a 2 of 4 (seeds [1, 3]); b 0 of 1."
+    )
+
+
 def test_interrupted_study_resumes_without_rerunning(tmp_path):
     from qnav.config import TrainConfig
     from qnav.trainer import train
