@@ -64,12 +64,23 @@ def _rng(seed: int) -> np.random.RandomState:
     return np.random.RandomState(seed)
 
 
-def _bootstrap(library, *args, **kwargs):
-    """rliable's ``get_interval_estimates``, quiet about arch's notice that it will move on from the
-    ``random_state`` argument that rliable passes (a FutureWarning, nothing qnav can change)."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
-        return library.get_interval_estimates(*args, **kwargs)
+def _bootstrap(library, *args, seed: int, **kwargs):
+    """rliable's ``get_interval_estimates`` with a seeded ``random_state``, reproducible.
+
+    rliable's ``StratifiedBootstrap.update_indices`` draws its resamples with ``np.random.choice``,
+    numpy's global generator, not with the ``random_state`` it is given (rliable 1.2, library.py),
+    so the same call gave different intervals after other code had drawn numbers. The global
+    generator is seeded from ``seed`` for the call and restored after it. Also quiet about arch's
+    notice that it will move on from the ``random_state`` argument that rliable passes (a
+    FutureWarning, nothing qnav can change)."""
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+            return library.get_interval_estimates(*args, random_state=_rng(seed), **kwargs)
+    finally:
+        np.random.set_state(saved)
 
 
 def iqm(values) -> float:
@@ -98,7 +109,7 @@ def aggregate_interval(
         lambda s: np.array([funcs[metric](s)]),
         reps=reps,
         confidence_interval_size=level,
-        random_state=_rng(seed),
+        seed=seed,
     )
     return Interval(float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0]), v.size, level)
 
@@ -118,7 +129,7 @@ def probability_of_improvement(x, y, *, reps: int = BOOTSTRAP_REPS, seed: int = 
         lambda s1, s2: np.array([metrics.probability_of_improvement(s1, s2)]),
         reps=reps,
         confidence_interval_size=level,
-        random_state=_rng(seed),
+        seed=seed,
     )
     return Interval(point, float(interval["xy"][0, 0]), float(interval["xy"][1, 0]), min(a.size, b.size), level)
 
@@ -160,7 +171,7 @@ def performance_profile(
         lambda s: library.score_distributions(s, taus),
         reps=reps,
         confidence_interval_size=level,
-        random_state=_rng(seed),
+        seed=seed,
     )
 
 
