@@ -556,6 +556,20 @@ def iqm_table(result: StudyResult, keys=AGGREGATES) -> str:
     return "\n".join(lines)
 
 
+def robust_lines(result: StudyResult, profiles: str | None = None) -> list[str]:
+    """A summary's robust-aggregate block: the IQM table, the runs that stopped driving, and, when
+    ``profiles`` names the figure, its image line."""
+    lines = [
+        "The same runs as robust aggregates (from 4 seeds on, one collapsed run drags the mean but not the IQM):",
+        "",
+        iqm_table(result),
+        "",
+        stopped_runs(result),
+        "",
+    ]
+    return lines + ([f"![profiles]({profiles})", ""] if profiles else [])
+
+
 def plot_profiles(result: StudyResult, keys, path: Path, title: str, points: int = 101):
     """Performance profiles (rliable's ``create_performance_profile``): for each score in ``keys``
     (``(key, label)`` pairs), the fraction of a variant's runs that score above each threshold, with

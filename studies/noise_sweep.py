@@ -21,10 +21,9 @@ from qnav.study import (
     compare,
     executor_options,
     fidelity_table,
-    iqm_table,
     markdown_table,
+    robust_lines,
     run_study,
-    stopped_runs,
     study_main,
 )
 
@@ -231,11 +230,7 @@ def summarise(result, preset: Preset, out: Path) -> str:
     if pending:
         lines += [f"**Partial: {len(pending)} of {len(VARIANTS)} variants not run yet**: {', '.join(pending)}.", ""]
     lines += [markdown_table(result), "", "![sweep](noise_sweep.png)", ""]
-    lines += [
-        "The same runs as robust aggregates (from 4 seeds on, one collapsed run drags the mean but not the IQM):",
-        "",
-    ]
-    lines += [iqm_table(result), "", stopped_runs(result), ""]
+    lines += robust_lines(result)
     lines += ["## Does noise raise exploration (entropy)?", ""]
     lines += [f"- {what}: " + compare(result, label, ref, "late_entropy") for what, label, ref in strongest]
     lines += ["", "## Does noise hurt trainability (AUC)?", ""]
