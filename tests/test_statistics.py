@@ -37,15 +37,17 @@ def test_seeded_bootstrap_intervals_do_not_depend_on_numpy_global_state():
     # given; qnav seeds and restores that generator around the call
     v = [-100.0, 3.0, 4.0, 5.0, 6.0, 2.0, 7.0, 100.0]
     x, y = [3.0, 1.0, 4.0, 1.0, 5.0], [2.0, 1.0, 6.0, 0.5]
-    first = st.aggregate_interval(v, "iqm"), st.probability_of_improvement(x, y)
-    first_profile = st.performance_profile({"a": v}, [0.0, 4.5])[1]["a"]
+    first = st.aggregate_interval(v, "iqm", reps=200), st.probability_of_improvement(x, y, reps=200)
+    first_profile = st.performance_profile({"a": v}, [0.0, 4.5], reps=200)[1]["a"]
     np.random.seed(5)
     np.random.rand(7)
     state = np.random.get_state()[1].copy()
-    again = st.aggregate_interval(v, "iqm"), st.probability_of_improvement(x, y)
-    assert again == first and np.array_equal(st.performance_profile({"a": v}, [0.0, 4.5])[1]["a"], first_profile)
+    again = st.aggregate_interval(v, "iqm", reps=200), st.probability_of_improvement(x, y, reps=200)
+    assert again == first and np.array_equal(
+        st.performance_profile({"a": v}, [0.0, 4.5], reps=200)[1]["a"], first_profile
+    )
     assert np.array_equal(np.random.get_state()[1], state)  # the caller's generator is left as it was
-    assert st.aggregate_interval(v, "iqm", seed=1) != first[0]  # the seed does choose the resamples
+    assert st.aggregate_interval(v, "iqm", reps=200, seed=1) != first[0]  # the seed does choose the resamples
 
 
 def test_paired_t_interval_covers_the_true_difference_95_percent_of_the_time():
