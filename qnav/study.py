@@ -24,7 +24,7 @@ import numpy as np
 from . import statistics
 from .config import TrainConfig
 from .diagnostics import COLUMNS as DIAGNOSTIC_COLUMNS
-from .rundir import RunDir, atomic_write_bytes
+from .rundir import RunDir, _normalised, atomic_write_bytes
 
 EXECUTORS = ("local", "ray")
 
@@ -102,10 +102,6 @@ def evaluate_on_test_grid(run_dir: Path, eval_limit: int | None, deterministic: 
 # -- runs shared between studies ---------------------------------------------------------------
 
 COPIED_FROM = "copied_from.txt"  # in a run directory copied from another study: the source folder
-
-
-def _normalised(value) -> str:
-    return json.dumps(value, sort_keys=True, default=str)
 
 
 def _same_config(saved: dict, config: dict) -> bool:
