@@ -527,6 +527,7 @@ def iqm_table(result: StudyResult, keys=AGGREGATES) -> str:
     head = "| variant | seeds | " + " | ".join(label for _, label, _ in keys) + " |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for variant in result.variants:
+        seeds = sum(r["variant"] == variant.name for r in result.runs)
         cells = []
         for key, _, digits in keys:
             scores = _run_scores(result, variant.name, key)
@@ -534,14 +535,14 @@ def iqm_table(result: StudyResult, keys=AGGREGATES) -> str:
                 cells.append("n/a")
                 continue
             ci = statistics.aggregate_interval(scores, "iqm")
-            cells.append(
+            cell = (
                 f"{ci.estimate:.{digits}f}"
                 if math.isnan(ci.low)
                 else f"{ci.estimate:.{digits}f} [{ci.low:.{digits}f}, {ci.high:.{digits}f}]"
             )
-        lines.append(
-            f"| {variant.name} | {len(_run_scores(result, variant.name, keys[0][0]))} | " + " | ".join(cells) + " |"
-        )
+            # a score some runs lack (an evaluation not made) says over how many it is
+            cells.append(cell if scores.size == seeds else f"{cell} ({scores.size} seed{'s' * (scores.size != 1)})")
+        lines.append(f"| {variant.name} | {seeds} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "Cells: interquartile mean over seeds [95 % stratified bootstrap interval, rliable]: the mean after "
@@ -576,7 +577,9 @@ def plot_profiles(result: StudyResult, keys, path: Path, title: str, points: int
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(keys), figsize=(5.2 * len(keys), 3.8), squeeze=False)
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    # one colour per variant in every panel, also where a variant has no scores for a panel
+    colors = {v.name: cycle[i % len(cycle)] for i, v in enumerate(result.variants)}
     for ax, (key, label) in zip(axes[0], keys, strict=True):
         scores = {v.name: _run_scores(result, v.name, key) for v in result.variants}
         scores = {name: s for name, s in scores.items() if s.size}
@@ -585,8 +588,8 @@ def plot_profiles(result: StudyResult, keys, path: Path, title: str, points: int
         every = np.concatenate(list(scores.values()))
         taus = np.linspace(every.min(), every.max(), points)
         profiles, bands = statistics.performance_profile(scores, taus)
-        for i, name in enumerate(scores):
-            color = colors[i % len(colors)]
+        for name in scores:
+            color = colors[name]
             ax.plot(
                 taus,
                 profiles[name],
@@ -730,9 +733,9 @@ def compare(result: StudyResult, a: str, b: str, key: str = "auc") -> str:
 
 def study_status(variants: list[Variant], preset: Preset, out_dir) -> str:
     """Where a study stands, read from its folder (nothing is trained or written): per variant, the seeds
-    finished (trained and evaluated as the preset asks), trained but not evaluated, in progress (with the
-    episodes logged so far), not started, and those whose folder holds a run of another length (another
-    preset's), and the total."""
+    finished (trained and evaluated as the preset asks), trained with no saved evaluation (not made yet,
+    or being made now), in progress (with the episodes logged so far), not started, and those whose
+    folder holds a run of another length (another preset's), and the total."""
     out_dir = Path(out_dir)
     lines = [
         f"{out_dir}: {len(variants)} variants x {len(preset.seeds)} seeds, {preset.episodes} episodes per run",
@@ -755,7 +758,7 @@ def study_status(variants: list[Variant], preset: Preset, out_dir) -> str:
         done_total += len(finished)
         parts = [f"{len(finished)} finished"]
         if unevaluated:
-            parts.append(f"trained, not evaluated: seeds {unevaluated}")
+            parts.append(f"trained, evaluation not saved yet: seeds {unevaluated}")
         if running:
             parts.append("in progress: " + ", ".join(running))
         if waiting:

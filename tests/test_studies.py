@@ -136,15 +136,22 @@ def test_iqm_table_and_performance_profiles_by_hand(tmp_path):
     # 8 runs of "a": the IQM is the mean of the middle four (3, 4, 5, 6), whatever the outliers do
     runs = [{"variant": "a", "seed": k, "final_return": v} for k, v in enumerate([-100.0, 3, 4, 5, 6, 2, 7, 100.0])]
     runs += [{"variant": "b", "seed": 0, "final_return": 1.0}]
-    result = StudyResult(tmp_path, [Variant("a", {}), Variant("b", {})], {}, runs, [])
+    # "c": two seeds, one without a final return (say, its evaluation is missing)
+    runs += [{"variant": "c", "seed": 0, "final_return": 2.0}, {"variant": "c", "seed": 1, "final_return": np.nan}]
+    result = StudyResult(tmp_path, [Variant("a", {}), Variant("b", {}), Variant("c", {})], {}, runs, [])
     lines = iqm_table(result, keys=(("final_return", "final return", 2),)).splitlines()
     ci = statistics.aggregate_interval([-100.0, 3, 4, 5, 6, 2, 7, 100.0], "iqm")
     assert lines[2] == f"| a | 8 | 4.50 [{ci.low:.2f}, {ci.high:.2f}] |" and ci.low < 4.5 < ci.high
     assert lines[3] == "| b | 1 | 1.00 |"  # one run: no interval
+    assert lines[4] == "| c | 2 | 2.00 (1 seed) |"  # the cell says over how many of the seeds it is
     fig = plot_profiles(result, [("final_return", "final return")], tmp_path / "p.png", "t")
     ax = fig.axes[0]
-    a, b = ax.get_lines()
+    a, b, c = ax.get_lines()
     assert a.get_label() == "a (8 runs)" and b.get_label() == "b (1 run)" and (tmp_path / "p.png").exists()
+    # a variant keeps its colour in a panel where a variant before it has no scores
+    del runs[:8]
+    fig = plot_profiles(result, [("final_return", "final return")], tmp_path / "q.png", "t")
+    assert [line.get_color() for line in fig.axes[0].get_lines()] == [b.get_color(), c.get_color()]
     taus = a.get_xdata()
     assert taus[0] == -100.0 and taus[-1] == 100.0
     # the profile is the fraction of runs above each threshold
