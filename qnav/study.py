@@ -839,6 +839,8 @@ def study_main(name: str, presets: dict, body, results_root, argv=None, add_argu
         parser.error(f"--workers must be >= 1, got {args.workers}")
     if args.seeds is not None and args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    if args.reuse and variants is None:
+        parser.error("--reuse copies study runs, and this study trains none; drop --reuse")
     for folder in args.reuse or ():
         if not (Path(folder) / "runs").is_dir():
             parser.error(f"--reuse must name a study folder (one that holds runs/), got {folder!r}")

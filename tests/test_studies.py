@@ -300,10 +300,28 @@ def test_reuse_that_is_no_study_folder_exits_2_with_one_line(tmp_path, capsys, f
     module = _load("noisy_training")
     argv = ["--preset", "smoke", "--out", str(tmp_path / "out"), "--reuse", str(tmp_path / folder), "--no-progress"]
     with pytest.raises(SystemExit) as exc:
-        module.study_main("noisy_training", module.PRESETS, module.noisy_training, tmp_path, argv)
+        module.study_main(
+            "noisy_training", module.PRESETS, module.noisy_training, tmp_path, argv, variants=module.VARIANTS
+        )
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--reuse" in err[0] and folder in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+def test_reuse_for_a_study_without_runs_exits_2_with_one_line(tmp_path, capsys):
+    (tmp_path / "other" / "runs").mkdir(parents=True)  # a valid study folder: the study is what is wrong
+    from qnav.study import study_main
+
+    def body(preset, out, args):  # a study that trains no runs (learnability, say): passes no variants
+        raise AssertionError("the study ran")
+
+    argv = ["--preset", "smoke", "--out", str(tmp_path / "out"), "--reuse", str(tmp_path / "other")]
+    with pytest.raises(SystemExit) as exc:
+        study_main("learnability", {"smoke": Preset(episodes=1, seeds=(0,), window=1)}, body, tmp_path, argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--reuse" in err[0] and "trains none" in err[0], err
     assert not (tmp_path / "out").exists()
 
 
