@@ -280,6 +280,53 @@ def test_reward_is_scaled_sum_of_terms_and_fed_back(env):
         assert info["reward_terms"]["not_goal"] == pytest.approx(-info["distance_to_goal"] / 1000)
 
 
+def _brake_to_standstill(k):  # accelerate, brake to a standstill and on (the braking term), go again
+    return ACCELERATE if k < 6 or k > 16 else DECELERATE
+
+
+def _drive_into_it(k):  # 40 km/h into a pedestrian who steps out 20 m ahead: obstacle, near miss, hit
+    return ACCELERATE if k < 4 else MAINTAIN
+
+
+@pytest.mark.parametrize(
+    "scene, plan, terms",
+    [
+        (
+            {"ped_speed": 1.5, "ped_distance": 30.0},
+            _brake_to_standstill,
+            {"not_goal", "braking", "over_speeding", "goal"},
+        ),
+        ({"ped_speed": 1.0, "ped_distance": 20.0}, _drive_into_it, {"not_goal", "obstacle", "near_miss", "hit"}),
+    ],
+)
+def test_paper_reward_rates_charge_per_step_terms_per_0_05_s(scene, plan, terms):
+    # Decisions every 0.5 s: with paper_reward_rates each per-step term is charged 10 times (once per
+    # 0.05 s, the paper's step), goal and hit once; the same actions give the same trajectory.
+    slow = {"policy_frequency": 2, "max_steps": 50, "max_speed_kmh": 60.0}
+    per_decision, paper_rate = make(config=slow), make(config={**slow, "paper_reward_rates": True})
+    assert paper_rate.step_term_multiplier == 10.0 and per_decision.step_term_multiplier == 1.0
+    per_decision.reset(options=scene)
+    paper_rate.reset(options=scene)
+    fired, done, k = set(), False, 0
+    while not done:
+        a, b = per_decision.step(plan(k)), paper_rate.step(plan(k))
+        k += 1
+        assert a[4]["distance_to_goal"] == b[4]["distance_to_goal"] and a[4]["speed_kmh"] == b[4]["speed_kmh"]
+        for term, value in a[4]["reward_terms"].items():
+            expected = value if term in ("goal", "hit") else 10 * value
+            assert b[4]["reward_terms"][term] == pytest.approx(expected, rel=1e-12, abs=1e-15), term
+            fired |= {term} if value else set()
+        assert b[4]["reward_terms"]["not_goal"] == pytest.approx(-10 * b[4]["distance_to_goal"] / 1000)
+        assert b[1] == pytest.approx(1e-3 * sum(b[4]["reward_terms"].values()), rel=1e-12, abs=1e-15)
+        assert abs(b[1]) <= paper_rate.reward_bound and abs(a[1]) <= per_decision.reward_bound
+        done = a[2] or a[3]
+        assert done == (b[2] or b[3])
+    assert fired == terms  # the plan exercises the terms it is meant to
+    # at the paper's own 0.05 s decisions the option changes nothing
+    assert make(config={"paper_reward_rates": True}).step_term_multiplier == 1.0
+    assert paper_rate.reward_bound > per_decision.reward_bound
+
+
 def test_goal_term_only_on_the_last_step_and_quiet_terms_elsewhere(env):
     steps = run(env, ACCELERATE, options={"ped_speed": 1.0, "ped_distance": 0.0})
     assert steps[-1][4]["reward_terms"]["goal"] == 200.0

@@ -70,6 +70,7 @@ RULES: dict[str, tuple[str, float | None, float | None]] = {
     "standstill_kmh": ("number", 0, None),
     "steer_penalty": ("number", 0, None),
     "steer_threshold": ("number", 0, None),
+    "paper_reward_rates": ("bool", None, None),
     # observation grid
     "grid_resolution": ("pair", None, None),  # both > 0, checked with the extents below
     "grid_ahead": ("number", 0, None),

@@ -77,6 +77,13 @@ sum(terms)`` (``reward_scale = 1/1000``, authors' code):
   (1 km/h, authors' code);
 - ``steer``: ``-steer_penalty`` (1) when the steering angle exceeds ``steer_threshold`` (rad).
 
+The paper charges these per 0.05 s step. When a decision lasts longer (``policy_frequency`` below 20
+Hz), each term above except ``goal`` and ``hit`` (events, charged once) is charged once per decision by
+default, so its cost per second of driving falls with the decision interval. ``paper_reward_rates=True``
+keeps the paper's rates instead: those terms are multiplied by the decision's length in 0.05 s steps
+(``20 / policy_frequency``, 10 at 0.5 s decisions), evaluated at the end of the decision. At the
+paper's 20 Hz both are the same.
+
 The authors also clamp the returns at -1; that belongs to the trainer and is not done here.
 
 ``info`` each step: ``goal_reached``, ``collision``, ``near_miss``, ``speed_kmh``, ``time`` [s],
@@ -133,6 +140,9 @@ REWARD_TERMS = (
     "braking",
     "steer",
 )
+# charged once when they happen; the others are charged per step (see paper_reward_rates)
+EVENT_TERMS = ("goal", "hit")
+PAPER_STEP_HZ = 20.0  # the paper's step, 0.05 s, as a decision frequency
 GRID_CHANNELS = ("road", "pedestrian", "planned_path", "travelled_path")
 
 KMH = 1 / 3.6  # [m/s] per km/h
@@ -410,6 +420,8 @@ class PedestrianCrossingEnv(AbstractEnv):
                 "standstill_kmh": 1.0,
                 "steer_penalty": 1.0,
                 "steer_threshold": 1e-3,  # [rad]
+                # charge the per-step terms at the paper's per-0.05 s rate at any decision interval
+                "paper_reward_rates": False,
                 # Observation grid
                 "grid_resolution": [1.0, 0.5],  # [m] per cell (longitudinal, lateral)
                 "grid_ahead": 40.0,  # [m]
@@ -432,16 +444,24 @@ class PedestrianCrossingEnv(AbstractEnv):
         """A bound on |reward| of one step (used for the observation space)."""
         cfg = self.config
         factor = 1.0 + cfg["hit_speed_offset"]
-        worst = (
-            cfg["goal_reward"]
-            + (cfg["hit_penalty"] + cfg["obstacle_cost"]) * factor
+        per_step = (
+            cfg["obstacle_cost"] * factor
             + cfg["near_miss_penalty"]
             + cfg["over_speeding_penalty"]
             + cfg["distance_penalty_per_m"] * (cfg["goal_distance"] + 2 * cfg["road_margin"])
             + cfg["braking_penalty"]
             + cfg["steer_penalty"]
         )
+        worst = cfg["goal_reward"] + cfg["hit_penalty"] * factor + self.step_term_multiplier * per_step
         return float(abs(cfg["reward_scale"]) * worst)
+
+    @property
+    def step_term_multiplier(self) -> float:
+        """How many times one decision charges each per-step reward term: 1, or with
+        ``paper_reward_rates`` the decision's length in the paper's 0.05 s steps."""
+        if not self.config["paper_reward_rates"]:
+            return 1.0
+        return PAPER_STEP_HZ / float(self.config["policy_frequency"])
 
     def update_metadata(self, video_real_time_ratio: float = 1) -> None:
         # Per instance: highway-env writes into the class-level dict shared by all its envs.
@@ -688,6 +708,9 @@ class PedestrianCrossingEnv(AbstractEnv):
             terms["braking"] = -float(cfg["braking_penalty"])
         if abs(car.action["steering"]) > cfg["steer_threshold"]:
             terms["steer"] = -float(cfg["steer_penalty"])
+        rate = self.step_term_multiplier
+        if rate != 1.0:
+            terms = {k: v if k in EVENT_TERMS else v * rate for k, v in terms.items()}
         return {k: float(v) for k, v in terms.items()}
 
     def _reward(self, action: int) -> float:
