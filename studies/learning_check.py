@@ -40,15 +40,22 @@ from qnav.study import Preset, Variant, executor_options, plot_curves, run_dir_f
 # update and a constant entropy bonus (docs/learning-check.md, "Learning to yield"). The third round's
 # prioritized level replay and feature-reading actor (`scene_sampling="plr"`, `actor_input=
 # "hidden+features"`) did no better there (1 of 3 NavA2C seeds, Nav-Q seed 0 not), so these stay.
+#
+# the env settings under test, in the presets (the scripted reference rows play the preset's env)
+ENV = {"policy_frequency": 2, "max_steps": 50, "speed_step_kmh": 10.0, "ped_speed_channel": True}
+# The discount per decision that keeps the paper's discount per second: 0.99 per 0.05 s step (the paper's
+# and authors' gamma, TrainConfig's default) is 0.99 ** 10 = 0.904 per 0.5 s decision. With 0.99 per
+# decision, waiting at the start cost so little that greedy agents stood still (docs/learning-check.md,
+# sixth round).
+PAPER_GAMMA_PER_DECISION = 0.99 ** (20 / ENV["policy_frequency"])
 TRAINING: dict = {
     "num_envs": 16,
     "scene_sampling": "failures",
     "failure_fraction": 0.5,
     "entropy_coef": 0.005,
     "entropy_coef_final": 0.005,
+    "gamma": PAPER_GAMMA_PER_DECISION,
 }
-# the env settings under test, in the presets (the scripted reference rows play the preset's env)
-ENV = {"policy_frequency": 2, "max_steps": 50, "speed_step_kmh": 10.0, "ped_speed_channel": True}
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=4, env={**ENV, "max_steps": 10}, checkpoint_every=2),
     "quick": Preset(episodes=10000, seeds=(0, 1, 2), window=100, eval_limit=414, env=ENV),
@@ -350,7 +357,8 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     met = {v.name: sum(meets(r) for r in rows if r["model"] == v.name) for v in VARIANTS}
     n_train = "all" if train_limit(preset) is None else f"an even spread of {train_limit(preset)}"
     n_test = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
-    settings = ", ".join(f"`{k}={v}`" for k, v in TRAINING.items()) or "none"
+    settings = ", ".join(f"`{k}={v:.6g}`" if isinstance(v, float) else f"`{k}={v}`" for k, v in TRAINING.items())
+    settings = settings or "none"
     env = ", ".join(f"`{k}={v}`" for k, v in preset.env.items()) or "none"
     table = markdown(rows + references)
     probe_lines, late_lines = [], []
