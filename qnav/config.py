@@ -122,6 +122,17 @@ class TrainConfig:
     episodes: int = setting(2500, "training episodes (the only setting --resume may change)", min=1)
     seed: int = setting(0, "seed of every random stream", min=0, max=SEED_LIMIT - 1)
     lr: float = setting(3e-3, "Adam learning rate (paper: 5e-4; see README, 'Learning check')", above=0)
+    # an annealed rate (CleanRL's --anneal-lr decays it linearly to 0) keeps a policy found late from
+    # being overwritten by the last updates
+    lr_final: float | None = setting(
+        None, "learning rate at the last episode, linear schedule from --lr (none: constant)", min=0
+    )
+    lr_decay_start: float = setting(
+        0.0,
+        "fraction of the run before the learning rate starts its linear decay (0: from the first episode)",
+        min=0,
+        max=1,
+    )
     gamma: float = setting(0.99, "discount", above=0, max=1)
     value_coef: float = setting(1.0, "value-loss weight", min=0)
     entropy_coef: float = setting(0.001, "entropy bonus at the first episode", min=0)
@@ -319,15 +330,24 @@ class TrainConfig:
     def entropy_coef_at(self, episode: int) -> float:
         """``entropy_coef`` until episode ``s = entropy_decay_start * (episodes - 1)``, then linear to
         ``entropy_coef_final`` at the last episode (constant if that is None)."""
-        if self.entropy_coef_final is None or self.episodes == 1:
-            return self.entropy_coef
+        return self._linear(self.entropy_coef, self.entropy_coef_final, self.entropy_decay_start, episode)
+
+    def lr_at(self, episode: int) -> float:
+        """The learning rate of the update that starts at ``episode``: ``lr`` until episode ``s =
+        lr_decay_start * (episodes - 1)``, then linear to ``lr_final`` at the last episode (constant if
+        that is None)."""
+        return self._linear(self.lr, self.lr_final, self.lr_decay_start, episode)
+
+    def _linear(self, first: float, final: float | None, decay_start: float, episode: int) -> float:
+        if final is None or self.episodes == 1:
+            return first
         last = self.episodes - 1
-        start = self.entropy_decay_start * last
+        start = decay_start * last
         if start >= last:  # no room for a decay: the final value at the last episode only
             frac = 1.0 if episode >= last else 0.0
         else:
             frac = min(max((episode - start) / (last - start), 0.0), 1.0)
-        return self.entropy_coef + frac * (self.entropy_coef_final - self.entropy_coef)
+        return first + frac * (final - first)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

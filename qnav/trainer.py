@@ -337,6 +337,8 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                 else dict.fromkeys(DIAGNOSTIC_COLUMNS, float("nan"))
             )
             optimizer.zero_grad()
+            for group in optimizer.param_groups:  # the schedule's rate for this update (constant by default)
+                group["lr"] = config.lr_at(first)
             loss.backward()
             if config.max_grad_norm is not None:
                 torch.nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)

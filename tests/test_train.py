@@ -581,3 +581,26 @@ def test_entropy_schedule_is_linear_from_first_to_last_episode():
     with pytest.raises(ValueError, match="entropy_decay_start"):
         TrainConfig(entropy_decay_start=1.5).validate()
     assert main(["train", "--entropy-decay-start", "-0.1", "--out", "x"]) == 2
+
+
+def test_learning_rate_schedule_is_linear_and_is_the_rate_each_update_steps_with(tmp_path):
+    config = TrainConfig(episodes=11, lr=0.002, lr_final=0.0)
+    assert [config.lr_at(e) for e in (0, 5, 10)] == pytest.approx([0.002, 0.001, 0.0])
+    assert TrainConfig(episodes=11, lr=0.002).lr_at(10) == 0.002  # lr_final None: constant (the default)
+    late = TrainConfig(episodes=11, lr=0.002, lr_final=0.0, lr_decay_start=0.6)
+    assert [late.lr_at(e) for e in (0, 6, 8, 10)] == pytest.approx([0.002, 0.002, 0.001, 0.0])
+    with pytest.raises(ValueError, match="lr_decay_start"):
+        TrainConfig(lr_decay_start=-0.5).validate()
+    assert main(["train", "--lr-final", "-1", "--out", "x"]) == 2
+
+    # 3 episodes at 0.01, 0.005, 0: Adam's step is lr * m / (sqrt(v) + eps), so the last update (rate 0)
+    # leaves every weight where the second left it, and the second moves them
+    run = TrainConfig(model="nava2c", episodes=3, lr=0.01, lr_final=0.0, snapshot_every=1, checkpoint_every=1)
+    from qnav.trainer import train
+
+    train(TrainConfig(**{**run.to_dict(), "env": {"max_steps": 20}}), tmp_path / "run", progress=False)
+    snaps = [torch.load(RunDir(tmp_path / "run").snapshot_path(e), weights_only=False) for e in (1, 2, 3)]
+    assert [s["optimizer"]["param_groups"][0]["lr"] for s in snaps] == pytest.approx([0.01, 0.005, 0.0])
+    w1, w2, w3 = (s["agent"] for s in snaps)
+    assert any(not torch.equal(w1[k], w2[k]) for k in w1)
+    assert all(torch.equal(w2[k], w3[k]) for k in w2)
