@@ -595,10 +595,10 @@ def test_learning_rate_schedule_is_linear_and_is_the_rate_each_update_steps_with
 
     # 3 episodes at 0.01, 0.005, 0: Adam's step is lr * m / (sqrt(v) + eps), so the last update (rate 0)
     # leaves every weight where the second left it, and the second moves them
-    run = TrainConfig(model="nava2c", episodes=3, lr=0.01, lr_final=0.0, snapshot_every=1, checkpoint_every=1)
     from qnav.trainer import train
 
-    train(TrainConfig(**{**run.to_dict(), "env": {"max_steps": 20}}), tmp_path / "run", progress=False)
+    run = dict(model="nava2c", episodes=3, lr=0.01, lr_final=0.0, snapshot_every=1, checkpoint_every=1)
+    train(TrainConfig(**run, env={"max_steps": 20}), tmp_path / "run", progress=False)
     snaps = [torch.load(RunDir(tmp_path / "run").snapshot_path(e), weights_only=False) for e in (1, 2, 3)]
     assert [s["optimizer"]["param_groups"][0]["lr"] for s in snaps] == pytest.approx([0.01, 0.005, 0.0])
     w1, w2, w3 = (s["agent"] for s in snaps)
