@@ -180,6 +180,11 @@ class TrainConfig:
     replay_staleness: float = setting(
         0.1, "weight of the staleness term in plr's replay distribution (plr only)", min=0, max=1
     )
+    # self-imitation (qnav.self_imitation; Oh et al., "Self-Imitation Learning", ICML 2018): every update
+    # also replays up to sil_batch kept episodes and imitates the actions whose return beat the critic
+    sil_coef: float = setting(0.0, "weight of the self-imitation loss (0: off, plain A2C)", min=0)
+    sil_batch: int = setting(16, "kept episodes replayed per update (--sil-coef above 0)", min=1)
+    sil_capacity: int = setting(512, "episodes the self-imitation buffer keeps (--sil-coef above 0)", min=1)
     # bookkeeping
     checkpoint_every: int = setting(10, "episodes between resumable checkpoints", min=1)
     snapshot_every: int = setting(500, "episodes between kept copies under checkpoints/", min=1)
@@ -227,6 +232,15 @@ class TrainConfig:
                 "failure_fraction",
                 "failure_fraction applies to scene_sampling 'failures' or 'plr' only, not 'uniform'",
             )
+        if self.sil_coef > 0 and self.gae_lambda is not None:
+            raise ConfigError(
+                "sil_coef",
+                "sil_coef needs Monte Carlo returns (gae_lambda none): self-imitation compares the critic "
+                "with the normalised discounted return, which is the value target only without GAE",
+            )
+        for name in ("sil_batch", "sil_capacity"):
+            if self.sil_coef == 0 and getattr(self, name) != _default(name):
+                raise ConfigError(name, f"{name} applies only with sil_coef above 0 (self-imitation is off)")
         for name in ("replay_window", "replay_staleness"):
             if self.scene_sampling != "plr" and getattr(self, name) != _default(name):
                 raise ConfigError(name, f"{name} applies to scene_sampling 'plr' only, not {self.scene_sampling!r}")

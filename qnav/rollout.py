@@ -112,4 +112,28 @@ def collect_episode(
     return collect_episodes([env], agent, [scene], generator, [seed], deterministic)[0]
 
 
-__all__ = ["Episode", "TrainingDiverged", "check_finite", "collect_episode", "collect_episodes"]
+def replay_actions(env, scene, seed: int, actions) -> Episode:
+    """Play ``actions`` again in ``env`` reset with ``seed`` on ``scene``: the observations and rewards of
+    the episode that took them (the env is deterministic given the seed and the actions). Raises
+    ``ValueError`` if the episode ends before the last action or goes on after it."""
+    obs, _ = env.reset(seed=seed, options={"ped_speed": scene[0], "ped_distance": scene[1]})
+    grids, scalars, rewards, near_miss, info = [], [], [], False, {}
+    for t, action in enumerate(actions):
+        grids.append(np.array(obs["grid"]))  # copies, as collect_episodes keeps
+        scalars.append(np.array(obs["scalars"]))
+        obs, reward, terminated, truncated, info = env.step(int(action))
+        rewards.append(reward)
+        near_miss |= bool(info["near_miss"])
+        if (terminated or truncated) != (t == len(actions) - 1):
+            raise ValueError(f"replayed episode on scene {scene} (seed {seed}) ended at step {t + 1} of {len(actions)}")
+    return Episode(
+        torch.from_numpy(np.stack(grids)),
+        torch.from_numpy(np.stack(scalars)),
+        torch.tensor([int(a) for a in actions]),
+        torch.tensor(rewards, dtype=torch.float32),
+        info,
+        near_miss,
+    )
+
+
+__all__ = ["Episode", "TrainingDiverged", "check_finite", "collect_episode", "collect_episodes", "replay_actions"]

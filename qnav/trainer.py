@@ -38,9 +38,10 @@ from .diagnostics import COLUMNS as DIAGNOSTIC_COLUMNS
 from .diagnostics import critic_diagnostics
 from .envs.scenes import scene_grid
 from .factory import load_agent, make_agent, make_critic, make_env, obs_tensors
-from .rollout import Episode, TrainingDiverged, check_finite, collect_episode, collect_episodes
+from .rollout import Episode, TrainingDiverged, check_finite, collect_episode, collect_episodes, replay_actions
 from .rundir import RunDir
 from .scene_sampling import SceneSampler
+from .self_imitation import SelfImitationBuffer, StoredEpisode, clipped_advantages, sil_loss
 
 VALUE_LOSS = F.smooth_l1_loss  # the critic's loss towards its value targets (authors' code)
 
@@ -149,6 +150,7 @@ class TrainState:
     moments: RunningMoments
     episode: int = 0  # episodes done
     wall_seconds: float = 0.0
+    sil: SelfImitationBuffer | None = None  # the self-imitation buffer (config.sil_coef > 0)
 
     @classmethod
     def start(cls, config: TrainConfig, env) -> TrainState:
@@ -170,6 +172,7 @@ class TrainState:
                 config.replay_staleness,
             ),
             RunningMoments(),
+            sil=SelfImitationBuffer(config.sil_capacity) if config.sil_coef > 0 else None,
         )
 
     @property
@@ -202,6 +205,7 @@ class TrainState:
             "return_moments": self.moments.state_dict(),
             "wall_seconds": self.wall_seconds,
             "config": self.config.to_dict(),
+            "self_imitation": None if self.sil is None else self.sil.state_dict(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -217,6 +221,8 @@ class TrainState:
             if "mitigation" in state["backend"]:
                 self.backend.load_mitigation_state(state["backend"]["mitigation"])
         self.moments.load_state_dict(state["return_moments"])
+        if self.sil is not None:
+            self.sil.load_state_dict(state["self_imitation"])
         self.episode, self.wall_seconds = state["episode"], state["wall_seconds"]
 
 
@@ -283,21 +289,38 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
             rollouts = collect_episodes(envs, agent, picks, state.actions_rng, seeds)
             lengths = [len(r.actions) for r in rollouts]
 
-            # 2. replay them: logits of every step, and the critic's values of all episodes in one backend call
-            logits, h = agent.unroll_episodes([r.grids for r in rollouts], [r.scalars for r in rollouts])
+            # 1b. self-imitation (config.sil_coef > 0): kept episodes whose returns beat the critic, played
+            # again from their seeds and actions (qnav.self_imitation); drawn before this update's episodes join
+            kept, replays = [], []
+            if state.sil is not None:
+                kept = state.sil.sample(config.sil_batch, np.random.default_rng([config.seed, 3, first]))
+                replays = [_replay(envs[0], scenes, state.sil.episodes[k], config) for k in kept]
+            replay_lengths = [len(r.actions) for r in replays]
+
+            # 2. replay them: logits of every step, and the critic's values of all episodes (with the
+            # self-imitation replays) in one backend call
+            logits, h = agent.unroll_episodes(
+                [r.grids for r in rollouts + replays], [r.scalars for r in rollouts + replays]
+            )
             values = agent.critic(h).squeeze(1)
+            steps = sum(lengths)
+            logits, h, sil_logits, sil_values, values = (
+                logits[:steps],
+                h[:steps],
+                logits[steps:],
+                values[steps:],
+                values[:steps],
+            )
 
             # 3. advantages and value targets, episode by episode in episode order. Monte Carlo: normalised
             # discounted returns. GAE: the critic's values bootstrap every step but the last (see gae), and
             # rewards are only scaled by the running std of the returns, never shifted (a shifted reward
             # changes the task).
-            losses, parts, all_targets = [], [], []
+            losses, parts, all_targets, priorities = [], [], [], []
             for episode, rollout, episode_logits, episode_values in zip(
                 batch, rollouts, logits.split(lengths), values.split(lengths), strict=True
             ):
-                returns = discounted_returns(rollout.rewards, config.gamma).to(values.dtype)
-                if config.return_floor is not None:
-                    returns = returns.clamp(min=config.return_floor)
+                returns = _clamped_returns(rollout.rewards, config).to(values.dtype)
                 if config.return_normalization == "running":
                     state.moments.update(returns)
                 if config.gae_lambda is None:
@@ -324,10 +347,25 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                 losses.append(loss)
                 parts.append(episode_parts)
                 all_targets.append(targets)
+                priorities.append(float(clipped_advantages(targets, episode_values).max()))
 
             # 4. one A2C update: the mean of the episodes' losses (each episode weighs the same, as one
-            # episode does with one env)
+            # episode does with one env), plus the self-imitation loss of the replays (their mean), whose
+            # new priorities are their clipped advantages under this update's critic
             loss = torch.stack(losses).mean()
+            if replays:
+                sil_losses = []
+                for k, replay, episode_logits, episode_values in zip(
+                    kept, replays, sil_logits.split(replay_lengths), sil_values.split(replay_lengths), strict=True
+                ):
+                    returns = torch.tensor(state.sil.episodes[k].returns, dtype=values.dtype)
+                    targets = normalize_returns(returns, config.return_normalization, state.moments)
+                    sil_term, priority = sil_loss(episode_logits, episode_values, replay.actions, targets)
+                    sil_losses.append(sil_term)
+                    state.sil.set_priority(k, priority)
+                sil_mean = torch.stack(sil_losses).mean()
+                loss = loss + config.sil_coef * sil_mean
+                writer.add_scalar("train/sil_loss", float(sil_mean.detach()), first)
             check_finite("the loss", [loss], first)
             # how far this update's values and critic gradients are from the noiseless critic's (no
             # random draws: the run's curve is the same with or without it)
@@ -346,6 +384,11 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
             check_finite("the updated weights", agent.parameters(), first)
             for index, rollout in zip(indices, rollouts, strict=True):
                 state.scenes.record(index, bool(rollout.info["goal_reached"]))
+            if state.sil is not None:  # this update's episodes join the buffer after their update
+                for index, seed, rollout, priority in zip(indices, seeds, rollouts, priorities, strict=True):
+                    returns = _clamped_returns(rollout.rewards, config)
+                    state.sil.add(StoredEpisode(index, seed, rollout.actions.tolist(), returns.tolist(), priority))
+                writer.add_scalar("train/sil_buffer", len(state.sil), first)
             state.episode = batch.stop
             state.wall_seconds += time.perf_counter() - t0
 
@@ -397,6 +440,24 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     run.finish(config.episodes)
     run.release_lock()
     return run.path
+
+
+def _clamped_returns(rewards: torch.Tensor, config: TrainConfig) -> torch.Tensor:
+    """The discounted returns-to-go of an episode, clamped at ``config.return_floor``."""
+    returns = discounted_returns(rewards, config.gamma)
+    return returns if config.return_floor is None else returns.clamp(min=config.return_floor)
+
+
+def _replay(env, scenes: list, kept: StoredEpisode, config: TrainConfig) -> Episode:
+    """A kept episode played again; its returns must be the stored ones (the env is deterministic)."""
+    episode = replay_actions(env, scenes[kept.scene], kept.seed, kept.actions)
+    returns = _clamped_returns(episode.rewards, config)
+    if not torch.allclose(returns, torch.tensor(kept.returns, dtype=returns.dtype), rtol=0, atol=1e-6):
+        raise RuntimeError(
+            f"self-imitation: scene {scenes[kept.scene]} (seed {kept.seed}) played again gave other returns "
+            "than it did in training; the env is not deterministic given its seed and actions"
+        )
+    return episode
 
 
 def _crosses(start: int, stop: int, every: int) -> bool:

@@ -225,8 +225,10 @@ def _strip_wall(rows):
         (["--backend", "gate-error", "--shots", "100", "--num-envs", "3", "--checkpoint-every", "5"], (2, 11)),
         # the critic's input standardisation keeps running estimates: they must come back from the checkpoint
         (["--critic-input-norm", "batch"], (4, 9)),
+        # self-imitation: its buffer (episodes, priorities) must come back from the checkpoint
+        (["--num-envs", "2", "--sil-coef", "1", "--sil-batch", "2"], (5, 10)),
     ],
-    ids=["exact", "gate-error-shots", "3-envs-gate-error-shots", "input-norm"],
+    ids=["exact", "gate-error-shots", "3-envs-gate-error-shots", "input-norm", "2-envs-self-imitation"],
 )
 def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path, backend, kill_points):
     flags = [
