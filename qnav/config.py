@@ -185,6 +185,9 @@ class TrainConfig:
     sil_coef: float = setting(0.0, "weight of the self-imitation loss (0: off, plain A2C)", min=0)
     sil_batch: int = setting(16, "kept episodes replayed per update (--sil-coef above 0)", min=1)
     sil_capacity: int = setting(512, "episodes the self-imitation buffer keeps (--sil-coef above 0)", min=1)
+    sil_priority_clip: float | None = setting(
+        1.0, "clip of a kept episode's replay priority (R - V)_+ (none: unclipped; --sil-coef above 0)", above=0
+    )
     # bookkeeping
     checkpoint_every: int = setting(10, "episodes between resumable checkpoints", min=1)
     snapshot_every: int = setting(500, "episodes between kept copies under checkpoints/", min=1)
@@ -238,7 +241,7 @@ class TrainConfig:
                 "sil_coef needs Monte Carlo returns (gae_lambda none): self-imitation compares the critic "
                 "with the normalised discounted return, which is the value target only without GAE",
             )
-        for name in ("sil_batch", "sil_capacity"):
+        for name in ("sil_batch", "sil_capacity", "sil_priority_clip"):
             if self.sil_coef == 0 and getattr(self, name) != _default(name):
                 raise ConfigError(name, f"{name} applies only with sil_coef above 0 (self-imitation is off)")
         for name in ("replay_window", "replay_staleness"):

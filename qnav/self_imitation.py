@@ -17,9 +17,13 @@ The buffer keeps episodes, not steps, and not their observations: an episode is 
 seed and its actions, and the trainer plays those actions again in an env reset with that seed (the env
 is deterministic given the seed and the actions; the trainer checks that the replayed returns equal
 the stored ones). That keeps a checkpoint a few kilobytes instead of the grids' megabytes per episode,
-so a resumed run has the same buffer. An episode's priority is its largest clipped advantage, set when
-it is added and refreshed whenever it is replayed; when the buffer is full, the lowest-priority episode
-leaves. Episodes whose priority is zero (no step beat the critic) are not kept.
+so a resumed run has the same buffer. An episode's priority is its largest advantage ``(R - V)_+``,
+clipped at ``priority_clip`` (the authors' 1 by default; none: unclipped), set when it is added and
+refreshed whenever it is replayed; when the buffer is full, the lowest-priority episode leaves.
+Episodes whose priority is zero (no step beat the critic) are not kept. In units of the returns'
+running standard deviation most episodes of a stochastic policy beat the critic by 1 somewhere, so the
+clip at 1 makes the draws about uniform (measured: docs/learning-check.md, eighth round); unclipped,
+the largest surprises are drawn most and the smallest leave first.
 """
 
 from __future__ import annotations
@@ -49,14 +53,26 @@ def clipped_advantages(targets: torch.Tensor, values: torch.Tensor) -> torch.Ten
     return (targets - values).detach().clamp(min=0.0, max=ADVANTAGE_CLIP)
 
 
-def sil_loss(logits: torch.Tensor, values: torch.Tensor, actions: torch.Tensor, targets: torch.Tensor):
+def priority(targets: torch.Tensor, values: torch.Tensor, clip: float | None = ADVANTAGE_CLIP) -> float:
+    """An episode's replay priority: its largest ``(R - V)_+``, clipped at ``clip`` (none: unclipped)."""
+    gap = float((targets - values).detach().clamp(min=0.0).max())
+    return gap if clip is None else min(gap, clip)
+
+
+def sil_loss(
+    logits: torch.Tensor,
+    values: torch.Tensor,
+    actions: torch.Tensor,
+    targets: torch.Tensor,
+    priority_clip: float | None = ADVANTAGE_CLIP,
+):
     """The self-imitation loss of one replayed episode (mean over its steps) and its new priority."""
     log_probs = torch.distributions.Categorical(logits=logits).log_prob(actions)
     advantages = clipped_advantages(targets, values)
     nlogp = (-log_probs).clamp(max=NLOGP_CLIP)
     policy = (nlogp * advantages).mean()
     value = 0.5 * ((targets - values).clamp(min=0.0) ** 2).mean()
-    return policy + VALUE_WEIGHT * value, float(advantages.max())
+    return policy + VALUE_WEIGHT * value, priority(targets, values, priority_clip)
 
 
 class SelfImitationBuffer:
@@ -114,5 +130,6 @@ __all__ = [
     "SelfImitationBuffer",
     "StoredEpisode",
     "clipped_advantages",
+    "priority",
     "sil_loss",
 ]

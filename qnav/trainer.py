@@ -41,7 +41,7 @@ from .factory import load_agent, make_agent, make_critic, make_env, obs_tensors
 from .rollout import Episode, TrainingDiverged, check_finite, collect_episode, collect_episodes, replay_actions
 from .rundir import RunDir
 from .scene_sampling import SceneSampler
-from .self_imitation import SelfImitationBuffer, StoredEpisode, clipped_advantages, sil_loss
+from .self_imitation import SelfImitationBuffer, StoredEpisode, priority, sil_loss
 
 VALUE_LOSS = F.smooth_l1_loss  # the critic's loss towards its value targets (authors' code)
 
@@ -347,7 +347,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                 losses.append(loss)
                 parts.append(episode_parts)
                 all_targets.append(targets)
-                priorities.append(float(clipped_advantages(targets, episode_values).max()))
+                priorities.append(priority(targets, episode_values, config.sil_priority_clip))
 
             # 4. one A2C update: the mean of the episodes' losses (each episode weighs the same, as one
             # episode does with one env), plus the self-imitation loss of the replays (their mean), whose
@@ -360,9 +360,11 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                 ):
                     returns = torch.tensor(state.sil.episodes[k].returns, dtype=values.dtype)
                     targets = normalize_returns(returns, config.return_normalization, state.moments)
-                    sil_term, priority = sil_loss(episode_logits, episode_values, replay.actions, targets)
+                    sil_term, new_priority = sil_loss(
+                        episode_logits, episode_values, replay.actions, targets, config.sil_priority_clip
+                    )
                     sil_losses.append(sil_term)
-                    state.sil.set_priority(k, priority)
+                    state.sil.set_priority(k, new_priority)
                 sil_mean = torch.stack(sil_losses).mean()
                 loss = loss + config.sil_coef * sil_mean
                 writer.add_scalar("train/sil_loss", float(sil_mean.detach()), first)
@@ -385,9 +387,9 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
             for index, rollout in zip(indices, rollouts, strict=True):
                 state.scenes.record(index, bool(rollout.info["goal_reached"]))
             if state.sil is not None:  # this update's episodes join the buffer after their update
-                for index, seed, rollout, priority in zip(indices, seeds, rollouts, priorities, strict=True):
-                    returns = _clamped_returns(rollout.rewards, config)
-                    state.sil.add(StoredEpisode(index, seed, rollout.actions.tolist(), returns.tolist(), priority))
+                for index, seed, rollout, kept_priority in zip(indices, seeds, rollouts, priorities, strict=True):
+                    returns = _clamped_returns(rollout.rewards, config).tolist()
+                    state.sil.add(StoredEpisode(index, seed, rollout.actions.tolist(), returns, kept_priority))
                 writer.add_scalar("train/sil_buffer", len(state.sil), first)
             state.episode = batch.stop
             state.wall_seconds += time.perf_counter() - t0

@@ -39,7 +39,9 @@ def test_loss_is_the_papers_formula_and_only_pulls_values_up():
     expected = np.mean(np.minimum(-log_pi, NLOGP_CLIP) * np.minimum(plus, ADVANTAGE_CLIP) + VALUE_WEIGHT / 2 * plus**2)
     assert float(loss.detach()) == pytest.approx(expected, rel=1e-6)
     assert -log_pi[2] > NLOGP_CLIP  # the third step exercises the -log pi clip, the first the advantage clip
-    assert priority == pytest.approx(min(plus.max(), ADVANTAGE_CLIP))
+    assert priority == pytest.approx(min(plus.max(), ADVANTAGE_CLIP)) and plus.max() > ADVANTAGE_CLIP
+    _, unclipped = sil_loss(logits, values, actions, targets, priority_clip=None)
+    assert unclipped == pytest.approx(plus.max())  # the gap of the third step, 2.8
 
     loss.backward()
     grad = values.grad.numpy()
@@ -145,14 +147,28 @@ def test_self_imitation_acts_through_the_buffer_from_the_second_update(tmp_path)
         by_hand = [sum(config.gamma**k * r for k, r in enumerate(rewards[t:])) for t in range(len(rewards))]
         np.testing.assert_allclose(returns, np.maximum(by_hand, config.return_floor), rtol=1e-5, atol=1e-7)
 
+    # unclipped priorities (--sil-priority-clip none): the same first update, and gaps above the clip kept
+    assert (
+        main(
+            [*flags, "--sil-coef", "1", "--sil-batch", "3", "--sil-priority-clip", "none", "--out", str(tmp_path / "u")]
+        )
+        == 0
+    )
+    assert _rows(tmp_path / "u")[:6] == a2c[:6]
+    unclipped = torch.load(tmp_path / "u" / "checkpoint.pt", weights_only=True)["self_imitation"]["episodes"]
+    assert max(e[4] for e in unclipped) > ADVANTAGE_CLIP
+
 
 def test_bad_self_imitation_settings_are_refused(tmp_path, capsys):
     with pytest.raises(ConfigError, match="sil_batch applies only with sil_coef above 0"):
         TrainConfig(sil_batch=4).validate()
     with pytest.raises(ConfigError, match="sil_coef needs Monte Carlo returns"):
         TrainConfig(sil_coef=1.0, gae_lambda=0.9).validate()
-    TrainConfig(sil_coef=0.5, sil_batch=4, sil_capacity=64).validate()
-    for args in (["--sil-capacity", "8"], ["--sil-coef", "-1"], ["--sil-coef", "1", "--gae-lambda", "0.9"]):
+    with pytest.raises(ConfigError, match="sil_priority_clip applies only with sil_coef above 0"):
+        TrainConfig(sil_priority_clip=None).validate()
+    TrainConfig(sil_coef=0.5, sil_batch=4, sil_capacity=64, sil_priority_clip=None).validate()
+    bad = (["--sil-capacity", "8"], ["--sil-coef", "-1"], ["--sil-coef", "1", "--gae-lambda", "0.9"])
+    for args in (*bad, ["--sil-coef", "1", "--sil-priority-clip", "0"]):
         assert main(["train", *args, "--out", str(tmp_path / "x"), "--no-progress"]) == 2
         assert len(capsys.readouterr().err.strip().splitlines()) == 1
         assert not (tmp_path / "x").exists()
