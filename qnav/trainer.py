@@ -11,6 +11,11 @@ default, the paper's one update per episode):
 4. one A2C update on the mean of the episodes' losses (advantage-weighted policy loss, smooth-L1 value
    loss, entropy bonus); Adam.
 
+With self-imitation (``config.sil_coef > 0``, :mod:`qnav.self_imitation`), step 1 also plays up to
+``sil_batch`` kept episodes again from their seeds and actions, step 2 replays them in the same CNN/LSTM
+pass and the same critic call, step 4 adds their self-imitation loss, and the update's episodes then
+join the buffer.
+
 Every random stream (weights, actions, scenes, shots, gate error) derives from ``config.seed``;
 :class:`TrainState` holds all of them with the agent and optimizer. Checkpoints are written at update
 boundaries only, so a resumed run continues exactly where it stopped.
@@ -351,7 +356,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
 
             # 4. one A2C update: the mean of the episodes' losses (each episode weighs the same, as one
             # episode does with one env), plus the self-imitation loss of the replays (their mean), whose
-            # new priorities are their clipped advantages under this update's critic
+            # priorities are refreshed with this update's critic values
             loss = torch.stack(losses).mean()
             if replays:
                 sil_losses = []
