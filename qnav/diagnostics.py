@@ -72,15 +72,21 @@ def _compare(g: torch.Tensor, g0: torch.Tensor) -> tuple[float, float]:
     return cos, relerr
 
 
-def critic_diagnostics(critic, h: torch.Tensor, values: torch.Tensor, targets: torch.Tensor, value_loss) -> dict:
+def critic_diagnostics(
+    critic, h: torch.Tensor, values: torch.Tensor, targets: torch.Tensor, value_loss, rows: int | None = None
+) -> dict:
     """Every column of :data:`COLUMNS` for one update (NaN where it does not apply).
 
     ``h``: the critic's inputs ``[B, latent]``, in the autograd graph of ``values`` (``[B]``, what the
     critic returned in the update); ``targets``: the value targets ``[B]`` (no graph); ``value_loss``: the
     loss function of ``(values, targets)`` the update uses. Call it before the update's own backward pass:
-    it differentiates ``value_loss(values, targets)`` with ``retain_graph=True``.
+    it differentiates ``value_loss(values, targets)`` with ``retain_graph=True``. ``rows``: only the first
+    ``rows`` of ``h`` and ``values`` are described (``targets`` has that many); the others came from the
+    same critic call (the trainer's self-imitation replays) and stay out of every column.
     """
     out = dict.fromkeys(COLUMNS, math.nan)
+    n = len(values) if rows is None else rows
+    values = values[:n]  # still in the graph of h: the gradients below reach every row of h
     out["value_explained_variance"] = explained_variance(values, targets)
     from .critic import QuantumCritic
 
@@ -91,7 +97,7 @@ def critic_diagnostics(critic, h: torch.Tensor, values: torch.Tensor, targets: t
     inputs = params + ([h] if h.requires_grad else [])
     used = torch.autograd.grad(value_loss(values, targets), inputs, retain_graph=True, allow_unused=True)
     h0 = h.detach().requires_grad_(True)
-    v0 = noiseless_values(critic, h0)
+    v0 = noiseless_values(critic, h0)[:n]
     exact = torch.autograd.grad(value_loss(v0, targets), params + [h0])
 
     diff = values.detach().double() - v0.detach().double()

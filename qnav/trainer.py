@@ -304,18 +304,13 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
 
             # 2. replay them: logits of every step, and the critic's values of all episodes (with the
             # self-imitation replays) in one backend call
-            logits, h = agent.unroll_episodes(
+            all_logits, h = agent.unroll_episodes(
                 [r.grids for r in rollouts + replays], [r.scalars for r in rollouts + replays]
             )
-            values = agent.critic(h).squeeze(1)
+            all_values = agent.critic(h).squeeze(1)
             steps = sum(lengths)
-            logits, h, sil_logits, sil_values, values = (
-                logits[:steps],
-                h[:steps],
-                logits[steps:],
-                values[steps:],
-                values[:steps],
-            )
+            logits, values = all_logits[:steps], all_values[:steps]
+            sil_logits, sil_values = all_logits[steps:], all_values[steps:]
 
             # 3. advantages and value targets, episode by episode in episode order. Monte Carlo: normalised
             # discounted returns. GAE: the critic's values bootstrap every step but the last (see gae), and
@@ -374,10 +369,10 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
                 loss = loss + config.sil_coef * sil_mean
                 writer.add_scalar("train/sil_loss", float(sil_mean.detach()), first)
             check_finite("the loss", [loss], first)
-            # how far this update's values and critic gradients are from the noiseless critic's (no
-            # random draws: the run's curve is the same with or without it)
+            # how far this update's values and critic gradients (its own episodes', not the self-imitation
+            # replays') are from the noiseless critic's (no random draws: the curve is the same without it)
             diagnostics = (
-                critic_diagnostics(agent.critic, h, values, torch.cat(all_targets), VALUE_LOSS)
+                critic_diagnostics(agent.critic, h, all_values, torch.cat(all_targets), VALUE_LOSS, rows=steps)
                 if config.critic_diagnostics == "on"
                 else dict.fromkeys(DIAGNOSTIC_COLUMNS, float("nan"))
             )

@@ -172,3 +172,18 @@ def test_bad_self_imitation_settings_are_refused(tmp_path, capsys):
         assert main(["train", *args, "--out", str(tmp_path / "x"), "--no-progress"]) == 2
         assert len(capsys.readouterr().err.strip().splitlines()) == 1
         assert not (tmp_path / "x").exists()
+
+
+def test_the_critic_diagnostics_describe_the_updates_own_episodes(tmp_path):
+    """With replays in the same critic call, the diagnostic columns still describe the update's own
+    episodes: on the exact backend the values equal the noiseless twin's and the gradients agree
+    (cosine 1) in the updates that replay, and the explained variance is the plain A2C run's in the
+    first two updates (the second replays, but its own episodes and values are plain A2C's)."""
+    flags = ["train", "--seed", "3", "--episodes", "6", "--num-envs", "2", "--no-progress", "--env", "max_steps=12"]
+    assert main([*flags, "--out", str(tmp_path / "a2c")]) == 0
+    assert main([*flags, "--sil-coef", "1", "--sil-batch", "2", "--out", str(tmp_path / "sil")]) == 0
+    a2c, sil = _rows(tmp_path / "a2c"), _rows(tmp_path / "sil")
+    assert [r["value_explained_variance"] for r in sil[:4]] == [r["value_explained_variance"] for r in a2c[:4]]
+    for row in sil[2:]:
+        assert float(row["value_rmse"]) < 1e-6
+        assert float(row["grad_cos_hidden"]) == pytest.approx(1, abs=1e-6)
