@@ -20,10 +20,10 @@ the stored ones). That keeps a checkpoint a few kilobytes instead of the grids' 
 so a resumed run has the same buffer. An episode's priority is its largest advantage ``(R - V)_+``,
 clipped at ``priority_clip`` (the authors' 1 by default; none: unclipped), set when it is added and
 refreshed whenever it is replayed; when the buffer is full, the lowest-priority episode leaves.
-Episodes whose priority is zero (no step beat the critic) are not kept. In units of the returns'
-running standard deviation most episodes of a stochastic policy beat the critic by 1 somewhere, so the
-clip at 1 makes the draws about uniform (measured: docs/learning-check.md, eighth round); unclipped,
-the largest surprises are drawn most and the smallest leave first.
+Episodes whose priority is zero (no step beat the critic) are not kept. Returns here are in units of
+their running standard deviation, and in the learning check's runs 90-100 % of the 512 kept episodes
+sat at the clip of 1, so the draws were about uniform over them (docs/learning-check.md, eighth round);
+unclipped, the largest surprises are drawn most and the smallest leave first.
 """
 
 from __future__ import annotations
