@@ -16,10 +16,12 @@ moments at the time of the replay).
 The buffer keeps episodes, not steps, and not their observations: an episode is its scene, its env
 seed and its actions, and the trainer plays those actions again in an env reset with that seed (the env
 is deterministic given the seed and the actions; the trainer checks that the replayed returns equal
-the stored ones). That keeps a checkpoint a few kilobytes instead of the grids' megabytes per episode,
-so a resumed run has the same buffer. An episode's priority is its largest advantage ``(R - V)_+``,
-clipped at ``priority_clip`` (the authors' 1 by default; none: unclipped), set when it is added and
-refreshed whenever it is replayed; when the buffer is full, the lowest-priority episode leaves.
+the stored ones). A kept episode then costs about 300 bytes of checkpoint (512 of them added 155 kB to
+a learning-check run's 554 kB) instead of its grids' 0.7 MB (24 steps of 5 x 48 x 32 floats), so every
+checkpoint holds the buffer and a resumed run has the same one. An episode's priority is its largest
+advantage ``(R - V)_+``, clipped at ``priority_clip`` (the authors' 1 by default; none: unclipped),
+set when it is added and refreshed whenever it is replayed; when the buffer is full, the
+lowest-priority episode leaves.
 Episodes whose priority is zero (no step beat the critic) are not kept. Returns here are in units of
 their running standard deviation, and in the learning check's runs 90-100 % of the 512 kept episodes
 sat at the clip of 1, so the draws were about uniform over them (docs/learning-check.md, eighth round);

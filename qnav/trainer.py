@@ -316,11 +316,12 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
             # discounted returns. GAE: the critic's values bootstrap every step but the last (see gae), and
             # rewards are only scaled by the running std of the returns, never shifted (a shifted reward
             # changes the task).
-            losses, parts, all_targets, priorities = [], [], [], []
+            losses, parts, all_targets, priorities, clamped = [], [], [], [], []
             for episode, rollout, episode_logits, episode_values in zip(
                 batch, rollouts, logits.split(lengths), values.split(lengths), strict=True
             ):
-                returns = _clamped_returns(rollout.rewards, config).to(values.dtype)
+                clamped.append(_clamped_returns(rollout.rewards, config))  # kept for the self-imitation buffer
+                returns = clamped[-1].to(values.dtype)
                 if config.return_normalization == "running":
                     state.moments.update(returns)
                 if config.gae_lambda is None:
@@ -387,9 +388,10 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
             for index, rollout in zip(indices, rollouts, strict=True):
                 state.scenes.record(index, bool(rollout.info["goal_reached"]))
             if state.sil is not None:  # this update's episodes join the buffer after their update
-                for index, seed, rollout, kept_priority in zip(indices, seeds, rollouts, priorities, strict=True):
-                    returns = _clamped_returns(rollout.rewards, config).tolist()
-                    state.sil.add(StoredEpisode(index, seed, rollout.actions.tolist(), returns, kept_priority))
+                for index, seed, rollout, returns, kept_priority in zip(
+                    indices, seeds, rollouts, clamped, priorities, strict=True
+                ):
+                    state.sil.add(StoredEpisode(index, seed, rollout.actions.tolist(), returns.tolist(), kept_priority))
                 writer.add_scalar("train/sil_buffer", len(state.sil), first)
             state.episode = batch.stop
             state.wall_seconds += time.perf_counter() - t0
