@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import statistics
+from . import records, statistics
 from .config import TrainConfig
 from .diagnostics import COLUMNS as DIAGNOSTIC_COLUMNS
 from .rundir import RunDir, _normalised, atomic_write_bytes
@@ -187,11 +187,14 @@ def copy_equal_run(run_dir: Path, config: dict, studies) -> Path | None:
     return source
 
 
-def execute_run(run_dir: str, config: dict, eval_limit: int | None, reuse: tuple = ()) -> str:
+def execute_run(
+    run_dir: str, config: dict, eval_limit: int | None, reuse: tuple = (), record: str | None = None
+) -> str:
     """Train (or resume) one run and evaluate it on the test grid. Safe to call again after a kill.
     With ``reuse`` (other studies' folders), a finished run with the same configuration there is
     copied instead of trained (:func:`copy_equal_run`); it is looked for when the job starts, so a
-    run that another study finishes meanwhile is found."""
+    run that another study finishes meanwhile is found. With ``record`` (a path), the finished run's
+    record is written there (:func:`write_run_record`) as soon as the run is done."""
     import torch
 
     from .trainer import train
@@ -203,6 +206,8 @@ def execute_run(run_dir: str, config: dict, eval_limit: int | None, reuse: tuple
     if not RunDir(run_dir).final_path.exists():
         train(TrainConfig.from_dict(config), run_dir, resume=RunDir(run_dir).exists(), progress=False)
     evaluate_on_test_grid(run_dir, eval_limit)
+    if record is not None:
+        write_run_record(run_dir, Path(record), eval_limit)
     return str(run_dir)
 
 
@@ -326,9 +331,30 @@ def read_run(run_dir: Path, eval_limit: int | None = None) -> dict:
     return data
 
 
+def run_totals(data: dict) -> dict:
+    """A run's scalar summaries from its per-episode columns (:func:`read_run`): total circuits and
+    shots, estimated QPU hours, wall seconds, and each critic diagnostic's mean over the updates."""
+    n = len(data["return"])
+    out = {
+        "circuits": int(data["circuits"].sum()),
+        "shots": int(data["shots"].sum()),
+        # estimated QPU hours (qnav.hardware); NaN unless every episode has an estimate
+        "est_qpu_hours": float(data["est_qpu_seconds"].sum() / 3600) if n else math.nan,
+        "wall_seconds": float(data["wall_seconds"][-1]) if n else 0.0,
+    }
+    for key in DIAGNOSTIC_COLUMNS:  # the run's mean over its updates
+        values = data.get(key, np.array([]))
+        finite = values[np.isfinite(values)]
+        out[key] = float(finite.mean()) if len(finite) else math.nan
+    return out
+
+
 def summarise_run(data: dict, window: int) -> dict:
+    """A run's row of ``runs.csv``. ``data``: :func:`read_run`'s columns, or a record's curves with its
+    ``totals`` (:func:`load_record`)."""
     n = len(data["return"])
     tail = max(1, n // 10)  # the last 10 % of training
+    totals = data["totals"] if "totals" in data else run_totals(data)
     out = {
         "episodes": n,
         "auc": auc(data["return"], window),
@@ -336,19 +362,65 @@ def summarise_run(data: dict, window: int) -> dict:
         "late_entropy": float(data["entropy"][-tail:].mean()),
         "late_goal_pct": float(100 * data["goal"][-tail:].mean()),
         "late_collision_pct": float(100 * data["collision"][-tail:].mean()),
-        "circuits": int(data["circuits"].sum()),
-        "shots": int(data["shots"].sum()),
-        # estimated QPU hours (qnav.hardware); NaN unless every episode has an estimate
-        "est_qpu_hours": float(data["est_qpu_seconds"].sum() / 3600) if n else math.nan,
-        "wall_seconds": float(data["wall_seconds"][-1]) if n else 0.0,
+        **{key: totals[key] for key in ("circuits", "shots", "est_qpu_hours", "wall_seconds")},
     }
+    if isinstance(out["circuits"], float):  # a record's totals are floats
+        out["circuits"], out["shots"] = int(out["circuits"]), int(out["shots"])
     for key in ("time_to_goal_s", "crash_rate_pct", "near_miss_rate_pct", "safety_index", "mean_return"):
         out[f"eval_{key}"] = data["eval"].get(key, math.nan)
-    for key in DIAGNOSTIC_COLUMNS:  # the run's mean over its updates
-        values = data.get(key, np.array([]))
-        finite = values[np.isfinite(values)]
-        out[key] = float(finite.mean()) if len(finite) else math.nan
+    for key in DIAGNOSTIC_COLUMNS:
+        out[key] = totals.get(key, math.nan)
     return out
+
+
+# -- records: what a summary reads of a finished run, small enough to commit (qnav.records) -------
+
+
+def record_path_for(out_dir: Path, variant: Variant, seed: int) -> Path:
+    return Path(out_dir) / "records" / variant.slug / f"seed{seed}.json.gz"
+
+
+def write_run_record(run_dir: Path, path: Path, eval_limit: int | None) -> Path:
+    """Write the record of a finished, evaluated run (:mod:`qnav.records`)."""
+    from .evaluation import DRAWS
+
+    run = RunDir(run_dir)
+    data = read_run(run.path, eval_limit)
+    saved = json.loads(run.eval_path("test", limit=eval_limit).read_text())
+    evaluation = {key: saved.get(key) for key in ("limit", "seed", "deterministic", "draws")}
+    evaluation["metrics"] = saved["metrics"]
+    if not (evaluation["seed"] == 0 and evaluation["draws"] == DRAWS and not evaluation["deterministic"]):
+        raise ValueError(f"{run.path}: its test-grid evaluation was not made with the study's settings")
+    curves = {key: data[key] for key in records.CURVES}
+    return records.write(path, run.read_config(), curves, run_totals(data), evaluation)
+
+
+def load_record(path: Path, config: dict, eval_limit: int | None) -> dict | None:
+    """A record's data (as :func:`read_run` returns it, with the run's ``totals``) if ``path`` holds the
+    run of ``config`` evaluated as the study asks; None if there is no record, or one whose evaluation
+    had other settings (the run is then made again, and its record rewritten). A record of a run with
+    other settings raises ``ValueError`` naming the file, as a run directory does
+    (:func:`run_is_finished`)."""
+    from .evaluation import DRAWS
+
+    path = Path(path)
+    if not path.exists():
+        return None
+    record = records.read(path)
+    if not _same_config(record["config"], config):
+        raise records.RecordError(
+            f"{path} records a run with other settings than this study's run (seed {config['seed']}, "
+            f"{config['episodes']} episodes); move it away, or use another --out"
+        )
+    evaluation = record["evaluation"]
+    if not (
+        evaluation.get("limit") == eval_limit
+        and evaluation.get("seed") == 0
+        and not evaluation.get("deterministic")
+        and evaluation.get("draws") == DRAWS
+    ):
+        return None
+    return {**record["curves"], "totals": record["totals"], "eval": evaluation["metrics"]}
 
 
 def _number(text) -> float:
@@ -381,6 +453,23 @@ def run_dir_for(out_dir: Path, variant: Variant, seed: int) -> Path:
     return Path(out_dir) / "runs" / variant.slug / f"seed{seed}"
 
 
+def _study_config(variant: Variant, preset: Preset, seed: int) -> dict:
+    """The resolved configuration of one run of a study (what :func:`run_study` trains)."""
+    return (
+        TrainConfig(
+            **{
+                **variant.config,
+                "episodes": preset.episodes,
+                "seed": seed,
+                "checkpoint_every": preset.checkpoint_every,
+                "env": {**preset.env, **variant.config.get("env", {})},
+            }
+        )
+        .validate()
+        .to_dict()
+    )
+
+
 def run_study(
     variants: list[Variant],
     preset: Preset,
@@ -391,36 +480,50 @@ def run_study(
     address: str | None = None,
     progress: bool = True,
     reuse=(),
+    records: bool = True,
 ) -> StudyResult:
     """Train every variant x seed (skipping finished runs, resuming interrupted ones), then aggregate.
     ``reuse``: other studies' folders whose finished runs with a run's exact configuration are copied
-    rather than trained again (:func:`copy_equal_run`)."""
+    rather than trained again (:func:`copy_equal_run`). ``records``: every finished run leaves its
+    record under ``records/`` (:mod:`qnav.records`), and a run whose record is there is summarised from
+    it, with or without its run directory, and not trained again; a study that reads more of its run
+    directories than a summary does (greedy evaluations, agent copies) passes False."""
     reuse = tuple(str(Path(d).resolve()) for d in reuse)  # workers may start elsewhere (Ray)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = []
     for variant in variants:
         for seed in preset.seeds:
-            config = TrainConfig(
-                **{
-                    **variant.config,
-                    "episodes": preset.episodes,
-                    "seed": seed,
-                    "checkpoint_every": preset.checkpoint_every,
-                    "env": {**preset.env, **variant.config.get("env", {})},
-                }
-            ).validate()
+            config = _study_config(variant, preset, seed)
             run_dir = run_dir_for(out_dir, variant, seed)
-            if not run_is_finished(run_dir, config.to_dict(), preset.eval_limit):
-                jobs.append((str(run_dir), config.to_dict(), preset.eval_limit, reuse))
+            record = record_path_for(out_dir, variant, seed) if records else None
+            if record is not None and load_record(record, config, preset.eval_limit) is not None:
+                continue
+            if run_is_finished(run_dir, config, preset.eval_limit):
+                if record is not None:  # finished before records existed, or by another code version
+                    write_run_record(run_dir, record, preset.eval_limit)
+                continue
+            job = (str(run_dir), config, preset.eval_limit, reuse)
+            jobs.append((*job, str(record)) if record is not None else job)
     execute(jobs, executor=executor, workers=workers, address=address, progress=progress)
-    return collect(variants, preset, out_dir)
+    return collect(variants, preset, out_dir, records=records)
 
 
-def collect(variants: list[Variant], preset: Preset, out_dir: Path) -> StudyResult:
+def _run_data(out_dir: Path, variant: Variant, preset: Preset, seed: int, records: bool) -> dict:
+    """One run's data for the summary: from its record where there is one, else from its run directory."""
+    if records:
+        data = load_record(
+            record_path_for(out_dir, variant, seed), _study_config(variant, preset, seed), preset.eval_limit
+        )
+        if data is not None:
+            return data
+    return read_run(run_dir_for(out_dir, variant, seed), preset.eval_limit)
+
+
+def collect(variants: list[Variant], preset: Preset, out_dir: Path, records: bool = True) -> StudyResult:
     curves, runs, table = {}, [], []
     for variant in variants:
-        per_seed = [read_run(run_dir_for(out_dir, variant, s), preset.eval_limit) for s in preset.seeds]
+        per_seed = [_run_data(out_dir, variant, preset, s, records) for s in preset.seeds]
         curves[variant.name] = {
             key: np.stack([d[key] for d in per_seed]).astype(float)
             for key in ("return", "entropy", "goal", "collision")
@@ -733,9 +836,9 @@ def compare(result: StudyResult, a: str, b: str, key: str = "auc") -> str:
 
 def study_status(variants: list[Variant], preset: Preset, out_dir) -> str:
     """Where a study stands, read from its folder (nothing is trained or written): per variant, the seeds
-    finished (trained and evaluated as the preset asks), trained with no saved evaluation (not made yet,
-    or being made now), in progress (with the episodes logged so far), not started, and those whose
-    folder holds a run of another length (another preset's), and the total."""
+    finished (trained and evaluated as the preset asks, or held as records), trained with no saved
+    evaluation (not made yet, or being made now), in progress (with the episodes logged so far), not
+    started, and those whose folder holds a run of another length (another preset's), and the total."""
     out_dir = Path(out_dir)
     lines = [
         f"{out_dir}: {len(variants)} variants x {len(preset.seeds)} seeds, {preset.episodes} episodes per run",
@@ -743,9 +846,15 @@ def study_status(variants: list[Variant], preset: Preset, out_dir) -> str:
     width = max(len(v.name) for v in variants)
     done_total = 0
     for variant in variants:
-        finished, unevaluated, running, waiting, other = [], [], [], [], []
+        finished, recorded, unevaluated, running, waiting, other = [], [], [], [], [], []
         for seed in preset.seeds:
+            record = record_path_for(out_dir, variant, seed)
             run = RunDir(run_dir_for(out_dir, variant, seed))
+            if record.exists() and load_record(record, _study_config(variant, preset, seed), preset.eval_limit):
+                finished.append(seed)
+                if not run.final_path.exists():
+                    recorded.append(seed)
+                continue
             episodes = run.read_config().get("episodes") if run.exists() else preset.episodes
             if episodes != preset.episodes:
                 other.append(f"seed {seed} ({episodes} episodes)")
@@ -756,7 +865,7 @@ def study_status(variants: list[Variant], preset: Preset, out_dir) -> str:
             else:
                 waiting.append(seed)
         done_total += len(finished)
-        parts = [f"{len(finished)} finished"]
+        parts = [f"{len(finished)} finished" + (f" ({len(recorded)} held only as records)" if recorded else "")]
         if unevaluated:
             parts.append(f"trained, evaluation not saved yet: seeds {unevaluated}")
         if running:

@@ -361,8 +361,14 @@ def hardware_budget(preset: Preset, out: Path, args) -> str:
     # Seed-major: every variant's seed 0 first, then seed 1, ..., so that an interrupted study already
     # holds complete seeds of all variants (run_study skips the finished runs of the earlier passes).
     for k in range(1, len(preset.seeds)):
-        run_study(VARIANTS, dataclasses.replace(preset, seeds=preset.seeds[:k]), out, **executor_options(args))
-    result = run_study(VARIANTS, preset, out, **executor_options(args))
+        run_study(
+            VARIANTS,
+            dataclasses.replace(preset, seeds=preset.seeds[:k]),
+            out,
+            records=False,  # budget_run reads each run's directory
+            **executor_options(args),
+        )
+    result = run_study(VARIANTS, preset, out, records=False, **executor_options(args))
     runs, curves = [], {}
     for variant in VARIANTS:
         hours, returns = [], []

@@ -328,7 +328,8 @@ def markdown(rows: list[dict]) -> list[str]:
 
 def learning_check(preset: Preset, out: Path, args) -> str:
     """Train NavA2C, Nav-Q and the noisy Nav-Q; evaluate the final agents greedily against the criterion."""
-    result = run_study(VARIANTS, preset, out, **executor_options(args))
+    # greedy evaluations and agent copies read each run's directory: no summaries from records
+    result = run_study(VARIANTS, preset, out, records=False, **executor_options(args))
     (out / "summary.csv").replace(out / "variants.csv")  # the shared per-variant table; summary.csv is per run
     for key, label in (("return", "return"), ("goal", "goal rate"), ("collision", "collision rate")):
         plot_curves(
