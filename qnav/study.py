@@ -521,6 +521,9 @@ def _run_data(out_dir: Path, variant: Variant, preset: Preset, seed: int, record
 
 
 def collect(variants: list[Variant], preset: Preset, out_dir: Path, records: bool = True) -> StudyResult:
+    """Summarise a study's finished runs (from their records where ``records``, else their run
+    directories): curves, one row per run, one row per variant; writes ``runs.csv`` and ``summary.csv``."""
+    out_dir = Path(out_dir)
     curves, runs, table = {}, [], []
     for variant in variants:
         per_seed = [_run_data(out_dir, variant, preset, s, records) for s in preset.seeds]
