@@ -853,7 +853,7 @@ def study_status(variants: list[Variant], preset: Preset, out_dir) -> str:
         for seed in preset.seeds:
             record = record_path_for(out_dir, variant, seed)
             run = RunDir(run_dir_for(out_dir, variant, seed))
-            if record.exists() and load_record(record, _study_config(variant, preset, seed), preset.eval_limit):
+            if load_record(record, _study_config(variant, preset, seed), preset.eval_limit) is not None:
                 finished.append(seed)
                 if not run.final_path.exists():
                     recorded.append(seed)
