@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from qnav.statistics import paired_difference
 from qnav.study import (
     Preset,
     Variant,
@@ -22,6 +23,7 @@ from qnav.study import (
     executor_options,
     fidelity_table,
     markdown_table,
+    per_seed,
     robust_lines,
     run_study,
     study_main,
@@ -181,7 +183,9 @@ def noise_sweep(preset: Preset, out: Path, args) -> str:
 
 def ranking(result, key: str, largest: bool = False, top: int = 4) -> str:
     """The ``top`` variants by a metric's mean over seeds (largest or lowest first), each with its 95 %
-    interval, and whether the first one's interval separates it from the second's."""
+    interval, and whether the first one is apart from the second: the 95 % Student-t interval of their
+    paired per-seed difference (seed ``k`` of every variant shares scenes and initial weights), which is
+    narrower than comparing the two intervals when the seeds move both variants together."""
     rows = [r for r in result.table if np.isfinite(r.get(f"{key}_mean", np.nan))]
     if not rows:
         return "no runs with this diagnostic yet."
@@ -190,17 +194,20 @@ def ranking(result, key: str, largest: bool = False, top: int = 4) -> str:
     for r in rows[:top]:
         mean, low, high = _interval(r, key)
         cells.append(f"{r['variant']} {mean:.3g}" + ("" if np.isnan(low) else f" [{low:.3g}, {high:.3g}]"))
-    text = "; ".join(cells)
-    if np.isnan(_interval(rows[0], key)[1]):
-        text += f" (no interval from {rows[0]['seeds']} seed)."
-    elif len(rows) > 1:
-        (_, a_low, a_high), (_, b_low, b_high) = _interval(rows[0], key), _interval(rows[1], key)
-        apart = a_low > b_high if largest else a_high < b_low
-        text += (
-            f". The first is {'apart from' if apart else 'not resolved from'} the second "
-            f"(intervals {'disjoint' if apart else 'overlap'}, {rows[0]['seeds']} seeds)."
-        )
-    return text
+    text = "; ".join(cells) + "."
+    if len(rows) < 2:
+        return text
+    first, second = rows[0]["variant"], rows[1]["variant"]
+    a, b = per_seed(result, first, key), per_seed(result, second, key)
+    seeds = [s for s in sorted(set(a) & set(b)) if np.isfinite(a[s]) and np.isfinite(b[s])]
+    if len(seeds) < 2:
+        return text + f" Too few paired seeds ({len(seeds)}) to tell the first from the second."
+    diff = paired_difference([a[s] for s in seeds], [b[s] for s in seeds])
+    apart = diff.low > 0 if largest else diff.high < 0
+    return text + (
+        f" First minus second: {diff.estimate:+.3g} [{diff.low:+.3g}, {diff.high:+.3g}] over {diff.n} paired "
+        f"seeds, so the first is {'apart from' if apart else 'not resolved from'} the second."
+    )
 
 
 def summarise(result, preset: Preset, out: Path) -> str:

@@ -90,27 +90,55 @@ def test_first_divergence_by_hand():
 
 
 def test_noise_sweep_ranking_by_hand():
+    from scipy import stats
+
+    from qnav.statistics import mean_interval
     from qnav.study import StudyResult
 
     module = _load("noise_sweep")
+    # b and c move together over the seeds (c = b - 0.05 +- 0.002): their intervals overlap, but the paired
+    # difference is resolved; a does not move with c, and a vs c is not resolved
+    values = {
+        "b": [0.20, 0.30, 0.40, 0.25, 0.35],
+        "c": [0.151, 0.248, 0.352, 0.199, 0.300],
+        "a": [0.10, 0.45, 0.05, 0.40, 0.20],
+        "d": [np.nan] * 5,
+    }
+    runs = [{"variant": v, "seed": s, "value_rmse": x} for v, xs in values.items() for s, x in enumerate(xs)]
+    rows = []
+    for v, xs in values.items():
+        ci = mean_interval(xs) if v != "d" else None
+        rows.append(
+            {
+                "variant": v,
+                "seeds": 5,
+                "value_rmse_mean": ci.estimate if ci else np.nan,
+                "value_rmse_ci_low": ci.low if ci else np.nan,
+                "value_rmse_ci_high": ci.high if ci else np.nan,
+            }
+        )
+    result = StudyResult(Path("."), [], {}, runs, rows)
 
-    def row(name, mean, low, high):
-        return {
-            "variant": name,
-            "seeds": 5,
-            "value_rmse_mean": mean,
-            "value_rmse_ci_low": low,
-            "value_rmse_ci_high": high,
-        }
+    def paired(x, y):  # scipy's paired t-test interval: the independent truth
+        res = stats.ttest_rel(x, y).confidence_interval(0.95)
+        return float(np.mean(np.subtract(x, y))), res.low, res.high
 
-    rows = [row("a", 0.1, 0.05, 0.15), row("b", 0.3, 0.2, 0.4), row("c", 0.12, 0.1, 0.25), row("d", np.nan, 0, 0)]
-    result = StudyResult(Path("."), [], {}, [], rows)
     text = module.ranking(result, "value_rmse", largest=True, top=2)
-    # b first, then c (d has no value); b's lower bound 0.2 is below c's upper 0.25: overlap
-    assert text.startswith("b 0.3 [0.2, 0.4]; c 0.12 [0.1, 0.25].") and "not resolved" in text
-    assert "not resolved" in module.ranking(result, "value_rmse", top=2)  # lowest first: a, c; 0.15 > 0.1
-    lowest = module.ranking(StudyResult(Path("."), [], {}, [], rows[:2]), "value_rmse")
-    assert lowest.startswith("a 0.1 [0.05, 0.15]; b 0.3") and "apart from" in lowest  # 0.15 < 0.2
+    # b first, then c (d has no value); the intervals overlap, the paired difference does not reach 0
+    b_ci, c_ci = mean_interval(values["b"]), mean_interval(values["c"])
+    assert b_ci.low < c_ci.high
+    est, low, high = paired(values["b"], values["c"])
+    assert low > 0
+    assert text.startswith(f"b {b_ci.estimate:.3g} [{b_ci.low:.3g}, {b_ci.high:.3g}]; c ")
+    assert f"First minus second: {est:+.3g} [{low:+.3g}, {high:+.3g}] over 5 paired seeds" in text
+    assert text.endswith("the first is apart from the second.")
+    lowest = module.ranking(result, "value_rmse", top=2)  # lowest first: a (0.24), then c (0.25)
+    est, low, high = paired(values["a"], values["c"])
+    assert lowest.startswith("a 0.24") and low < 0 < high
+    assert f"{est:+.3g} [{low:+.3g}, {high:+.3g}]" in lowest and lowest.endswith("not resolved from the second.")
+    one = StudyResult(Path("."), [], {}, [r for r in runs if r["seed"] == 0], rows)
+    assert "Too few paired seeds (1)" in module.ranking(one, "value_rmse")
+    assert module.ranking(StudyResult(Path("."), [], {}, [], rows[3:]), "value_rmse").startswith("no runs")
 
 
 def test_plot_has_every_series(tmp_path):
