@@ -114,6 +114,24 @@ def _rows(run):
         return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in csv.DictReader(f)]
 
 
+# What the rollout decides: equal bit for bit when two runs play with the same weights.
+EPISODE_COLUMNS = ("episode", "return", "steps", "goal", "collision", "near_miss", "ped_speed", "ped_distance")
+# Columns computed by the update's forward pass. In the second update of a self-imitation run that pass
+# also holds the replayed episodes: the CNN and LSTM then run on a larger batch, and oneDNN's float32
+# kernels may sum in another order for another batch size (seen: entropy and policy_loss 1e-7 relative
+# apart on some machines). The code promises the same episodes, and these losses to float32 rounding.
+LOSS_COLUMNS = ("entropy", "policy_loss", "value_loss", "value_explained_variance")
+
+
+def _assert_same_episodes(rows, expected):
+    """The same episodes (every column the rollout decides, exactly) and the same losses to 1e-5 relative."""
+    assert len(rows) == len(expected)
+    for row, want in zip(rows, expected, strict=True):
+        assert [row[k] for k in EPISODE_COLUMNS] == [want[k] for k in EPISODE_COLUMNS]
+        for key in LOSS_COLUMNS:
+            assert float(row[key]) == pytest.approx(float(want[key]), rel=1e-5, nan_ok=True), key
+
+
 def test_self_imitation_acts_through_the_buffer_from_the_second_update(tmp_path):
     """The first update has an empty buffer, so it equals plain A2C; the second replays the first
     update's episodes, so it changes the weights and the third update's episodes differ. The buffer is
@@ -123,7 +141,8 @@ def test_self_imitation_acts_through_the_buffer_from_the_second_update(tmp_path)
     assert main([*flags, "--out", str(tmp_path / "a2c")]) == 0
     assert main([*flags, "--sil-coef", "1", "--sil-batch", "3", "--out", str(tmp_path / "sil")]) == 0
     a2c, sil = _rows(tmp_path / "a2c"), _rows(tmp_path / "sil")
-    assert sil[:6] == a2c[:6]
+    assert sil[:3] == a2c[:3]  # the first update: the same computation, bit for bit
+    _assert_same_episodes(sil[3:6], a2c[3:6])  # the second update's episodes, played with the same weights
     assert sil[6:] != a2c[6:]
 
     from qnav.factory import make_env
@@ -154,7 +173,9 @@ def test_self_imitation_acts_through_the_buffer_from_the_second_update(tmp_path)
         )
         == 0
     )
-    assert _rows(tmp_path / "u")[:6] == a2c[:6]
+    unclipped_rows = _rows(tmp_path / "u")
+    assert unclipped_rows[:3] == a2c[:3]
+    _assert_same_episodes(unclipped_rows[3:6], a2c[3:6])
     unclipped = torch.load(tmp_path / "u" / "checkpoint.pt", weights_only=True)["self_imitation"]["episodes"]
     assert max(e[4] for e in unclipped) > ADVANTAGE_CLIP
 
@@ -183,7 +204,8 @@ def test_the_critic_diagnostics_describe_the_updates_own_episodes(tmp_path):
     assert main([*flags, "--out", str(tmp_path / "a2c")]) == 0
     assert main([*flags, "--sil-coef", "1", "--sil-batch", "2", "--out", str(tmp_path / "sil")]) == 0
     a2c, sil = _rows(tmp_path / "a2c"), _rows(tmp_path / "sil")
-    assert [r["value_explained_variance"] for r in sil[:4]] == [r["value_explained_variance"] for r in a2c[:4]]
+    assert [r["value_explained_variance"] for r in sil[:2]] == [r["value_explained_variance"] for r in a2c[:2]]
+    _assert_same_episodes(sil[2:4], a2c[2:4])  # the second update replays: its own values to float32 rounding
     for row in sil[2:]:
         assert float(row["value_rmse"]) < 1e-6
         assert float(row["grad_cos_hidden"]) == pytest.approx(1, abs=1e-6)
