@@ -21,7 +21,8 @@ a learning-check run's 554 kB) instead of its grids' 0.7 MB (24 steps of 5 x 48 
 checkpoint holds the buffer and a resumed run has the same one. An episode's priority is its largest
 advantage ``(R - V)_+``, clipped at ``priority_clip`` (the authors' 1 by default; none: unclipped),
 set when it is added and refreshed whenever it is replayed; when the buffer is full, the
-lowest-priority episode leaves.
+lowest-priority episode leaves for a newcomer whose priority is strictly higher (on a tie, common at
+the clip, the kept episode stays).
 Episodes whose priority is zero (no step beat the critic) are not kept. Returns here are in units of
 their running standard deviation, and in the learning check's runs 90-100 % of the 512 kept episodes
 sat at the clip of 1, so the draws were about uniform over them (docs/learning-check.md, eighth round);

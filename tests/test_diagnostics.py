@@ -50,6 +50,27 @@ def test_value_error_grows_with_depolarizing_strength_and_matches_a_direct_compu
     assert rmse[2] == pytest.approx(float((v_noisy - v_exact).pow(2).mean().sqrt()), rel=1e-9)
 
 
+def test_value_bias_is_the_signed_mean_error_of_a_depolarized_critic_by_hand():
+    """All angles zero (inputs and weights): each qubit stays in |0>, and depolarizing shrinks its <Z> = 1
+    by (1 - p1) after each of its five rotations and by (1 - p2) after the CZ. With head weights (w0, w1)
+    and bias b the noisy value is (w0 + w1) (1 - p1)^5 (1 - p2) + b, the exact one w0 + w1 + b: the noise
+    pulls values towards b, so with w0 + w1 > 0 the bias is negative, and the RMSE is its absolute value."""
+    p1, p2, w, b = 0.02, 0.2, (0.7, 0.5), 0.3
+    critic = qnav.QuantumCritic(qnav.QIDEP(2, 1, 6), qnav.make_backend("depolarizing", p1=p1, p2=p2)).double()
+    with torch.no_grad():
+        critic.weights.zero_()
+        critic.linear.weight.copy_(torch.tensor([w], dtype=torch.float64))
+        critic.linear.bias.fill_(b)
+    h = torch.zeros(5, 6, dtype=torch.float64, requires_grad=True)  # atan(0) = 0: every encoding angle zero
+    values = critic(h).squeeze(1)
+    shrink = (1 - p1) ** 5 * (1 - p2)
+    torch.testing.assert_close(values.detach(), torch.full((5,), sum(w) * shrink + b, dtype=torch.float64))
+    d = critic_diagnostics(critic, h, values, torch.zeros(5, dtype=torch.float64), F.smooth_l1_loss)
+    expected = sum(w) * (shrink - 1)  # -0.3503
+    assert d["value_bias"] == pytest.approx(expected, rel=1e-9) and expected < 0
+    assert d["value_rmse"] == pytest.approx(-expected, rel=1e-9)
+
+
 def test_shot_noise_in_the_gradient_shrinks_with_more_shots():
     # parameter-shift with N shots: gradient error ~ 1/sqrt(N), so 100x the shots is ~10x smaller
     err = [_update(qnav.make_backend("shots", shots=s, seed=3))[0]["grad_relerr_weights"] for s in (100, 10_000)]

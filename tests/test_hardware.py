@@ -60,6 +60,29 @@ def test_calibration_comes_from_the_snapshot_tables(manila):
     assert cx["error"] == pytest.approx(props.gate_error("cx", cx["qubits"]))
 
 
+@pytest.mark.parametrize("device, qubits", [("FakeManilaV2", 2), ("FakeLimaV2", 3)])
+def test_measure_time_is_the_longest_readout_of_the_measured_qubits(device, qubits):
+    """All wires are read out together: t_measure is the longest of their readout lengths in the
+    snapshot's BackendProperties (5.35 us on these devices, whatever the number of qubits)."""
+    from qiskit.transpiler import InstructionProperties
+
+    from qnav.hardware import load_device
+
+    backend = load_device(device)
+    r = circuit_report(qnav.QIDEP(qubits, 1, 3 * qubits), backend)
+    physical = [cal.physical for cal in r.qubits]
+    readout = [backend.properties().readout_length(q) for q in physical]
+    assert len(physical) == qubits and r.measure_seconds == pytest.approx(max(readout), rel=1e-12)
+    assert r.seconds_per_execution == pytest.approx(r.rep_delay_seconds + r.gate_seconds + max(readout), rel=1e-12)
+    # a device whose last measured qubit reads out for 3x as long: that readout is the circuit's
+    slow = load_device(device)  # a fresh copy: the target edited below is this instance's own
+    meas = slow.target["measure"][(physical[-1],)]
+    slow.target.update_instruction_properties(
+        "measure", (physical[-1],), InstructionProperties(duration=3 * meas.duration, error=meas.error)
+    )
+    assert circuit_report(qnav.QIDEP(qubits, 1, 3 * qubits), slow).measure_seconds == pytest.approx(3 * max(readout))
+
+
 def test_physical_qubits_are_the_aer_device_engines():
     # Three qubits on FakeLimaV2's T: the CZ ring needs routing, and the layout is not the
     # trivial one. (On FakeManilaV2's line the transpiler breaks a tie between two mirror-image

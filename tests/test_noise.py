@@ -258,6 +258,21 @@ def test_thermal_relaxation_is_amplitude_then_phase_damping():
     torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
 
 
+def test_default_gate_times_are_fake_manilas_calibration():
+    """``GATE_TIMES`` against the snapshot it cites (FakeManilaV2's target: ``sx`` and ``cx`` on qubits
+    (0, 1)), and the per-gate damping they give at T1 = T2 = 100 us, by hand."""
+    from qiskit_ibm_runtime.fake_provider import FakeManilaV2
+
+    target = FakeManilaV2().target
+    one, two = qnav.noise.GATE_TIMES
+    assert one == pytest.approx(target["sx"][(0,)].duration, rel=2e-4)  # 35.56 ns as written, 35.556 ns there
+    assert two == pytest.approx(target["cx"][(0, 1)].duration, rel=2e-4)  # 277.3 ns, 277.33 ns
+    thermal = qnav.noise.ThermalRelaxation(100e-6, 100e-6)  # the default gate times
+    # gamma = 1 - exp(-t / T1); lambda = 1 - exp(t / T1 - 2 t / T2) = 1 - exp(-t / T1) when T1 = T2
+    assert thermal.damping(1) == pytest.approx((3.5554e-4, 3.5554e-4), rel=1e-3)
+    assert thermal.damping(2) == pytest.approx((2.7692e-3, 2.7692e-3), rel=1e-3)
+
+
 def test_relaxation_gradients_backprop_vs_shift():
     c, x0, w0 = _random_problem((2, 2, 7), batch=3)
     grads = []

@@ -124,6 +124,16 @@ def test_a_record_evaluated_otherwise_is_redone_and_one_of_other_settings_is_ref
         study_status(other, PRESET, copy)
 
 
+@pytest.mark.parametrize("short", records.CURVES)
+def test_a_record_refuses_curves_of_different_lengths(short):
+    """Every curve, integer or float, must have the episodes' length: one curve an episode short is refused."""
+    curves = {key: [1, 0, 1] if key in records.INTEGER_CURVES else [0.5, -0.25, 1.0] for key in records.CURVES}
+    records.encode({}, curves, {}, {})  # all of one length: accepted
+    curves[short] = curves[short][:2]
+    with pytest.raises(ValueError, match=r"one length, got \[2, 3\]"):
+        records.encode({}, curves, {}, {})
+
+
 @pytest.mark.parametrize("content", [b"not gzip", gzip.compress(b"{}", mtime=0), gzip.compress(b'{"qnav_record": 1}')])
 def test_a_file_that_is_no_record_is_refused_naming_it(tmp_path, content):
     path = tmp_path / "seed0.json.gz"

@@ -74,6 +74,22 @@ def test_buffer_keeps_the_highest_priorities_and_skips_zero():
         SelfImitationBuffer(0)
 
 
+def test_a_full_buffer_keeps_its_episodes_when_a_newcomer_only_ties_the_lowest():
+    """By hand: a newcomer enters a full buffer only by beating the lowest priority strictly. At the clip
+    of 1 most episodes tie, and a tie must not churn the buffer (the kept episode stays)."""
+    buf = SelfImitationBuffer(2)
+    buf.add(_episode(ADVANTAGE_CLIP, scene=0))
+    buf.add(_episode(0.4, scene=1))
+    buf.add(_episode(0.4, scene=2))  # ties the lowest (scene 1): not kept
+    assert [e.scene for e in buf.episodes] == [0, 1]
+    buf.add(_episode(0.4 + 1e-9, scene=3))  # beats it: replaces it in its place
+    assert [e.scene for e in buf.episodes] == [0, 3]
+    full = SelfImitationBuffer(3)
+    for scene in range(6):  # every episode at the clip
+        full.add(_episode(ADVANTAGE_CLIP, scene=scene))
+    assert [e.scene for e in full.episodes] == [0, 1, 2]
+
+
 def test_draws_follow_priority_to_the_power_alpha():
     """Single draws land on each episode with probability p**0.6 / sum(p**0.6): each frequency within
     4 binomial standard errors."""

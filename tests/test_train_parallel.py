@@ -8,6 +8,7 @@ import torch
 
 from qnav.cli import main
 from qnav.config import TrainConfig
+from qnav.envs.pedestrian_crossing import ACCELERATE, DECELERATE
 from qnav.factory import make_agent, make_env
 from qnav.rollout import collect_episodes
 
@@ -79,6 +80,64 @@ def test_lockstep_rollout_with_a_generator_per_scene_equals_each_scene_played_al
     assert episodes[0].actions.tolist()[:9] != episodes[3].actions.tolist()[:9]  # same scene, other generator
     with pytest.raises(ValueError, match="one generator per scene"):
         collect_episodes([env(n) for n in limits], agent, scenes, generators[:3], seeds)
+
+
+class _ScriptedActions:
+    """An agent stand-in for the rollout: row ``i`` of the first batch plays ``scripts[i]``, one action per
+    step. Its LSTM state is (scene index, step), which the rollout cuts down as envs finish."""
+
+    def __init__(self, scripts):
+        self.scripts = scripts
+
+    def initial_state(self, batch):
+        return torch.arange(batch, dtype=torch.float64)[:, None], torch.zeros(batch, 1, dtype=torch.float64)
+
+    def step(self, grid, scalars, state):
+        rows, t = state
+        actions = [self.scripts[int(i)][int(k)] for i, k in zip(rows[:, 0], t[:, 0], strict=True)]
+        logits = torch.nn.functional.one_hot(torch.tensor(actions), 3).float() * 10.0
+        return logits, None, (rows, t + 1)
+
+
+def _brake_for_the_pedestrian(env, scene, brake_at):
+    """Drive ``scene`` with the env's state in view: accelerate, decelerate once the pedestrian is within
+    ``brake_at`` m ahead and still on or left of the lane centre, accelerate again once it has crossed or
+    is passed. The actions and each step's ``near_miss`` flag."""
+    env.reset(seed=0, options={"ped_speed": scene[0], "ped_distance": scene[1]})
+    actions, flags, done = [], [], False
+    while not done:
+        ahead = env.pedestrian.position[0] - env.vehicle.position[0]
+        clear = env.pedestrian.position[1] > 1.0 or ahead < -3.0
+        actions.append(ACCELERATE if ahead > brake_at or clear else DECELERATE)
+        *_, terminated, truncated, info = env.step(actions[-1])
+        flags.append(info["near_miss"])
+        done = terminated or truncated
+    return actions, flags, info
+
+
+def test_an_episode_near_misses_if_any_step_did_in_lockstep_as_in_replay():
+    """An episode's ``near_miss`` is whether any of its steps was one, not its last step's flag. Three
+    scripted drives, checked step by step: braking late for the pedestrian (a near miss at one step, then
+    the goal), not braking (a near miss two steps before the collision, whose step is no near miss), no
+    pedestrian (none). ``collect_episodes`` plays them in lockstep; ``replay_actions`` plays each alone."""
+    from qnav.rollout import replay_actions
+
+    config = TrainConfig(model="nava2c")
+    scenes = [(1.5, 39.0), (1.5, 39.0), (1.0, 0.0)]
+    drives = [_brake_for_the_pedestrian(make_env(config), s, b) for s, b in zip(scenes, (40.0, 0.0, 0.0), strict=True)]
+    (braked, flags_b, info_b), (hit, flags_h, info_h), (_, flags_n, _) = drives
+    assert info_b["goal_reached"] and any(flags_b) and not flags_b[-1]
+    assert info_h["collision"] and any(flags_h) and not flags_h[-1]
+    assert not any(flags_n)
+    scripts = [d[0] for d in drives]
+    episodes = collect_episodes(
+        [make_env(config) for _ in scenes], _ScriptedActions(scripts), scenes, torch.Generator(), [0, 0, 0], True
+    )
+    assert [e.actions.tolist() for e in episodes] == scripts  # the scripted drives, played again
+    assert [e.near_miss for e in episodes] == [True, True, False]
+    for episode, scene, actions in zip(episodes, scenes, scripts, strict=True):
+        alone = replay_actions(make_env(config), scene, 0, actions)
+        assert alone.near_miss == episode.near_miss and torch.equal(alone.rewards, episode.rewards)
 
 
 def _reference_unroll(agent, grids, scalars, actor_input="hidden"):
