@@ -205,8 +205,9 @@ def _given_settings(args) -> dict:
 
 
 def _cmd_train(args) -> int:
+    from .rollout import TrainingDiverged
     from .rundir import RunDir
-    from .trainer import TrainingDiverged, train
+    from .trainer import train
 
     given = _given_settings(args)
     if not args.out.strip():

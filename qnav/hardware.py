@@ -32,8 +32,8 @@ job runs at most ``MAX_EXECUTIONS_PER_JOB`` = 10 million executions (circuits x 
 after PUB broadcasting), and no job runs longer than ``MAX_JOB_SECONDS`` = 3 hours of QPU time.
 An engine call (one batch of circuits) is split into as few jobs as respect both.
 
-Budget (:func:`budget`): circuits per episode are not a formula here: the real trainer's update
-(the loop's replay, the critic's one batched call, :func:`qnav.trainer.a2c_loss` and its backward
+Budget (:func:`budget`): circuits per episode are not a formula here: the trainer's own update
+(:func:`qnav.a2c.update`: the replay, the critic's one batched call, the loss and its backward
 pass) runs on a dummy episode of ``steps`` decisions with a counting engine that records every
 engine call; ``backend.stats`` gives the circuits, and the recorded call sizes give the jobs.
 Every gradient method that can run on hardware (those a shot-based backend without autodiff
@@ -346,14 +346,17 @@ def _training_update(
     device=None,
     num_envs: int = 1,
 ):
-    """A function running the trainer's update of ``num_envs`` ``steps``-decision episodes (one update,
-    as ``--num-envs`` runs it) on a counting backend (with the run's mitigation), and that backend."""
+    """A function running the trainer's own update (:func:`qnav.a2c.update`) on ``num_envs``
+    ``steps``-decision dummy episodes (one update, as ``--num-envs`` runs it) on a counting backend
+    (with the run's mitigation), and that backend."""
     import warnings
 
+    from .a2c import update
     from .config import TrainConfig
-    from .factory import make_agent, make_env
+    from .factory import make_env
     from .mitigation import mitigate, parse_scales
-    from .trainer import a2c_loss
+    from .rollout import Batch, Episode
+    from .trainer import TrainState
 
     _check_positive_int("steps", steps)
     config = TrainConfig(
@@ -365,42 +368,30 @@ def _training_update(
         diff_method=diff_method,
         mitigation=mitigation,
         zne_scales=zne_scales,
+        critic_diagnostics="off",  # the noiseless twin runs on its own simulator, never on the QPU
     ).validate()  # TrainConfig's own rules for the mitigation settings
     env = make_env(config)
     with warnings.catch_warnings():
         # mitigation on a backend without noise warns (it only costs circuits): here that is the point
         warnings.filterwarnings("ignore", message=".*(no gate noise|no readout error).*", category=UserWarning)
-        agent = make_agent(config, env)  # leaves torch's global generator alone
+        state = TrainState.start(config, env)  # leaves torch's global generator alone
         backend = counting_backend(shots, device)
         scales = parse_scales(zne_scales) if "zne" in mitigation else None
         # readout on a QPU: calibration circuits (the runtime engine has no readout model to read)
-        agent.critic.backend = mitigate(backend, mitigation, zne_scales=scales, readout="calibrate")
+        state.agent.critic.backend = mitigate(backend, mitigation, zne_scales=scales, readout="calibrate")
     env.close()
     spaces = env.observation_space
-
-    def update():
-        # the loop's replay of the update's dummy episodes: the actor on every step, the critic of all
-        # their steps in one backend call, the mean of the per-episode losses
-        grids = [torch.zeros((steps, *spaces["grid"].shape)) for _ in range(num_envs)]
-        scalars = [torch.zeros((steps, spaces["scalars"].shape[0])) for _ in range(num_envs)]
-        logits, h = agent.unroll_episodes(grids, scalars)
-        values = agent.critic(h).squeeze(1)
-        losses = []
-        for episode_logits, episode_values in zip(logits.split(steps), values.split(steps), strict=True):
-            targets = torch.linspace(-0.01, 0.2, steps, dtype=values.dtype)
-            loss, _ = a2c_loss(
-                episode_logits,
-                episode_values,
-                torch.zeros(steps, dtype=torch.long),
-                targets - episode_values.detach(),
-                targets,
-                value_coef=config.value_coef,
-                entropy_coef=config.entropy_coef_at(0),
-            )
-            losses.append(loss)
-        torch.stack(losses).mean().backward()
-
-    return update, agent.critic.backend
+    # dummy episodes of `steps` decisions: what the update runs depends on their lengths only
+    episode = Episode(
+        torch.zeros((steps, *spaces["grid"].shape)),
+        torch.zeros((steps, spaces["scalars"].shape[0])),
+        torch.zeros(steps, dtype=torch.long),
+        torch.linspace(-0.01, 0.2, steps),
+        {"goal_reached": False, "collision": False},
+        False,
+    )
+    batch = Batch(0, [episode] * num_envs, [0] * num_envs, [(0.0, 0.0)] * num_envs, [0] * num_envs)
+    return (lambda: update(batch, state)), state.agent.critic.backend
 
 
 def episode_calls(diff_method: str, **settings):

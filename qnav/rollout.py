@@ -6,7 +6,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -36,6 +36,31 @@ class Episode:
     rewards: torch.Tensor  # [T]
     info: dict  # the last step's info
     near_miss: bool  # a near miss at any step
+
+
+@dataclass
+class Batch:
+    """The episodes of one training update, as the loop collected them: episodes ``first ..
+    first + len(episodes) - 1``, each with its scene (its index in the training grid and its
+    ``(ped_speed, ped_distance)``) and its env seed; with self-imitation also the kept episodes
+    played again (``replays``, from buffer positions ``kept``)."""
+
+    first: int
+    episodes: list[Episode]
+    indices: list[int]
+    scenes: list[tuple[float, float]]
+    seeds: list[int]
+    kept: list[int] = field(default_factory=list)
+    replays: list[Episode] = field(default_factory=list)
+
+    @property
+    def stop(self) -> int:
+        """The episode number after the batch's last."""
+        return self.first + len(self.episodes)
+
+    @property
+    def lengths(self) -> list[int]:
+        return [len(e.actions) for e in self.episodes]
 
 
 def collect_episodes(envs, agent: Agent, scenes, generator, seeds, deterministic: bool = False) -> list[Episode]:
@@ -136,4 +161,12 @@ def replay_actions(env, scene, seed: int, actions) -> Episode:
     )
 
 
-__all__ = ["Episode", "TrainingDiverged", "check_finite", "collect_episode", "collect_episodes", "replay_actions"]
+__all__ = [
+    "Batch",
+    "Episode",
+    "TrainingDiverged",
+    "check_finite",
+    "collect_episode",
+    "collect_episodes",
+    "replay_actions",
+]

@@ -194,9 +194,9 @@ def critic_probe(run_dir: Path, episodes: int = PROBE_EPISODES, seed: int = 0) -
     per-dimension standard deviation over the steps)."""
     import torch
 
+    from qnav.a2c import discounted_returns
     from qnav.factory import load_agent
     from qnav.rollout import collect_episode
-    from qnav.trainer import discounted_returns
 
     agent, config, env = load_agent(run_dir)
     scenes = env.train_scenes()

@@ -12,12 +12,14 @@ from pathlib import Path
 import pytest
 import torch
 
+from qnav.a2c import a2c_loss, discounted_returns, normalize_returns
 from qnav.cli import main
 from qnav.config import TrainConfig
 from qnav.envs import ACCELERATE
 from qnav.evaluation import driving_metrics, evaluate_run
+from qnav.factory import make_agent, make_env
+from qnav.rollout import collect_episode
 from qnav.rundir import METRICS, RunDir
-from qnav.trainer import a2c_loss, collect_episode, discounted_returns, make_agent, make_env, normalize_returns
 
 # Short episodes keep the suite fast; the loop is the same at 500 steps.
 SMALL_ENV = ["--env", "max_steps=40"]
@@ -455,7 +457,7 @@ def _gae_by_definition(rewards, values, gamma, lam, bootstrap):
 
 @pytest.mark.parametrize("lam", [0.0, 0.7, 1.0])
 def test_gae_matches_its_definition(lam):
-    from qnav.trainer import gae
+    from qnav.a2c import gae
 
     rewards, values = [0.1, -0.3, 0.0, 0.25, 0.2], [0.5, -0.1, 0.3, 0.05, -0.2]
     adv = gae(torch.tensor(rewards, dtype=torch.float64), torch.tensor(values, dtype=torch.float64), 0.9, lam)
@@ -512,7 +514,7 @@ def test_first_update_of_train_matches_the_a2c_definition(tmp_path, gae_lambda):
 
 def test_running_normalisation_uses_every_return_seen_so_far():
     # the default: three episodes of different lengths, normalised with the pooled mean and std
-    from qnav.trainer import RunningMoments, normalize_returns
+    from qnav.a2c import RunningMoments, normalize_returns
 
     gen = torch.Generator().manual_seed(3)
     episodes = [
@@ -606,3 +608,58 @@ def test_learning_rate_schedule_is_linear_and_is_the_rate_each_update_steps_with
     w1, w2, w3 = (s["agent"] for s in snaps)
     assert any(not torch.equal(w1[k], w2[k]) for k in w1)
     assert all(torch.equal(w2[k], w3[k]) for k in w2)
+
+
+def test_callbacks_see_every_update_in_order_with_the_losses_the_csv_records(tmp_path):
+    """The loop hands each update's batch and losses to the callbacks: batches tile the episodes in
+    order (4 envs over 6 episodes: 0-3, then 4-5), the inspection hook runs once per update before
+    the backward pass, and the losses it reports are the ones metrics.csv holds."""
+    from qnav.callbacks import Callback
+    from qnav.trainer import train
+
+    class Recorder(Callback):
+        def __init__(self):
+            self.events = []
+
+        def on_training_start(self, state):
+            self.events.append(("start", state.episode))
+
+        def on_critic(self, state, critic_pass):
+            # inside the update, before the optimizer step: the episode counter is still the batch's first
+            self.events.append(("critic", state.episode, critic_pass.rows, len(critic_pass.values)))
+            return {"custom": 1.0}
+
+        def on_update_end(self, state, batch, losses):
+            self.events.append(("update", batch.first, batch.stop, state.episode, losses))
+
+    recorder = Recorder()
+    config = TrainConfig(model="nava2c", episodes=6, num_envs=4, env={"max_steps": 5})
+    train(config, tmp_path / "run", progress=False, callbacks=[recorder])
+    updates = [e for e in recorder.events if e[0] == "update"]
+    assert recorder.events[0] == ("start", 0)
+    assert [(first, stop, done) for _, first, stop, done, _ in updates] == [(0, 4, 4), (4, 6, 6)]
+    rows = _rows(tmp_path / "run")
+    steps = [int(r["steps"]) for r in rows]
+    critic = [e for e in recorder.events if e[0] == "critic"]
+    # one inspection per update, on every step of its episodes (no self-imitation replays here)
+    assert critic == [("critic", 0, sum(steps[:4]), sum(steps[:4])), ("critic", 4, sum(steps[4:]), sum(steps[4:]))]
+    reported = [parts for *_, losses in updates for parts in losses.episodes]
+    assert [float(r["policy_loss"]) for r in rows] == [p["policy_loss"] for p in reported]
+    assert all(losses.columns["custom"] == 1.0 for *_, losses in updates)
+
+
+def test_budget_runs_the_trainers_own_update(monkeypatch):
+    """``qnav budget`` counts circuits by calling :func:`qnav.a2c.update` itself, not a copy of it."""
+    import qnav.a2c
+    from qnav.hardware import episode_calls
+
+    calls = []
+    real = qnav.a2c.update
+
+    def spy(batch, state, inspect=None):
+        calls.append((len(batch.episodes), batch.lengths))
+        return real(batch, state, inspect)
+
+    monkeypatch.setattr(qnav.a2c, "update", spy)
+    circuits, _ = episode_calls("parameter-shift", steps=3, shots=10, qubits=2, layers=1, latent_dim=6)
+    assert calls == [(1, [3])] and circuits == [3 * (1 + 2 * 10)]

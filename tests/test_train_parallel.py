@@ -261,20 +261,20 @@ def test_parallel_run_writes_one_row_per_episode_and_one_critic_call_per_update(
 
 
 @pytest.mark.parametrize(
-    "start, stop, every, crosses",
+    "start, stop, every, expected",
     [(0, 1, 1, True), (3, 4, 2, True), (0, 3, 4, False), (3, 6, 5, True), (6, 9, 5, False), (12, 14, 5, False)],
 )
-def test_an_update_checkpoints_when_it_finishes_a_multiple_of_every(start, stop, every, crosses):
-    from qnav.trainer import _crosses
+def test_an_update_checkpoints_when_it_finishes_a_multiple_of_every(start, stop, every, expected):
+    from qnav.callbacks import crosses
 
-    assert _crosses(start, stop, every) == crosses
-    assert crosses == any(k % every == 0 for k in range(start + 1, stop + 1))  # by enumeration
+    assert crosses(start, stop, every) == expected
+    assert expected == any(k % every == 0 for k in range(start + 1, stop + 1))  # by enumeration
 
 
 @pytest.mark.parametrize("total, lengths", [(0, [3, 4]), (21 * 7, [3, 4]), (10, [1, 1, 1]), (7, [5])])
 def test_circuit_counts_split_over_an_updates_episodes_add_up(total, lengths):
-    from qnav.trainer import _split
+    from qnav.callbacks import split_counts
 
-    parts = _split(total, lengths)
+    parts = split_counts(total, lengths)
     assert sum(parts) == total and len(parts) == len(lengths)
     assert max(abs(p - total * n / sum(lengths)) for p, n in zip(parts, lengths, strict=True)) < 1
