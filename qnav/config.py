@@ -247,7 +247,7 @@ class TrainConfig:
         for name in ("replay_window", "replay_staleness"):
             if self.scene_sampling != "plr" and getattr(self, name) != _default(name):
                 raise ConfigError(name, f"{name} applies to scene_sampling 'plr' only, not {self.scene_sampling!r}")
-        from .envs.env_config import validate_env_config  # unknown keys, types and ranges of the env
+        from .envs.pedestrian_crossing import validate_env_config  # unknown keys, types and ranges of the env
 
         try:
             validate_env_config(self.env)

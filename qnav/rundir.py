@@ -54,7 +54,7 @@ BASE_METRICS = (
     "shots",
     "wall_seconds",
 )
-# The episode's estimated QPU time (qnav.hardware.QPUMeter; backend 'device' with shots, else NaN), then
+# The episode's estimated QPU time (qnav.backends.qpu_time.QPUMeter; backend 'device' with shots, else NaN), then
 # the critic diagnostics (qnav.diagnostics), after the columns above; NaN where they do not apply. Files
 # written before these columns existed resume with them left empty (studies read an empty cell as NaN).
 COST_COLUMNS = ("est_qpu_seconds",)

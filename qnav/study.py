@@ -338,7 +338,7 @@ def run_totals(data: dict) -> dict:
     out = {
         "circuits": int(data["circuits"].sum()),
         "shots": int(data["shots"].sum()),
-        # estimated QPU hours (qnav.hardware); NaN unless every episode has an estimate
+        # estimated QPU hours (qnav.backends.qpu_time); NaN unless every episode has an estimate
         "est_qpu_hours": float(data["est_qpu_seconds"].sum() / 3600) if n else math.nan,
         "wall_seconds": float(data["wall_seconds"][-1]) if n else 0.0,
     }

@@ -90,7 +90,7 @@ VARIANTS = [
 def _execution_seconds(qubits: int, layers: int, latent_dim: int, device: str) -> tuple[float, float, float]:
     """``(rep_delay, t_gates, t_measure)`` of one execution of the unfolded circuit on ``device``."""
     from qnav import QIDEP
-    from qnav.hardware import circuit_report
+    from qnav.backends.qpu_time import circuit_report
 
     report = circuit_report(QIDEP(qubits, layers, latent_dim), device)
     return report.rep_delay_seconds, report.gate_seconds, report.measure_seconds
@@ -98,7 +98,7 @@ def _execution_seconds(qubits: int, layers: int, latent_dim: int, device: str) -
 
 def qpu_seconds_per_episode(config: dict, shots_per_episode) -> np.ndarray:
     """Estimated QPU seconds of each episode of a run, from the shots it used (``metrics.csv``'s
-    ``shots``: circuits x shots per circuit, i.e. executions), by ``qnav.hardware``'s model: every
+    ``shots``: circuits x shots per circuit, i.e. executions), by ``qnav.backends.qpu_time``'s model: every
     engine call is its own Sampler job(s) (``qpu_seconds``: the assumed per-job overhead plus
     executions x seconds per execution). One call per critic update without ZNE; with ZNE one call
     per scale factor, each holding the same number of circuits. A circuit folded to scale ``s`` runs
@@ -107,10 +107,10 @@ def qpu_seconds_per_episode(config: dict, shots_per_episode) -> np.ndarray:
     adds no circuits; any calibration circuits are in the shots already.
 
     The one place this study turns shots into QPU time. Runs now also record the trainer's own estimate
-    (``metrics.csv``'s ``est_qpu_seconds``, from ``qnav.hardware.QPUMeter``), which packs ZNE's scales
+    (``metrics.csv``'s ``est_qpu_seconds``, from ``qnav.backends.qpu_time.QPUMeter``), which packs ZNE's scales
     into one call (4 s less per episode, 0.2 %); swap this function for that column once every run of
     the study has it (the quick runs started before it existed)."""
-    from qnav.hardware import qpu_seconds
+    from qnav.backends.qpu_time import qpu_seconds
     from qnav.mitigation import parse_scales
 
     rep_delay, t_gates, t_measure = _execution_seconds(

@@ -124,9 +124,10 @@ LAYERS = {
     "transpiled": {"snapshot"},
     "pennylane": {"density", "engine", "sampling", "snapshot", "transpiled"},
     "aer": {"engine", "sampling", "snapshot", "transpiled"},
-    "runtime": {"engine", "snapshot"},
+    "qpu_time": {"snapshot", "transpiled"},
+    "runtime": {"engine", "qpu_time", "snapshot", "transpiled"},
     "backend": {"engine"},
-    "registry": {"engine", "backend", "snapshot"},
+    "registry": {"engine", "backend", "qpu_time", "snapshot"},
 }
 
 

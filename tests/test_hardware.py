@@ -9,18 +9,17 @@ import pytest
 
 import qnav
 from qnav import hardware
-from qnav.cli import main
-from qnav.hardware import (
+from qnav.backends.qpu_time import (
     JOB_OVERHEAD_SECONDS,
     MAX_EXECUTIONS_PER_JOB,
     MAX_JOB_SECONDS,
-    budget,
     circuit_report,
     circuits_per_job,
-    episode_calls,
     qpu_seconds,
     split_jobs,
 )
+from qnav.cli import main
+from qnav.hardware import budget, episode_calls
 
 # FakeManilaV2's default_rep_delay (its configuration JSON: 250 us).
 MANILA_REP_DELAY = 250e-6
@@ -66,7 +65,7 @@ def test_measure_time_is_the_longest_readout_of_the_measured_qubits(device, qubi
     snapshot's BackendProperties (5.35 us on these devices, whatever the number of qubits)."""
     from qiskit.transpiler import InstructionProperties
 
-    from qnav.hardware import load_device
+    from qnav.backends.qpu_time import load_device
 
     backend = load_device(device)
     r = circuit_report(qnav.QIDEP(qubits, 1, 3 * qubits), backend)

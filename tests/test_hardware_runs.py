@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 import qnav
+from qnav.backends.qpu_time import JOB_OVERHEAD_SECONDS, circuit_report
 from qnav.cli import main
 from qnav.config import TrainConfig
 from qnav.factory import make_critic
-from qnav.hardware import JOB_OVERHEAD_SECONDS, budget, circuit_report
+from qnav.hardware import budget
 from qnav.mitigation import FoldedCircuit
 from qnav.rundir import METRICS
 from qnav.study import markdown_table, qpu_hours, read_run, summarise_run

@@ -99,7 +99,7 @@ def test_one_job_per_batch_and_splitting_at_the_limit(circuit, exact, monkeypatc
     backend.execute(circuit, angles)
     assert submitted == [7]  # one PUB with every row, one job
     # a job limit of 3 circuits of SHOTS shots: the batch splits into 3 + 3 + 1, in order
-    monkeypatch.setattr(qnav.hardware, "MAX_EXECUTIONS_PER_JOB", 3 * SHOTS)
+    monkeypatch.setattr("qnav.backends.qpu_time.MAX_EXECUTIONS_PER_JOB", 3 * SHOTS)
     split = backend.execute(circuit, angles).numpy()
     assert submitted == [7, 3, 3, 1] and backend.engine.jobs == 4
     assert np.abs(z_scores(split, exact(angles))).max() < 5
@@ -123,7 +123,7 @@ def test_zne_folded_circuits_go_in_one_job(circuit, exact, monkeypatch):
     angles = _flip_rows(circuit)[:3]
     backend.execute(circuit, angles)
     assert submitted == [[3, 3, 3]] and backend.engine.jobs == 1 and backend.stats.calls == 1
-    monkeypatch.setattr(qnav.hardware, "MAX_EXECUTIONS_PER_JOB", 4 * SHOTS)
+    monkeypatch.setattr("qnav.backends.qpu_time.MAX_EXECUTIONS_PER_JOB", 4 * SHOTS)
     seen = {}
     real_counts = qnav.backends.runtime.counts_expvals
     monkeypatch.setattr(

@@ -621,7 +621,8 @@ def test_hardware_budget_qpu_hours_match_the_cost_model(budget_smoke):
     the same lengths (circuits counted there by a counting engine on the trainer's update); ZNE's
     three folded calls by hand from the circuit report."""
     from qnav import QIDEP
-    from qnav.hardware import JOB_OVERHEAD_SECONDS, budget, circuit_report
+    from qnav.backends.qpu_time import JOB_OVERHEAD_SECONDS, circuit_report
+    from qnav.hardware import budget
 
     module, out = budget_smoke
     runs = {r["variant"]: r for r in _csv(out / "budget_runs.csv")}

@@ -90,7 +90,7 @@ class Backend:
     def execute_many(self, items, diff_method: str | None = None) -> list[torch.Tensor]:
         """Run several ``(circuit, angles)`` batches in ONE engine call (one submission; on a QPU one
         job up to the job limits): a ``[B_i, n]`` result per item. Counted as one call in ``stats``,
-        and costed by ``meter`` (a :class:`qnav.hardware.QPUMeter`, set for backend ``device`` with shots)."""
+        and costed by ``meter`` (a :class:`qnav.backends.qpu_time.QPUMeter`, set for backend ``device`` with shots)."""
         items = list(items)
         if self.gate_error is not None and self.gate_error.eps > 0:
             items = [(c, self.gate_error.perturb(a, c.angle_mask(self.gate_error.targets), self.rng)) for c, a in items]

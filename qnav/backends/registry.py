@@ -219,7 +219,7 @@ def make_backend(name: str, **settings) -> Backend:
     engine = engine_class(spec.engine)(spec.noise, **spec.options)
     backend = Backend(spec.name, engine, shots=spec.shots, gate_error=spec.gate_error, seed=spec.seed)
     if spec.base == "device" and spec.shots is not None:
-        from ..hardware import QPUMeter
+        from .qpu_time import QPUMeter
 
         # what this would cost on the device's QPU: the engine's device object (the snapshot, or
         # on engine 'runtime' the connected IBM backend)

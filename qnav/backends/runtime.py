@@ -2,22 +2,22 @@
 code path that runs unchanged on an IBM QPU.
 
 Each QIDEP circuit is transpiled once per engine to the device's target (an ISA circuit, the same
-transpiler settings as the Aer ``device`` engine and :mod:`qnav.hardware`), with every wire
+transpiler settings as the Aer ``device`` engine and :mod:`qnav.backends.qpu_time`), with every wire
 measured where routing left it. A batch of angles ``[B, num_angles]`` is ONE PUB: that
 parameterized circuit plus the whole ``[B, P]`` parameter array, its columns in the order of
 ``circuit.parameters`` (Qiskit sorts parameters by name; we map each name back to its angle
 column rather than rely on the sort). A batch larger than one job's limits
-(:func:`qnav.hardware.circuits_per_job`: 10 million executions, 3 h) is split into several
+(:func:`qnav.backends.qpu_time.circuits_per_job`: 10 million executions, 3 h) is split into several
 jobs, one PUB each. An engine call of several circuits (:meth:`Engine.run_many`: ZNE's folded
 copies of a batch) is one job of one PUB per circuit, cut and packed in order at the same limits
-(:func:`qnav.hardware.pack_jobs`). Counts become outcome probabilities (``counts / shots``) and then
+(:func:`qnav.backends.qpu_time.pack_jobs`). Counts become outcome probabilities (``counts / shots``) and then
 ``<Z_j> = sum_k p_k (1 - 2 bit_j(k))``.
 
 Where it runs (``device=NAME`` of backend ``device``):
 
 - an offline snapshot (``FakeManilaV2``, ``FakeTorino``, ...): the runtime's local testing mode,
   ``SamplerV2(mode=FakeManilaV2())``, which runs on qiskit-aer with the snapshot's noise model
-  and reports 0 quantum seconds (see :mod:`qnav.hardware`). The snapshot's simulator runs with
+  and reports 0 quantum seconds (see :mod:`qnav.backends.qpu_time`). The snapshot's simulator runs with
   one thread (as the Aer engine: threads only stall each other for a few qubits), seeded from
   the backend's generator, so a run is reproducible;
 - any other name (``ibm_torino``): that QPU, through ``QiskitRuntimeService()`` and the account
@@ -78,9 +78,10 @@ class _Program:
     def __init__(self, circuit: QIDEP, device):
         from qiskit import ClassicalRegister
 
-        from ..hardware import report_from_isa, transpile_for_device
+        from .qpu_time import report_from_isa
+        from .transpiled import transpile_to
 
-        isa, params, qubits = transpile_for_device(circuit, device)
+        isa, params, qubits = transpile_to(circuit, device)
         self.report = report_from_isa(circuit, device, isa, qubits)
         column = {p: i for i, p in enumerate(params)}
         self.qc = isa.copy()
@@ -173,14 +174,14 @@ class RuntimeEngine(Engine):
 
     def run_many(self, items, *, shots, rng, diff_method):
         """Every ``(circuit, angles)`` of the call as one PUB of one job (more jobs only beyond the
-        job limits, :func:`qnav.hardware.pack_jobs`): ZNE's folded circuits go to the QPU together."""
+        job limits, :func:`qnav.backends.qpu_time.pack_jobs`): ZNE's folded circuits go to the QPU together."""
         if diff_method is not None:
             raise ValueError(
                 f"engine 'runtime' cannot differentiate through a QPU ({diff_method}); use parameter-shift"
             )
         if shots is None:
             raise ValueError("engine 'runtime' samples: it needs shots=N")
-        from ..hardware import pack_jobs
+        from .qpu_time import pack_jobs
 
         progs = [self.program(c) for c, _ in items]
         values = [p.values(a.detach().cpu().to(torch.float64).numpy()) for p, (_, a) in zip(progs, items, strict=True)]

@@ -36,7 +36,7 @@ def build_circuit(circuit: QIDEP) -> tuple[QuantumCircuit, list[Parameter]]:
 
 def transpile_to(circuit: QIDEP, snapshot) -> tuple[QuantumCircuit, list[Parameter], list[int]]:
     """``(isa circuit, angle parameters, qubit measured for each wire)`` of ``circuit`` on ``snapshot``
-    (a ``BackendV2``): what both engines run and ``qnav.hardware`` costs.
+    (a ``BackendV2``): what both engines run and :mod:`qnav.backends.qpu_time` costs.
 
     Wire j starts on physical qubit j and Sabre routes with a fixed seed, so the same device always
     gets the same qubits, on both engines and in every process. Left to choose, optimization level

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from qnav.envs.env_config import validate_env_config
 from qnav.envs.pedestrian_crossing import (
     ACCELERATE,
     ACTION_NAMES,
@@ -18,6 +17,7 @@ from qnav.envs.pedestrian_crossing import (
     MAINTAIN,
     REWARD_TERMS,
     PedestrianCrossingEnv,
+    validate_env_config,
 )
 from qnav.envs.recording import record_episode
 from qnav.envs.scenes import paper_test_scenes, paper_train_scenes, validate_scene

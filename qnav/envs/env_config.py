@@ -1,10 +1,11 @@
 """The pedestrian-crossing env's config check: every key, its type and range, and the cross-key rules.
 
-``validate_env_config(overrides)`` merges ``overrides`` into the env's ``default_config()`` and returns
-the full config, or raises ``ValueError`` / ``TypeError`` naming the key, the bad value and what is
-accepted. It needs no env instance, so ``TrainConfig.validate`` runs it before a run directory exists;
-the env runs the same check whenever it (re)defines its spaces, so a config that reaches the env
-through any path is checked once more.
+:func:`check_full_config` checks a complete config against the env's ``default_config()`` and raises
+``ValueError`` / ``TypeError`` naming the key, the bad value and what is accepted. It imports nothing
+of the env: :func:`qnav.envs.pedestrian_crossing.validate_env_config` merges overrides into the
+defaults and calls it, needing no env instance, so ``TrainConfig.validate`` runs it before a run
+directory exists; the env runs the same check whenever it (re)defines its spaces, so a config that
+reaches the env through any path is checked once more.
 """
 
 from __future__ import annotations
@@ -157,22 +158,6 @@ def _check_grid(value) -> None:
             raise ValueError(f"env config train_grid {axis}={triple!r}: step must be > 0")
         if stop < start or start < 0:
             raise ValueError(f"env config train_grid {axis}={triple!r}: needs 0 <= start <= stop")
-
-
-def validate_env_config(overrides: dict | None = None) -> dict:
-    """The env's full config with ``overrides`` merged in, checked key by key and across keys.
-
-    Raises ``TypeError`` for a value of the wrong type and ``ValueError`` for an unknown key (the
-    message lists the valid ones) or a value out of range.
-    """
-    from .pedestrian_crossing import PedestrianCrossingEnv
-
-    if overrides is None:
-        overrides = {}
-    if not isinstance(overrides, dict):
-        raise TypeError(f"env config must be a dict of overrides, got {overrides!r}")
-    defaults = PedestrianCrossingEnv.default_config()
-    return check_full_config({**defaults, **overrides}, defaults)
 
 
 def check_full_config(cfg: dict, defaults: dict) -> dict:

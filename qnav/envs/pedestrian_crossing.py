@@ -767,6 +767,21 @@ class PedestrianCrossingEnv(AbstractEnv):
         return None
 
 
+def validate_env_config(overrides: dict | None = None) -> dict:
+    """The env's full config with ``overrides`` merged in, checked key by key and across keys
+    (:func:`qnav.envs.env_config.check_full_config`).
+
+    Raises ``TypeError`` for a value of the wrong type and ``ValueError`` for an unknown key (the
+    message lists the valid ones) or a value out of range.
+    """
+    if overrides is None:
+        overrides = {}
+    if not isinstance(overrides, dict):
+        raise TypeError(f"env config must be a dict of overrides, got {overrides!r}")
+    defaults = PedestrianCrossingEnv.default_config()
+    return check_full_config({**defaults, **overrides}, defaults)
+
+
 __all__ = [
     "ACCELERATE",
     "MAINTAIN",
@@ -779,4 +794,5 @@ __all__ = [
     "EgoVehicle",
     "SpeedAction",
     "CarIntentionObservation",
+    "validate_env_config",
 ]
