@@ -1,14 +1,19 @@
-"""Driving environments. Importing this package registers ``qnav/PedestrianCrossing-v0``.
+"""Driving environments. Importing this package registers ``qnav/PedestrianCrossing-v0``: the highway-env env
+(:class:`PedestrianCrossingEnv`, the reference, which renders) as its entry point, and N scenes stepped together
+in numpy (:class:`~qnav.envs.vector.PedestrianCrossingVectorEnv`, equal to it) as its vector entry point.
 
 >>> import gymnasium as gym, qnav.envs
 >>> env = gym.make("qnav/PedestrianCrossing-v0")
 >>> obs, info = env.reset(seed=0, options={"ped_speed": 1.2, "ped_distance": 25})
+>>> envs = gym.make_vec("qnav/PedestrianCrossing-v0", num_envs=16, vectorization_mode="vector_entry_point")
+>>> obs, info = envs.reset(seed=0)
 """
 
 from __future__ import annotations
 
 import gymnasium as gym
 
+from qnav.envs.batched import BatchedCrossing
 from qnav.envs.pedestrian_crossing import (
     ACCELERATE,
     ACTION_NAMES,
@@ -22,6 +27,7 @@ from qnav.envs.pedestrian_crossing import (
 from qnav.envs.recording import record_episode
 from qnav.envs.scenes import paper_test_scenes, paper_train_scenes, validate_scene
 from qnav.envs.scripted import cruise, yielding
+from qnav.envs.vector import PedestrianCrossingVectorEnv
 from qnav.envs.yield_required import yield_required_scenes
 
 PEDESTRIAN_CROSSING_ID = "qnav/PedestrianCrossing-v0"
@@ -33,6 +39,7 @@ def register_envs() -> None:
         gym.register(
             id=PEDESTRIAN_CROSSING_ID,
             entry_point="qnav.envs.pedestrian_crossing:PedestrianCrossingEnv",
+            vector_entry_point="qnav.envs.vector:PedestrianCrossingVectorEnv",
             # No max_episode_steps: the env truncates itself at config["max_steps"].
         )
 
@@ -42,6 +49,8 @@ register_envs()
 __all__ = [
     "PEDESTRIAN_CROSSING_ID",
     "PedestrianCrossingEnv",
+    "PedestrianCrossingVectorEnv",
+    "BatchedCrossing",
     "ACCELERATE",
     "MAINTAIN",
     "DECELERATE",
