@@ -130,14 +130,17 @@ def test_depolarizing_two_qubit_prediction(p1, p2):
 # -- the calibrated device ----------------------------------------------------------------
 @pytest.fixture(scope="module")
 def device():
-    """FakeManilaV2 backend (exact) and, per wire, the calibration that bounds its deviation."""
+    """FakeManilaV2 backend (exact) and, per wire, the calibration that bounds its deviation:
+    the readout flips ``[p01, p10]`` as the snapshot's properties record them (IBM's runtime
+    simulates those, asymmetric), and a budget for the gates' noise."""
     b = qnav.make_backend("device", engine="aer")
     c = qnav.QIDEP(2, 1, 6)
     eng = b.engine
     target = eng.snapshot.target
+    props = eng.snapshot.properties()
     prog = eng.program(c)
     layout = eng.layout(c)
-    readout = [target["measure"][(q,)].error for q in layout]
+    readout = [[props.qubit_property(q, k)[0] for k in ("prob_meas1_prep0", "prob_meas0_prep1")] for q in layout]
     # Budget of every noisy gate that touches a qubit: 4 x its reported error (2x the
     # Bloch-vector change of a depolarizing channel of that error) plus relaxation
     # over its duration (T1 moves the Bloch vector by <= 2t/T1, T2 by <= t/T2).
@@ -162,22 +165,24 @@ def test_device_config_and_layout(device):
     assert b.engine.layout(c) == [0, 1]  # a connected pair, fixed by the transpiler seed
     assert set(b.engine.program(c).qc.count_ops()) <= {"rz", "sx", "x", "cx", "save_probabilities"}
     assert (readout > 0.01).all() and (budget < 0.2).all()
+    assert (readout[:, 1] > readout[:, 0] + 0.01).all()  # these qubits misread a 1 more often than a 0
 
 
 def test_device_zero_angles_readout(device):
-    """All angles zero: exact <Z_j> = 1; the device reads 1 - 2 P(flip), less a little gate noise."""
+    """All angles zero: exact <Z_j> = 1; the device reads 1 - 2 P(1|0), less a little gate noise."""
     b, c, readout, budget = device
+    p01, p10 = readout.T
     x = torch.zeros(1, 6, dtype=torch.float64)
     w = torch.zeros(c.weight_shape, dtype=torch.float64)
     z = b.expvals(c, x, w)[0].numpy()
-    # z = z_gates (1 - 2e) with z_gates <= 1 (symmetric flips), and gates move z by <= budget.
-    assert (z <= 1 - 2 * readout + 1e-9).all()
-    assert (z >= 1 - 2 * readout - budget).all()
+    # z = (1 - p01 - p10) z_gates + (p10 - p01) with z_gates <= 1, and gates move z by <= budget.
+    assert (z <= 1 - 2 * p01 + 1e-9).all()
+    assert (z >= 1 - 2 * p01 - budget).all()
 
     # The same circuit without readout error: flips must account for the difference exactly.
     no_readout = qnav.make_backend("device", engine="aer", device_noise=("gate", "thermal"))
     z_gates = no_readout.expvals(c, x, w)[0].numpy()
-    np.testing.assert_allclose(z, z_gates * (1 - 2 * readout), atol=1e-12)
+    np.testing.assert_allclose(z, z_gates * (1 - p01 - p10) + (p10 - p01), atol=1e-12)
 
     # Sampled, both by multinomial draws and by Aer's own measurement (its own readout error).
     rows, shots = 200, 1000
@@ -196,11 +201,12 @@ def test_device_deviation_is_plausible(device):
     exact = qnav.make_backend("exact", engine="aer").expvals(c, x, w).detach().numpy()
     dev = b.expvals(c, x, w).detach().numpy()
     diff = np.abs(dev - exact)
-    # |z_gates - z| <= budget, then flips scale by (1 - 2e): |dev - z| <= budget + 2e|z|.
-    assert (diff <= budget + 2 * readout * np.abs(exact) + 1e-9).all()
-    # Readout alone moves each value by 2e|z|; gate noise cannot hide that for large |z|.
-    big = np.abs(exact) > 0.5
-    assert (diff[big] >= (2 * readout * np.abs(exact) - budget)[big] - 1e-9).all()
+    p01, p10 = readout.T
+    # |z_gates - z| <= budget, then the flips map z to (1 - p01 - p10) z + (p10 - p01), so
+    # |dev - z| <= budget + |shift| with the readout's own shift of z:
+    shift = np.abs((p10 - p01) - (p01 + p10) * exact)
+    assert (diff <= budget + shift + 1e-9).all()
+    assert (diff >= shift - budget - 1e-9).all()  # (the exact check is test_device_noise_parts_agree_...)
     assert diff.mean() > 1e-3
     # with shots too, and its gradient runs
     s = qnav.make_backend("device", engine="aer", shots=1000, seed=0)
@@ -272,7 +278,7 @@ def _device_reference(engine, c, parts, x, w) -> np.ndarray:
     The transpiled gates in numpy; relaxation alone from the snapshot's T1, T2 and gate durations
     by the textbook channels; gate errors as Kraus maps of Qiskit's calibrated errors (with
     relaxation: Qiskit's combined error, whose depolarizing part is the reported error less what
-    relaxation explains); readout as flips with the reported assignment error.
+    relaxation explains); readout as flips with the properties' two assignment errors.
     """
     import reference_sim
     from qiskit.quantum_info import Kraus
@@ -298,7 +304,9 @@ def _device_reference(engine, c, parts, x, w) -> np.ndarray:
                     out.append((ops, (q,)))
         return out
 
-    flips = [(target["measure"][(q,)].error,) * 2 for q in prog.qubits] if "readout" in parts else None
+    props = snap.properties()
+    keys = ("prob_meas1_prep0", "prob_meas0_prep1")  # (p01, p10), asymmetric, as IBM's runtime reads them
+    flips = [tuple(props.qubit_property(q, k)[0] for k in keys) for q in prog.qubits] if "readout" in parts else None
     rows = []
     for row in range(x.shape[0]):
         values = prog.values(c.angles(x[row : row + 1], w).numpy())[0]

@@ -20,24 +20,9 @@ def circuit():
 
 @pytest.fixture(scope="module")
 def exact(circuit):
-    """The Aer device engine's exact <Z_j>, with the snapshot's own asymmetric readout error.
-
-    The Aer engine takes its readout error from ``NoiseModel.from_backend``, which only sees the
-    target's symmetric ``measure`` error (qubit 0 of FakeManilaV2: 0.0353 both ways); the local
-    testing mode reads the snapshot's properties, P(0|1) = 0.0548 and P(1|0) = 0.0158 there, which
-    moves <Z_0> by about +0.04. The readout table is replaced by the properties' one here, so both
-    sides model the same device.
-    """
+    """The Aer device engine's exact <Z_j>: the model the local testing mode simulates (the snapshot's
+    properties, readout asymmetric; tests/test_device_noise.py)."""
     backend = qnav.make_backend("device", engine="aer", device="FakeManilaV2")
-    engine = backend.engine
-    props = engine.snapshot.properties()
-
-    def asymmetric(q):
-        e01 = props.qubit_property(q, "prob_meas0_prep1")[0]
-        e10 = props.qubit_property(q, "prob_meas1_prep0")[0]
-        return np.array([[1 - e10, e10], [e01, 1 - e01]])
-
-    engine.readout_matrices = lambda c: [asymmetric(q) for q in engine.layout(c)]
 
     def values(angles):
         return backend.engine.run(circuit, angles, shots=None, rng=None, diff_method=None).numpy()

@@ -26,7 +26,8 @@ Noise: depolarizing, thermal relaxation, amplitude and phase damping as Aer's
 ``depolarizing_error``, ``thermal_relaxation_error``, ``amplitude_damping_error``
 and ``phase_damping_error``, composed in the order of :mod:`qnav.noise.model`
 and attached to every gate of the circuit; ``device`` uses
-``NoiseModel.from_backend`` with the chosen parts (:mod:`qnav.backends.snapshot`).
+the noise model qiskit-ibm-runtime's local testing mode builds, with the chosen parts
+(:func:`qnav.backends.snapshot.device_noise_model`), for the qubits the circuits use.
 
 Qubit order: PennyLane wire ``j`` is Qiskit qubit ``j`` (on a device, the
 physical qubit that logical qubit ``j`` ends on after routing).
@@ -120,6 +121,10 @@ class AerEngine(Engine):
         self.snapshot = load_snapshot(self.noise.device) if self.noise.device is not None else None
         self._simulator = None
         self._programs: dict = {}
+        # The snapshot's gate errors are built for the qubits the circuits run on only (every error of
+        # a 133-qubit device takes ~25 s); a circuit on new qubits rebuilds the simulator's model.
+        self._noise_qubits: frozenset = frozenset()
+        self._device_readout = None
 
     # -- simulator and noise -------------------------------------------------------
     @property
@@ -138,7 +143,8 @@ class AerEngine(Engine):
         noise = self.noise
         if self.snapshot is not None:
             # Readout added below, composed with any readout_error modifier.
-            model = device_noise_model(self.snapshot, tuple(p for p in noise.device_noise if p != "readout"))
+            parts = tuple(p for p in noise.device_noise if p != "readout")
+            model = device_noise_model(self.snapshot, parts, self._noise_qubits)
         elif noise.channels:
             model = NoiseModel()
             model.add_all_qubit_quantum_error(gate_error(noise, 1), list(ONE_QUBIT_GATES))
@@ -146,12 +152,8 @@ class AerEngine(Engine):
         else:
             model = NoiseModel() if noise.readout is not None else None
         if self.snapshot is not None:
-            table = device_readout(self.snapshot) if "readout" in noise.device_noise else {}
-            user = noise.readout.matrix if noise.readout is not None else None
-            for q in range(self.snapshot.num_qubits):
-                m = _compose(table.get(q), user)
-                if m is not None:
-                    model.add_readout_error(ReadoutError(m), [q])
+            for q, m in self.readout.items():
+                model.add_readout_error(ReadoutError(m), [q])
         elif noise.readout is not None:
             model.add_all_qubit_readout_error(ReadoutError(noise.readout.matrix))
         return model
@@ -162,18 +164,19 @@ class AerEngine(Engine):
         (device readout, then ``readout_error``); empty without a snapshot."""
         if self.snapshot is None:
             return {}
-        table = device_readout(self.snapshot) if "readout" in self.noise.device_noise else {}
-        user = self.noise.readout.matrix if self.noise.readout is not None else None
-        out = {q: _compose(table.get(q), user) for q in range(self.snapshot.num_qubits)}
-        return {q: m for q, m in out.items() if m is not None}
+        if self._device_readout is None:
+            table = device_readout(self.snapshot) if "readout" in self.noise.device_noise else {}
+            user = self.noise.readout.matrix if self.noise.readout is not None else None
+            out = {q: _compose(table.get(q), user) for q in range(self.snapshot.num_qubits)}
+            self._device_readout = {q: m for q, m in out.items() if m is not None}
+        return self._device_readout
 
     def readout_matrices(self, circuit: QIDEP) -> list:
         """Per wire, the readout matrix ``M[prepared, read]`` (device readout, then ``readout_error``), or None."""
         user = self.noise.readout.matrix if self.noise.readout is not None else None
         if self.snapshot is None:
             return [user] * circuit.n_qubits
-        table = device_readout(self.snapshot) if "readout" in self.noise.device_noise else {}
-        return [_compose(table.get(q), user) for q in self.layout(circuit)]
+        return [self.readout.get(q) for q in self.layout(circuit)]
 
     def _check_noise_applies(self, qc) -> None:
         """Aer attaches errors by gate name and silently skips gates it has no error for
@@ -200,6 +203,9 @@ class AerEngine(Engine):
         if key not in self._programs:
             self.check_circuit(circuit)
             compiled = Compiled(circuit, self.noise.device)
+            if self.snapshot is not None and not compiled.used_qubits <= self._noise_qubits:
+                self._noise_qubits |= compiled.used_qubits
+                self._simulator = None  # rebuilt with the errors of the new qubits' gates
             self._check_noise_applies(compiled.qc)
             # Keep the circuit alive with its program so id() stays unique.
             self._programs[key] = (_Program(compiled), circuit)
@@ -258,8 +264,8 @@ class AerEngine(Engine):
 
     def probabilities_many(self, circuits: list, angles: list[np.ndarray]) -> list[np.ndarray]:
         """:meth:`probabilities` of several circuits, in one ``AerSimulator.run``."""
-        sim = self.simulator
         calls = [self.aer_call(c, a) for c, a in zip(circuits, angles, strict=True)]
+        sim = self.simulator  # after compiling: a circuit on new qubits extends the noise model
         kwargs = {**calls[0][1], "parameter_binds": [k["parameter_binds"][0] for _, k in calls]}
         result = _results(sim.run([qc for qc, _ in calls], **kwargs).result(), sum(map(len, angles)))
         out, start = [], 0

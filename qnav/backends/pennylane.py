@@ -83,6 +83,7 @@ class PennyLaneEngine(Engine):
         self.merge_rotations = merge_rotations and noise.depolarizing is not None and not noise.relaxation
         self.mixed = options.get("mixed", self.options["mixed"][0])
         self._one_transfer = None  # transfer matrices of the one-qubit relaxation channels (torch path)
+        self._device_readout = None  # the snapshot's readout matrix per physical qubit, read once
 
     @classmethod
     def supports(cls, method: str, *, shots: int | None, noisy: bool) -> str | None:
@@ -128,7 +129,9 @@ class PennyLaneEngine(Engine):
         user = self.noise.readout.matrix if self.noise.readout is not None else None
         if self.snapshot is None or "readout" not in self.noise.device_noise:
             return [user] * circuit.n_qubits
-        table = device_readout(self.snapshot)
+        if self._device_readout is None:
+            self._device_readout = device_readout(self.snapshot)
+        table = self._device_readout
         out = []
         for q in self.layout(circuit):
             m = table.get(q)
@@ -201,7 +204,7 @@ class PennyLaneEngine(Engine):
         names = tuple(sorted({name for name, _, _ in ops}))
         kraus = _device_kraus(self.noise.device, self.noise.device_noise, tuple(wires), names)
         coef, offset = torch.from_numpy(prog.coef), torch.from_numpy(prog.offset)
-        gates = {"rz": qml.RZ, "sx": qml.SX, "x": qml.PauliX, "id": qml.Identity, "cx": qml.CNOT}
+        gates = {"rz": qml.RZ, "sx": qml.SX, "x": qml.PauliX, "id": qml.Identity, "cx": qml.CNOT, "cz": qml.CZ}
         unknown = sorted({name for name, _, _ in ops} - set(gates) - {"barrier"})
         if unknown:
             raise NotImplementedError(f"transpiled gates {unknown} have no PennyLane counterpart here")
@@ -284,7 +287,7 @@ class PennyLaneEngine(Engine):
         index = {q: i for i, q in enumerate(wires)}
         names = tuple(sorted({name for name, _, _ in prog_c.instructions()}))
         kraus = _device_kraus(self.noise.device, self.noise.device_noise, tuple(wires), names)
-        unknown = sorted({name for name, _, _ in ops} - {"rz", "sx", "x", "id", "cx"})
+        unknown = sorted({name for name, _, _ in ops} - {"rz", "sx", "x", "id", "cx", "cz"})
         if unknown:
             raise NotImplementedError(f"transpiled gates {unknown} have no counterpart here")
         coef, offset = torch.from_numpy(prog_c.coef), torch.from_numpy(prog_c.offset)
@@ -306,7 +309,8 @@ class PennyLaneEngine(Engine):
                 local = tuple(index[q] for q in qubits)
                 # Qiskit's matrices are little-endian (the first qubit the least significant bit): the
                 # channel acts on the qubits reversed in this big-endian order.
-                prog.multi(local, density.CNOT, [(local[::-1], channel)] if channel is not None else [])
+                gate = density.CNOT if name == "cx" else density.CZ
+                prog.multi(local, gate, [(local[::-1], channel)] if channel is not None else [])
         return prog.probs([index[q] for q in prog_c.qubits])
 
     @staticmethod

@@ -61,7 +61,8 @@ class Compiled:
     ``qc``: the instructions, each parameterized slot a fresh ``Parameter``
     (``params[i]`` is column ``i`` of the affine map), global phase dropped
     (probabilities do not depend on it, and a parameterized one would again be
-    bound row by row); ``qubits``: the qubit measured for each wire, in wire order.
+    bound row by row); ``qubits``: the qubit measured for each wire, in wire order;
+    ``used_qubits``: every qubit a gate acts on or a wire is measured on.
     """
 
     def __init__(self, circuit: QIDEP, snapshot: str | None = None):
@@ -93,6 +94,12 @@ class Compiled:
             out.append(op, inst.qubits, inst.clbits, copy=False)
         self.qc = out
         self.qubits = qubits
+        # every qubit a gate acts on (routing may pass through qubits no wire ends on), and the measured ones
+        acting = [inst for inst in qc.data if inst.operation.name != "barrier"]
+        self.used_qubits = frozenset(qc.find_bit(b).index for inst in acting for b in inst.qubits) | frozenset(qubits)
+        if "delay" in qc.count_ops():
+            # IBM's local simulation relaxes qubits during delays; qnav's engines model gates only.
+            raise NotImplementedError("the transpiled circuit holds delays, which qnav's device noise does not model")
         self.coef = np.array(coef, dtype=np.float64).reshape(len(coef), len(column))
         self.offset = np.array(offset, dtype=np.float64)
 

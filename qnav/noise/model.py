@@ -11,9 +11,9 @@ error acts on the outcome probabilities at the end. For ``device``, the
 snapshot's noise comes in three parts (:data:`DEVICE_NOISE`), any subset of which
 applies: ``"gate"`` (each gate's depolarizing error), ``"thermal"`` (relaxation
 for each gate's duration with each qubit's T1, T2) and ``"readout"`` (each
-qubit's measured assignment error), as Qiskit Aer's ``NoiseModel.from_backend``
-defines them; a ``readout_error`` modifier then flips bits after the device's
-own readout.
+qubit's two measured assignment errors), as qiskit-ibm-runtime's local testing
+mode builds them from the snapshot's properties (:mod:`qnav.backends.snapshot`);
+a ``readout_error`` modifier then flips bits after the device's own readout.
 """
 
 from __future__ import annotations
