@@ -1,0 +1,161 @@
+"""Mutation testing of qnav's scientific core with mutmut 3 (docs/test-strength.md).
+
+    python tools/mutation.py run [--max-children N]   # mutate and test; resumable (Ctrl-C, run again)
+    python tools/mutation.py report [--csv PATH]      # the score over the scope, and every survivor
+
+mutmut's settings are in ``pyproject.toml`` (``[tool.mutmut]``): the files it mutates (``only_mutate``),
+the tests it may run (``pytest_add_cli_args_test_selection``) and the plugin that pre-imports the heavy
+libraries for its forked test runs (``tests/mutation_preload.py``). For each mutant mutmut runs only the
+selected tests that called the mutated function when the unmutated suite ran (its "stats" run).
+
+Three files are mutated only in part, so :data:`SCOPE` names the functions, as mutmut names their
+mutants: ``qnav.hardware`` only its QPU-time model (the resource report's times, the job limits, the
+meter), ``qnav.envs.pedestrian_crossing`` only its reward terms and outcome flags, ``qnav.rollout``
+only the episodes' outcomes. Every other file of ``only_mutate`` is in the scope whole.
+
+``run`` hands mutmut the scope's patterns on a fresh start and, on a resumed one, the names of the
+mutants in the scope that have no result yet (mutmut re-tests every mutant named on its command line,
+so naming only the unfinished ones resumes). mutmut writes under ``mutants/`` (not committed). It
+copies the sources there once: after a source or test change, delete ``mutants/`` and run again.
+The run takes hours on two cores; it is not part of ``.ci/run``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import fnmatch
+import json
+import os
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+MUTANTS = ROOT / "mutants"
+
+_ENV_CLASS = "qnav.envs.pedestrian_crossing.xǁPedestrianCrossingEnvǁ"
+# The reward terms and outcome flags of the env: the terms, the boxes and speeds they test, goal,
+# termination and truncation, the info flags, and the step that assembles them.
+_ENV_METHODS = (
+    "_relative_pedestrian",
+    "_in_box",
+    "_speed_factor",
+    "_near_miss",
+    "_in_hit_area",
+    "_rewards",
+    "_reward",
+    "_goal_reached",
+    "_is_terminated",
+    "_is_truncated",
+    "_info",
+    "step",
+)
+# The QPU-time model (qnav.hardware until it moves to qnav.backends.qpu_time, which is in whole).
+_HARDWARE = (
+    "xǁCircuitReportǁ*",
+    "x_report_from_isa__*",
+    "x_circuits_per_job__*",
+    "x_split_jobs__*",
+    "x_qpu_seconds__*",
+    "x_pack_jobs__*",
+    "xǁQPUMeterǁ*",
+)
+
+SCOPE = (
+    "qnav.noise.*",
+    "qnav.gradients.*",
+    "qnav.circuit.*",
+    "qnav.backends.density.*",
+    "qnav.backends.sampling.*",
+    "qnav.backends.transpiled.*",
+    "qnav.backends.qpu_time.*",
+    "qnav.mitigation.*",
+    "qnav.statistics.*",
+    "qnav.diagnostics.*",
+    *(f"qnav.hardware.{name}" for name in _HARDWARE),
+    *(f"{_ENV_CLASS}{name}__mutmut_*" for name in _ENV_METHODS),
+    "qnav.rollout.x_collect_episodes__*",
+    "qnav.rollout.x_replay_actions__*",
+)
+
+# mutmut's exit codes (mutmut.stats.status_by_exit_code); anything else is "suspicious"
+STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no tests", 33: "no tests", 34: "skipped", 35: "suspicious"}
+STATUS |= {36: "timeout", 37: "caught by type check", -24: "timeout", 24: "timeout", 152: "timeout", 255: "timeout"}
+STATUS |= {-11: "segfault", -9: "segfault", None: "not checked"}
+
+
+def in_scope(name: str) -> bool:
+    return any(fnmatch.fnmatchcase(name, pattern) for pattern in SCOPE)
+
+
+def results() -> dict[str, str]:
+    """Every mutant of the scope that mutmut has generated, and its status."""
+    out = {}
+    for meta in sorted(MUTANTS.rglob("*.py.meta")):
+        for name, code in json.loads(meta.read_text())["exit_code_by_key"].items():
+            if in_scope(name):
+                out[name] = STATUS.get(code, "suspicious")
+    return out
+
+
+def mutmut_command() -> list[str]:
+    exe = Path(sys.executable).with_name("mutmut")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "mutmut"]
+
+
+def run(max_children: int) -> int:
+    known = results() if MUTANTS.exists() else {}
+    if known:
+        names = [n for n, status in known.items() if status == "not checked"]
+        if not names:
+            print("every mutant of the scope has a result: `report` shows them (delete mutants/ to start again)")
+            return 0
+    else:
+        names = list(SCOPE)
+    # the forked test runs must import the mutated copy under mutants/, not this checkout's qnav
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env.setdefault("OMP_NUM_THREADS", "1")  # forked workers: one thread each (and no fork inside a thread pool)
+    command = ["nice", "-n", "10", *mutmut_command(), "run", "--max-children", str(max_children), *names]
+    return subprocess.call(command, cwd=ROOT, env=env)
+
+
+def report(csv_path: Path | None) -> int:
+    found = results()
+    if not found:
+        print("no results under mutants/: run `python tools/mutation.py run` first")
+        return 1
+    counts = Counter(found.values())
+    decided = counts["killed"] + counts["timeout"] + counts["survived"]
+    print(f"{len(found)} mutants in the scope: " + ", ".join(f"{n} {s}" for s, n in counts.most_common()))
+    if decided:
+        print(f"killed (a timeout counts as killed) {decided - counts['survived']} of {decided} tested")
+    for name, status in found.items():
+        if status in ("survived", "no tests", "suspicious", "segfault"):
+            print(f"{status}: {name}")
+    if csv_path is not None:
+        with open(csv_path, "w", newline="") as f:
+            writer = csv.writer(f, lineterminator="\n")
+            writer.writerow(["mutant", "status"])
+            writer.writerows(sorted(found.items()))
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_run = sub.add_parser("run", help="mutate the scope and run the tests (resumable)")
+    p_run.add_argument("--max-children", type=int, default=1, help="parallel test runs (default 1)")
+    p_report = sub.add_parser("report", help="the score and the survivors")
+    p_report.add_argument("--csv", type=Path, default=None, help="write every mutant's status to this CSV")
+    args = parser.parse_args(argv)
+    if args.command == "run":
+        if args.max_children < 1:
+            parser.error(f"--max-children must be >= 1, got {args.max_children}")
+        return run(args.max_children)
+    return report(args.csv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
