@@ -1,7 +1,7 @@
 """Mutation testing of qnav's scientific core with mutmut 3 (docs/test-strength.md).
 
-    python tools/mutation.py run [--max-children N]   # mutate and test; resumable (Ctrl-C, run again)
-    python tools/mutation.py report [--csv PATH]      # the score over the scope, and every survivor
+    python tools/mutation.py run [--sample K] [--max-children N]   # mutate and test; resumable
+    python tools/mutation.py report [--sample K] [--csv PATH]      # the score, and every survivor
 
 mutmut's settings are in ``pyproject.toml`` (``[tool.mutmut]``): the files it mutates (``only_mutate``),
 the tests it may run (``pytest_add_cli_args_test_selection``) and the plugin that pre-imports the heavy
@@ -13,11 +13,15 @@ mutants: ``qnav.hardware`` only its QPU-time model (the resource report's times,
 meter), ``qnav.envs.pedestrian_crossing`` only its reward terms and outcome flags, ``qnav.rollout``
 only the episodes' outcomes. Every other file of ``only_mutate`` is in the scope whole.
 
-``run`` hands mutmut the scope's patterns on a fresh start and, on a resumed one, the names of the
-mutants in the scope that have no result yet (mutmut re-tests every mutant named on its command line,
-so naming only the unfinished ones resumes). mutmut writes under ``mutants/`` (not committed). It
-copies the sources there once: after a source or test change, delete ``mutants/`` and run again.
-The run takes hours on two cores; it is not part of ``.ci/run``.
+``run`` hands mutmut the names of the mutants in the scope that have no result yet (mutmut re-tests
+every mutant named on its command line, so naming only the unfinished ones resumes; on a fresh start
+mutmut first generates the mutants and runs its stats on :data:`BOOTSTRAP`'s few). ``--sample K``
+tests a seeded random sample of ``K`` of them (the whole scope is about 3,800 mutants, some 7 hours
+on two shared cores): ``report --sample K`` (the same ``K`` and ``--seed``) gives the sample's score
+with its 95 % Clopper-Pearson interval as the estimate of the whole scope's.
+
+mutmut writes under ``mutants/`` (not committed). It copies the sources there once (the tests on
+every run): after a change to ``qnav/``, delete ``mutants/`` and run again. Not part of ``.ci/run``.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import csv
 import fnmatch
 import json
 import os
+import random
 import subprocess
 import sys
 from collections import Counter
@@ -80,6 +85,8 @@ SCOPE = (
     "qnav.rollout.x_replay_actions__*",
 )
 
+BOOTSTRAP = "qnav.noise._checks.*"  # a handful of mutants, to make mutmut generate the others on a fresh start
+
 # mutmut's exit codes (mutmut.stats.status_by_exit_code); anything else is "suspicious"
 STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no tests", 33: "no tests", 34: "skipped", 35: "suspicious"}
 STATUS |= {36: "timeout", 37: "caught by type check", -24: "timeout", 24: "timeout", 152: "timeout", 255: "timeout"}
@@ -105,15 +112,15 @@ def mutmut_command() -> list[str]:
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "mutmut"]
 
 
-def run(max_children: int) -> int:
-    known = results() if MUTANTS.exists() else {}
-    if known:
-        names = [n for n, status in known.items() if status == "not checked"]
-        if not names:
-            print("every mutant of the scope has a result: `report` shows them (delete mutants/ to start again)")
-            return 0
-    else:
-        names = list(SCOPE)
+def sample_of(names, k: int | None, seed: int) -> list[str]:
+    """A seeded random ``k`` of ``names`` (all of them when ``k`` is None), in name order."""
+    names = sorted(names)
+    if k is None or k >= len(names):
+        return names
+    return sorted(random.Random(seed).sample(names, k))
+
+
+def _mutmut(max_children: int, names) -> int:
     # the forked test runs must import the mutated copy under mutants/, not this checkout's qnav
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env.setdefault("OMP_NUM_THREADS", "1")  # forked workers: one thread each (and no fork inside a thread pool)
@@ -121,16 +128,38 @@ def run(max_children: int) -> int:
     return subprocess.call(command, cwd=ROOT, env=env)
 
 
-def report(csv_path: Path | None) -> int:
-    found = results()
-    if not found:
+def run(max_children: int, k: int | None, seed: int) -> int:
+    if not (MUTANTS.exists() and results()):
+        code = _mutmut(max_children, [BOOTSTRAP])
+        if code != 0 or not results():
+            return code or 1
+    known = results()
+    names = [n for n in sample_of(known, k, seed) if known[n] == "not checked"]
+    if not names:
+        print("every mutant asked for has a result: `report` shows them (delete mutants/ to start again)")
+        return 0
+    return _mutmut(max_children, names)
+
+
+def report(csv_path: Path | None, k: int | None, seed: int) -> int:
+    known = results()
+    if not known:
         print("no results under mutants/: run `python tools/mutation.py run` first")
         return 1
+    found = {n: known[n] for n in sample_of(known, k, seed)}
     counts = Counter(found.values())
+    what = f"a sample of {len(found)} (seed {seed}) of the {len(known)}" if k is not None else f"{len(found)}"
+    print(f"{what} mutants in the scope: " + ", ".join(f"{n} {s}" for s, n in counts.most_common()))
     decided = counts["killed"] + counts["timeout"] + counts["survived"]
-    print(f"{len(found)} mutants in the scope: " + ", ".join(f"{n} {s}" for s, n in counts.most_common()))
     if decided:
-        print(f"killed (a timeout counts as killed) {decided - counts['survived']} of {decided} tested")
+        from scipy.stats import binomtest
+
+        killed = decided - counts["survived"]
+        ci = binomtest(killed, decided).proportion_ci(0.95, method="exact")
+        print(
+            f"killed {killed} of {decided} tested (a timeout counts as killed): {100 * killed / decided:.1f} % "
+            f"[{100 * ci.low:.1f}, {100 * ci.high:.1f}] (95 %, Clopper-Pearson), equivalent mutants included"
+        )
     for name, status in found.items():
         if status in ("survived", "no tests", "suspicious", "segfault"):
             print(f"{status}: {name}")
@@ -149,12 +178,17 @@ def main(argv=None) -> int:
     p_run.add_argument("--max-children", type=int, default=1, help="parallel test runs (default 1)")
     p_report = sub.add_parser("report", help="the score and the survivors")
     p_report.add_argument("--csv", type=Path, default=None, help="write every mutant's status to this CSV")
+    for p in (p_run, p_report):
+        p.add_argument("--sample", type=int, default=None, metavar="K", help="a seeded random K of the mutants")
+        p.add_argument("--seed", type=int, default=0, help="the sample's seed (default 0)")
     args = parser.parse_args(argv)
+    if args.sample is not None and args.sample < 1:
+        parser.error(f"--sample must be >= 1, got {args.sample}")
     if args.command == "run":
         if args.max_children < 1:
             parser.error(f"--max-children must be >= 1, got {args.max_children}")
-        return run(args.max_children)
-    return report(args.csv)
+        return run(args.max_children, args.sample, args.seed)
+    return report(args.csv, args.sample, args.seed)
 
 
 if __name__ == "__main__":
