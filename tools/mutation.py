@@ -8,15 +8,16 @@ the tests it may run (``pytest_add_cli_args_test_selection``) and the plugin tha
 libraries for its forked test runs (``tests/mutation_preload.py``). For each mutant mutmut runs only the
 selected tests that called the mutated function when the unmutated suite ran (its "stats" run).
 
-Three files are mutated only in part, so :data:`SCOPE` names the functions, as mutmut names their
-mutants: ``qnav.hardware`` only its QPU-time model (the resource report's times, the job limits, the
-meter), ``qnav.envs.pedestrian_crossing`` only its reward terms and outcome flags, ``qnav.rollout``
-only the episodes' outcomes. Every other file of ``only_mutate`` is in the scope whole.
+Two files are mutated only in part, so :data:`SCOPE` names the functions, as mutmut names their
+mutants: the reward terms and outcome flags of the env, once per env (``qnav.envs.pedestrian_crossing``,
+and ``qnav.envs.batched``, which computes the same terms in arrays), and the episodes' outcomes in
+``qnav.rollout``. Every other file of ``only_mutate`` is in the scope whole (the QPU-time model is
+``qnav/backends/qpu_time.py``; ``qnav/hardware.py`` keeps only the budget, which trains, out of scope).
 
 ``run`` hands mutmut the names of the mutants in the scope that have no result yet (mutmut re-tests
 every mutant named on its command line, so naming only the unfinished ones resumes; on a fresh start
 mutmut first generates the mutants and runs its stats on :data:`BOOTSTRAP`'s few). ``--sample K``
-tests a seeded random sample of ``K`` of them (the whole scope is about 3,800 mutants, some 7 hours
+tests a seeded random sample of ``K`` of them (the whole scope is some 4,000 mutants, several hours
 on two shared cores): ``report --sample K`` (the same ``K`` and ``--seed``) gives the sample's score
 with its 95 % Clopper-Pearson interval as the estimate of the whole scope's.
 
@@ -57,16 +58,9 @@ _ENV_METHODS = (
     "_info",
     "step",
 )
-# The QPU-time model (qnav.hardware until it moves to qnav.backends.qpu_time, which is in whole).
-_HARDWARE = (
-    "xǁCircuitReportǁ*",
-    "x_report_from_isa__*",
-    "x_circuits_per_job__*",
-    "x_split_jobs__*",
-    "x_qpu_seconds__*",
-    "x_pack_jobs__*",
-    "xǁQPUMeterǁ*",
-)
+_BATCHED_CLASS = "qnav.envs.batched.xǁBatchedCrossingǁ"
+# The same in the batched env: goal, distance, the status flags, the boxes, the terms, the info, the step.
+_BATCHED_METHODS = ("_goal_at", "_distance", "_status", "_in_box", "_speed_factor", "_rewards", "_info", "step")
 
 SCOPE = (
     "qnav.noise.*",
@@ -79,8 +73,8 @@ SCOPE = (
     "qnav.mitigation.*",
     "qnav.statistics.*",
     "qnav.diagnostics.*",
-    *(f"qnav.hardware.{name}" for name in _HARDWARE),
     *(f"{_ENV_CLASS}{name}__mutmut_*" for name in _ENV_METHODS),
+    *(f"{_BATCHED_CLASS}{name}__mutmut_*" for name in _BATCHED_METHODS),
     "qnav.rollout.x_collect_episodes__*",
     "qnav.rollout.x_replay_actions__*",
 )
