@@ -25,6 +25,7 @@ from __future__ import annotations
 import torch
 
 from .backends import Backend, Engine
+from .backends.layout import check_layout
 from .backends.qpu_time import (
     JOB_OVERHEAD_SECONDS,
     MAX_EXECUTIONS_PER_JOB,
@@ -68,11 +69,12 @@ class CountingEngine(Engine):
         ]
 
 
-def counting_backend(shots: int, device=None) -> Backend:
-    """A backend that runs nothing but counts (and, given ``device``, costs with a :class:`QPUMeter`)."""
+def counting_backend(shots: int, device=None, layout: str = "default") -> Backend:
+    """A backend that runs nothing but counts (and, given ``device``, costs with a :class:`QPUMeter`
+    that places the circuits by ``layout``)."""
     backend = Backend("shots", CountingEngine(), shots=shots)
     if device is not None:
-        backend.meter = QPUMeter(device)
+        backend.meter = QPUMeter(device, layout)
     return backend
 
 
@@ -93,6 +95,7 @@ def _training_update(
     zne_scales: str = "1,3,5",
     device=None,
     num_envs: int = 1,
+    layout: str = "default",
 ):
     """A function running the trainer's own update (:func:`qnav.a2c.update`) on ``num_envs``
     ``steps``-decision dummy episodes (one update, as ``--num-envs`` runs it) on a counting backend
@@ -123,7 +126,7 @@ def _training_update(
         # mitigation on a backend without noise warns (it only costs circuits): here that is the point
         warnings.filterwarnings("ignore", message=".*(no gate noise|no readout error).*", category=UserWarning)
         state = TrainState.start(config, env)  # leaves torch's global generator alone
-        backend = counting_backend(shots, device)
+        backend = counting_backend(shots, device, layout)
         scales = parse_scales(zne_scales) if "zne" in mitigation else None
         # readout on a QPU: calibration circuits (the runtime engine has no readout model to read)
         state.agent.critic.backend = mitigate(backend, mitigation, zne_scales=scales, readout="calibrate")
@@ -195,8 +198,12 @@ def budget(
     mitigation: str = "none",
     zne_scales: str = "1,3,5",
     num_envs: int = 1,
+    layout: str = "default",
 ) -> dict:
     """QPU budget of a training run: per episode and per run, for each hardware gradient method.
+
+    ``layout``: the qubits the critic is placed on (:mod:`qnav.backends.layout`: ``default`` or
+    ``best``); the report states them and the ISA circuit's expected error.
 
     ``num_envs`` as ``--num-envs`` trains: each update replays ``num_envs`` episodes with one critic
     call, so a run has ``ceil(episodes / num_envs)`` updates (the last one shorter if ``num_envs`` does
@@ -215,6 +222,7 @@ def budget(
     check_positive_int("episodes", episodes)
     check_positive_int("steps", steps)
     check_positive_int("num_envs", num_envs)
+    check_layout(layout)
     usable = hardware_diff_methods(shots)
     if diff_methods is None:
         diff_methods = usable
@@ -223,7 +231,7 @@ def budget(
             reason = counting_backend(shots).invalid_reason(m)
             raise ValueError(f"diff_method {m!r} cannot run on hardware ({reason}); usable: {', '.join(usable)}")
     device = load_device(device)
-    report = circuit_report(QIDEP(qubits, layers, latent_dim), device)
+    report = circuit_report(QIDEP(qubits, layers, latent_dim), device, layout)
     t_exec = report.seconds_per_execution
     rows = []
     keys = ("calls", "circuits", "shots", "executions", "jobs", "qpu_seconds")
@@ -237,6 +245,7 @@ def budget(
             latent_dim=latent_dim,
             mitigation=mitigation,
             zne_scales=zne_scales,
+            layout=layout,
         )
         update, once = episode_costs(method, device, num_envs=num_envs, **costs)
         last = episode_costs(method, device, num_envs=rest, **costs)[0] if rest else dict.fromkeys(keys, 0)
@@ -260,6 +269,7 @@ def budget(
         "latent_dim": latent_dim,
         "mitigation": mitigation,
         "zne_scales": zne_scales if "zne" in mitigation else None,
+        "layout": layout,
         "seconds_per_execution": t_exec,
         "job_overhead_seconds": JOB_OVERHEAD_SECONDS,
         "max_executions_per_job": MAX_EXECUTIONS_PER_JOB,
@@ -273,8 +283,9 @@ def format_budget(result: dict, selected: str | None = None) -> str:
     """``result`` of :func:`budget` as a plain-text table (``*`` marks ``selected``)."""
     c = result["circuit"]
     lines = [
-        f"device {result['device']}: {c['n_qubits']} qubits on physical {[q['physical'] for q in c['qubits']]}, "
-        f"ops {c['ops']}, depth {c['depth']}",
+        f"device {result['device']}: {c['n_qubits']} qubits on physical {[q['physical'] for q in c['qubits']]} "
+        f"(layout {result.get('layout', 'default')}), ops {c['ops']}, depth {c['depth']}, "
+        f"expected error {c['expected_error']:.4f}",
         f"per execution: rep_delay {c['rep_delay_seconds'] * 1e6:.1f} us + gates {c['gate_seconds'] * 1e6:.3f} us"
         f" + measure {c['measure_seconds'] * 1e6:.3f} us = {result['seconds_per_execution'] * 1e6:.3f} us;"
         f" per job +{result['job_overhead_seconds']:g} s (assumed)",

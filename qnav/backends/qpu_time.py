@@ -98,6 +98,7 @@ class CircuitReport:
     rep_delay_seconds: float
     qubits: list[QubitCalibration]
     two_qubit_gates: list[dict] = field(default_factory=list)  # {"gate", "qubits", "error", "seconds"}
+    expected_error: float | None = None  # 1 - estimated success probability (qnav.backends.layout)
 
     @property
     def seconds_per_execution(self) -> float:
@@ -110,12 +111,15 @@ class CircuitReport:
         return out
 
 
-def circuit_report(circuit: QIDEP, device) -> CircuitReport:
-    """The resource report of ``circuit`` on ``device`` (a snapshot name or a ``BackendV2``)."""
+def circuit_report(circuit: QIDEP, device, layout: str = "default", chosen: dict | None = None) -> CircuitReport:
+    """The resource report of ``circuit`` on ``device`` (a snapshot name or a ``BackendV2``), placed by
+    ``layout`` (:mod:`qnav.backends.layout`; ``chosen``: its memo of the qubits chosen per width)."""
+    from .layout import initial_layout
     from .transpiled import transpile_to  # Qiskit, loaded when a circuit is first costed
 
     device = load_device(device)
-    isa, _, qubits = transpile_to(circuit, device)
+    initial = initial_layout(circuit, device, layout, {} if chosen is None else chosen)
+    isa, _, qubits = transpile_to(circuit, device, initial)
     return report_from_isa(circuit, device, isa, qubits)
 
 
@@ -153,6 +157,8 @@ def report_from_isa(circuit: QIDEP, device, isa, qubits: list[int]) -> CircuitRe
                 gate_errors=one_qubit.get(q, {}),
             )
         )
+    from .layout import expected_error
+
     rep_delay = device.configuration().default_rep_delay  # seconds (the configuration converts from us)
     return CircuitReport(
         device=device.name if isinstance(device.name, str) else str(device.name),
@@ -164,6 +170,7 @@ def report_from_isa(circuit: QIDEP, device, isa, qubits: list[int]) -> CircuitRe
         rep_delay_seconds=float(rep_delay),
         qubits=calibration,
         two_qubit_gates=list(two_qubit.values()),
+        expected_error=expected_error(isa, qubits, device),
     )
 
 
@@ -239,8 +246,12 @@ class QPUMeter:
     and ``calls`` accumulate; the trainer logs the difference per episode (``est_qpu_seconds``).
     """
 
-    def __init__(self, device):
+    def __init__(self, device, layout: str = "default"):
+        from .layout import check_layout
+
         self.device = load_device(device)
+        self.layout = check_layout(layout)
+        self._chosen: dict = {}  # width -> the qubits chosen for it (layout "best"), as the engine's
         self.seconds = 0.0
         self.jobs = 0
         self.calls = 0
@@ -249,7 +260,8 @@ class QPUMeter:
     def seconds_per_execution(self, circuit) -> float:
         key = id(circuit)
         if key not in self._t_exec:  # keep the circuit alive with its entry so id() stays unique
-            self._t_exec[key] = (circuit_report(circuit, self.device).seconds_per_execution, circuit)
+            report = circuit_report(circuit, self.device, self.layout, self._chosen)
+            self._t_exec[key] = (report.seconds_per_execution, circuit)
         return self._t_exec[key][0]
 
     def call_cost(self, items, shots: int) -> tuple[int, float]:

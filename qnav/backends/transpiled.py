@@ -34,19 +34,21 @@ def build_circuit(circuit: QIDEP) -> tuple[QuantumCircuit, list[Parameter]]:
     return qc, params
 
 
-def transpile_to(circuit: QIDEP, snapshot) -> tuple[QuantumCircuit, list[Parameter], list[int]]:
+def transpile_to(circuit: QIDEP, snapshot, initial_layout=None) -> tuple[QuantumCircuit, list[Parameter], list[int]]:
     """``(isa circuit, angle parameters, qubit measured for each wire)`` of ``circuit`` on ``snapshot``
     (a ``BackendV2``): what both engines run and :mod:`qnav.backends.qpu_time` costs.
 
-    Wire j starts on physical qubit j and Sabre routes with a fixed seed, so the same device always
-    gets the same qubits, on both engines and in every process. Left to choose, optimization level
+    Wire j starts on physical qubit ``initial_layout[j]`` (default: j; :mod:`qnav.backends.layout`
+    picks a better one) and Sabre routes with a fixed seed, so the same device always gets the same
+    qubits, on both engines and in every process. Left to choose, optimization level
     1's noise-aware layout search is not reproducible: the 4-qubit ring on FakeManilaV2 ended on
     qubits [3, 4, 1, 2] or [2, 1, 4, 3] in repeated runs. Routing may move logical qubits; the third
     element says where each one ends up.
     """
     check_fits(circuit, snapshot, snapshot.name)
     qc, params = build_circuit(circuit)
-    isa = transpile(qc, snapshot, optimization_level=1, seed_transpiler=0, initial_layout=list(range(circuit.n_qubits)))
+    initial = list(range(circuit.n_qubits)) if initial_layout is None else list(initial_layout)
+    isa = transpile(qc, snapshot, optimization_level=1, seed_transpiler=0, initial_layout=initial)
     return isa, params, list(isa.layout.final_index_layout())
 
 
