@@ -25,6 +25,7 @@ import torch.nn.functional as F
 
 from .rollout import Batch, check_finite
 from .self_imitation import StoredEpisode, priority, sil_loss
+from .shaping import learning_rewards
 
 VALUE_LOSS = F.smooth_l1_loss  # the critic's loss towards its value targets (authors' code)
 
@@ -101,6 +102,27 @@ def clamped_returns(rewards: torch.Tensor, config) -> torch.Tensor:
     return returns if config.return_floor is None else returns.clamp(min=config.return_floor)
 
 
+def advantages_and_targets(rewards: torch.Tensor, values: torch.Tensor, config, moments: RunningMoments):
+    """An episode's advantages and value targets from its (learning) rewards and the critic's detached values
+    of its steps, and its clamped discounted returns (``rewards``' dtype). Monte Carlo (``gae_lambda`` none):
+    the targets are the clamped returns normalised as ``config.return_normalization`` says, the advantages
+    the targets minus the values. GAE: the critic's values bootstrap every step but the last (see
+    :func:`gae`), and rewards are only scaled by the running std of the returns, never shifted (a shifted
+    reward changes the task). With ``"running"`` normalisation the returns first join ``moments``."""
+    clamped = clamped_returns(rewards, config)
+    returns = clamped.to(values.dtype)
+    if config.return_normalization == "running":
+        moments.update(returns)
+    if config.gae_lambda is None:
+        targets = normalize_returns(returns, config.return_normalization, moments)
+        advantages = targets - values
+    else:
+        scale = moments.std + 1e-8 if config.return_normalization == "running" else 1.0
+        advantages = gae(rewards.to(values.dtype) / scale, values, config.gamma, config.gae_lambda)
+        targets = advantages + values
+    return advantages, targets, clamped
+
+
 def a2c_loss(
     logits: torch.Tensor,
     values: torch.Tensor,
@@ -173,27 +195,16 @@ def update(batch: Batch, state, inspect=None) -> Losses:
     logits, values = all_logits[:steps], all_values[:steps]
     sil_logits, sil_values = all_logits[steps:], all_values[steps:]
 
-    # 2. advantages and value targets, episode by episode in episode order. Monte Carlo: normalised
-    # discounted returns. GAE: the critic's values bootstrap every step but the last (see gae), and
-    # rewards are only scaled by the running std of the returns, never shifted (a shifted reward
-    # changes the task).
+    # 2. advantages and value targets, episode by episode in episode order (advantages_and_targets), from
+    # the rewards the learner sees (the env's, or shaped: qnav.shaping)
     losses, parts, all_targets, priorities, clamped = [], [], [], [], []
     for episode, rollout, episode_logits, episode_values in zip(
         range(first, batch.stop), rollouts, logits.split(lengths), values.split(lengths), strict=True
     ):
-        clamped.append(clamped_returns(rollout.rewards, config))  # kept for the self-imitation buffer
-        returns = clamped[-1].to(values.dtype)
-        if config.return_normalization == "running":
-            state.moments.update(returns)
-        if config.gae_lambda is None:
-            targets = normalize_returns(returns, config.return_normalization, state.moments)
-            advantages = targets - episode_values.detach()
-        else:
-            scale = state.moments.std + 1e-8 if config.return_normalization == "running" else 1.0
-            advantages = gae(
-                rollout.rewards.to(values.dtype) / scale, episode_values.detach(), config.gamma, config.gae_lambda
-            )
-            targets = advantages + episode_values.detach()
+        advantages, targets, returns = advantages_and_targets(
+            learning_rewards(rollout, config), episode_values.detach(), config, state.moments
+        )
+        clamped.append(returns)  # kept for the self-imitation buffer
         loss, episode_parts = a2c_loss(
             episode_logits,
             episode_values,
@@ -253,6 +264,7 @@ __all__ = [
     "Losses",
     "RunningMoments",
     "a2c_loss",
+    "advantages_and_targets",
     "clamped_returns",
     "discounted_returns",
     "gae",

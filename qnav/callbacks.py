@@ -25,6 +25,7 @@ import math
 from .diagnostics import COLUMNS as DIAGNOSTIC_COLUMNS
 from .diagnostics import critic_diagnostics
 from .rundir import RunDir
+from .shaping import learning_rewards
 
 
 class Callback:
@@ -88,7 +89,9 @@ class MetricsCSV(Callback):
 
     An update's circuits and shots are shared over its episodes in proportion to their steps
     (:func:`split_counts`), and so is its estimated QPU time (:class:`qnav.backends.qpu_time.QPUMeter`);
-    the loss parts are the episode's own, the update's diagnostics every episode's (NaN where off)."""
+    the loss parts are the episode's own, the update's diagnostics every episode's (NaN where off), and so
+    are PPO's KL, clipped share and step count; ``shaped_return`` is the return of the rewards the learner
+    saw (:func:`qnav.shaping.learning_rewards`)."""
 
     def __init__(self, run: RunDir):
         self.run = run
@@ -107,6 +110,7 @@ class MetricsCSV(Callback):
         update_shots = split_counts(shots - self.shots, lengths)
         update_qpu = state.backend_qpu_seconds() - self.qpu_seconds
         diagnostics = {key: losses.columns.get(key, math.nan) for key in DIAGNOSTIC_COLUMNS}
+        learner = {key: losses.columns.get(key, math.nan) for key in ("approx_kl", "clip_fraction", "ppo_steps")}
         for i, (rollout, scene) in enumerate(zip(batch.episodes, batch.scenes, strict=True)):
             info = rollout.info
             self.run.append_metrics(
@@ -125,6 +129,8 @@ class MetricsCSV(Callback):
                     "wall_seconds": round(state.wall_seconds, 4),
                     "est_qpu_seconds": update_qpu * lengths[i] / sum(lengths),
                     **diagnostics,
+                    "shaped_return": float(learning_rewards(rollout, state.config).sum()),
+                    **learner,
                 }
             )
 

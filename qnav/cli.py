@@ -162,7 +162,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
 
 # TrainConfig fields qnav budget takes as qnav train does
-BUDGET_SETTINGS = ("mitigation", "zne_scales", "num_envs")
+BUDGET_SETTINGS = ("mitigation", "zne_scales", "num_envs", "algo", "ppo_epochs", "ppo_minibatches")
 
 
 def _add_budget_parser(sub) -> None:

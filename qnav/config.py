@@ -25,8 +25,10 @@ from .gradients import DEFAULT_EPSILON
 from .mitigation import MITIGATION_CHOICES, parse_scales
 from .noise import GateError
 from .scene_sampling import SCENE_SAMPLING
+from .shaping import SHAPINGS
 
 MODELS = ("navq", "nava2c")
+ALGOS = ("a2c", "ppo")
 # The agent decides every 0.2 s (4 simulation steps of 0.05 s) for at most 125 decisions, i.e. the
 # paper's 500 simulation steps (25 s). Deciding every 0.05 s, the policy gradient of one-update-per-
 # episode A2C was too noisy to learn within 2500 episodes here. The car's top speed is the 50 km/h
@@ -188,6 +190,32 @@ class TrainConfig:
     sil_priority_clip: float | None = setting(
         1.0, "clip of a kept episode's replay priority (R - V)_+ (none: unclipped; --sil-coef above 0)", above=0
     )
+    # the learning algorithm (qnav.a2c, qnav.ppo): the same agent, critic, rollout and advantages
+    algo: str = setting(
+        "a2c", "a2c: one gradient step per update (the paper); ppo: clipped surrogate, K epochs", choices=ALGOS
+    )
+    # PPO (Schulman et al. 2017, as CleanRL's ppo.py and Stable-Baselines3 implement it; qnav.ppo)
+    ppo_epochs: int = setting(4, "PPO: epochs over the update's episodes (--algo ppo)", min=1)
+    ppo_minibatches: int = setting(
+        4, "PPO: minibatches per epoch, each of whole episodes (one per episode if fewer; --algo ppo)", min=1
+    )
+    clip_range: float = setting(0.2, "PPO: clip range of the probability ratio (--algo ppo)", above=0)
+    clip_range_vf: float | None = setting(
+        None, "PPO: clip the value change per update at this (none: no value clipping; --algo ppo)", above=0
+    )
+    target_kl: float | None = setting(
+        None, "PPO: start no further epoch once the approximate KL exceeds this (none: never; --algo ppo)", above=0
+    )
+    # potential-based reward shaping (qnav.shaping; Ng, Harada and Russell 1999): leaves the optimal policy
+    # unchanged; metrics.csv keeps the env's return beside the shaped one
+    shaping: str = setting(
+        "none",
+        "potential-based shaping: none, or ttc (from the time to conflict with the pedestrian)",
+        choices=SHAPINGS,
+    )
+    shaping_scale: float = setting(
+        0.1, "the potential's largest magnitude in reward units (--shaping ttc; 0.1: the hit penalty)", above=0
+    )
     # bookkeeping
     checkpoint_every: int = setting(10, "episodes between resumable checkpoints", min=1)
     snapshot_every: int = setting(500, "episodes between kept copies under checkpoints/", min=1)
@@ -244,6 +272,7 @@ class TrainConfig:
         for name in ("sil_batch", "sil_capacity", "sil_priority_clip"):
             if self.sil_coef == 0 and getattr(self, name) != _default(name):
                 raise ConfigError(name, f"{name} applies only with sil_coef above 0 (self-imitation is off)")
+        self._check_algo()
         for name in ("replay_window", "replay_staleness"):
             if self.scene_sampling != "plr" and getattr(self, name) != _default(name):
                 raise ConfigError(name, f"{name} applies to scene_sampling 'plr' only, not {self.scene_sampling!r}")
@@ -254,6 +283,19 @@ class TrainConfig:
         except (ValueError, TypeError) as err:
             raise ConfigError("env", str(err)) from None
         return self
+
+    def _check_algo(self) -> None:
+        """PPO's settings need ``algo="ppo"``, shaping's need a shaping."""
+        ppo = ("ppo_epochs", "ppo_minibatches", "clip_range", "clip_range_vf", "target_kl")
+        if self.algo != "ppo":
+            for name in ppo:
+                if getattr(self, name) != _default(name):
+                    raise ConfigError(name, f"{name} applies to algo 'ppo' only, not {self.algo!r} (--algo ppo)")
+        else:
+            if self.sil_coef > 0:
+                raise ConfigError("sil_coef", "sil_coef applies to algo 'a2c' only: self-imitation is an A2C loss here")
+        if self.shaping == "none" and self.shaping_scale != _default("shaping_scale"):
+            raise ConfigError("shaping_scale", "shaping_scale applies only with a shaping (--shaping ttc)")
 
     def backend_options(self) -> dict:
         """The keyword arguments of ``make_backend(self.backend, ...)`` for this run."""

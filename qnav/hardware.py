@@ -96,18 +96,21 @@ def _training_update(
     device=None,
     num_envs: int = 1,
     layout: str = "default",
+    algo: str = "a2c",
+    ppo_epochs: int = 4,
+    ppo_minibatches: int = 4,
 ):
-    """A function running the trainer's own update (:func:`qnav.a2c.update`) on ``num_envs``
-    ``steps``-decision dummy episodes (one update, as ``--num-envs`` runs it) on a counting backend
-    (with the run's mitigation), and that backend."""
+    """A function running the trainer's own update (:func:`qnav.a2c.update`, or :func:`qnav.ppo.update` for
+    ``algo="ppo"``: every epoch's minibatch calls and the old-policy pass, without early stopping) on
+    ``num_envs`` ``steps``-decision dummy episodes (one update, as ``--num-envs`` runs it) on a counting
+    backend (with the run's mitigation), and that backend."""
     import warnings
 
-    from .a2c import update
     from .config import TrainConfig
     from .factory import make_env
     from .mitigation import mitigate, parse_scales
     from .rollout import Batch, Episode
-    from .trainer import TrainState
+    from .trainer import ALGORITHMS, TrainState
 
     check_positive_int("steps", steps)
     config = TrainConfig(
@@ -120,6 +123,8 @@ def _training_update(
         mitigation=mitigation,
         zne_scales=zne_scales,
         critic_diagnostics="off",  # the noiseless twin runs on its own simulator, never on the QPU
+        algo=algo,
+        **({"ppo_epochs": ppo_epochs, "ppo_minibatches": ppo_minibatches} if algo == "ppo" else {}),
     ).validate()  # TrainConfig's own rules for the mitigation settings
     env = make_env(config)
     with warnings.catch_warnings():
@@ -142,7 +147,8 @@ def _training_update(
         False,
     )
     batch = Batch(0, [episode] * num_envs, [0] * num_envs, [(0.0, 0.0)] * num_envs, [0] * num_envs)
-    return (lambda: update(batch, state)), state.agent.critic.backend
+    step = ALGORITHMS[algo].update
+    return (lambda: step(batch, state)), state.agent.critic.backend
 
 
 def episode_calls(diff_method: str, **settings):
@@ -199,11 +205,19 @@ def budget(
     zne_scales: str = "1,3,5",
     num_envs: int = 1,
     layout: str = "default",
+    algo: str = "a2c",
+    ppo_epochs: int = 4,
+    ppo_minibatches: int = 4,
 ) -> dict:
     """QPU budget of a training run: per episode and per run, for each hardware gradient method.
 
     ``layout``: the qubits the critic is placed on (:mod:`qnav.backends.layout`: ``default`` or
     ``best``); the report states them and the ISA circuit's expected error.
+
+    ``algo="ppo"`` costs PPO's update as the trainer runs it (:mod:`qnav.ppo`): ``ppo_epochs`` epochs of
+    ``ppo_minibatches`` minibatch calls (at most one per episode), each with its forward and gradient
+    circuits, plus the old policy's forward call; early stopping (``target_kl``) can only run fewer. Each row
+    then also has ``a2c_circuits``, A2C's circuits per episode on the same episodes, and ``fold``, the ratio.
 
     ``num_envs`` as ``--num-envs`` trains: each update replays ``num_envs`` episodes with one critic
     call, so a run has ``ceil(episodes / num_envs)`` updates (the last one shorter if ``num_envs`` does
@@ -223,6 +237,10 @@ def budget(
     check_positive_int("steps", steps)
     check_positive_int("num_envs", num_envs)
     check_layout(layout)
+    from .config import TrainConfig
+
+    # the algorithm's settings by TrainConfig's own rules (PPO's need algo "ppo")
+    TrainConfig(algo=algo, ppo_epochs=ppo_epochs, ppo_minibatches=ppo_minibatches)._check_algo()
     usable = hardware_diff_methods(shots)
     if diff_methods is None:
         diff_methods = usable
@@ -247,6 +265,9 @@ def budget(
             zne_scales=zne_scales,
             layout=layout,
         )
+        if algo == "ppo":
+            a2c_circuits = episode_costs(method, device, num_envs=num_envs, **costs)[0]["circuits"] / num_envs
+            costs.update(algo=algo, ppo_epochs=ppo_epochs, ppo_minibatches=ppo_minibatches)
         update, once = episode_costs(method, device, num_envs=num_envs, **costs)
         last = episode_costs(method, device, num_envs=rest, **costs)[0] if rest else dict.fromkeys(keys, 0)
         row = {"diff_method": method}
@@ -257,6 +278,9 @@ def budget(
         for k in keys:
             row[f"run_{k}"] = update[k] * full + last[k] + once.get(k, 0)
         row["run_qpu_hours"] = row["run_qpu_seconds"] / 3600
+        if algo == "ppo":
+            row["a2c_circuits"] = a2c_circuits
+            row["fold"] = row["circuits"] / a2c_circuits
         rows.append(row)
     return {
         "device": report.device,
@@ -264,6 +288,9 @@ def budget(
         "episodes": episodes,
         "steps": steps,
         "num_envs": num_envs,
+        "algo": algo,
+        "ppo_epochs": ppo_epochs if algo == "ppo" else None,
+        "ppo_minibatches": ppo_minibatches if algo == "ppo" else None,
         "qubits": qubits,
         "layers": layers,
         "latent_dim": latent_dim,
@@ -293,6 +320,13 @@ def format_budget(result: dict, selected: str | None = None) -> str:
         f" ({result['num_envs']} per update);"
         f" jobs <= {result['max_executions_per_job']:,} executions and <= {result['max_job_seconds'] / 3600:g} h",
     ]
+    if result.get("algo", "a2c") == "ppo":
+        folds = ", ".join(f"{r['diff_method']} x{r['fold']:.2f}" for r in result["rows"])
+        lines.append(
+            f"algo ppo: {result['ppo_epochs']} epochs x {result['ppo_minibatches']} minibatches per update (at most one"
+            " per episode): every epoch runs the forward and gradient circuits of all steps, plus one forward pass"
+            f" for the old policy; circuits against A2C's: {folds} (fewer if --target-kl stops epochs early)"
+        )
     if result.get("mitigation", "none") != "none":
         zne = f", ZNE scales {result['zne_scales']} (every circuit at each scale)" if result["zne_scales"] else ""
         once = result["rows"][0]["once_circuits"] if result["rows"] else 0

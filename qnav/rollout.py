@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from .agent import Agent
+from .shaping import conflict_state
 
 
 class TrainingDiverged(RuntimeError):
@@ -36,6 +37,8 @@ class Episode:
     rewards: torch.Tensor  # [T]
     info: dict  # the last step's info
     near_miss: bool  # a near miss at any step
+    # the scene's state s_0 .. s_T [T + 1, 6] (qnav.shaping.conflict_state), for a potential on it
+    states: np.ndarray | None = None
 
 
 @dataclass
@@ -79,12 +82,16 @@ def collect_episodes(envs, agent: Agent, scenes, generator, seeds, deterministic
     per_scene = not isinstance(generator, torch.Generator)
     if per_scene and len(generator) != n:
         raise ValueError(f"need one generator per scene (or one torch.Generator): {n} scenes, {len(generator)}")
-    obs = [
-        env.reset(seed=seed, options={"ped_speed": scene[0], "ped_distance": scene[1]})[0]
+    resets = [
+        env.reset(seed=seed, options={"ped_speed": scene[0], "ped_distance": scene[1]})
         for env, scene, seed in zip(envs, scenes, seeds, strict=False)
     ]
+    obs = [o for o, _ in resets]
     state = agent.initial_state(n)
-    record = [{"grids": [], "scalars": [], "actions": [], "rewards": [], "near_miss": False} for _ in range(n)]
+    record = [
+        {"grids": [], "scalars": [], "actions": [], "rewards": [], "near_miss": False, "states": [conflict_state(i)]}
+        for _, i in resets
+    ]
     infos: list[dict | None] = [None] * n
     playing = list(range(n))  # envs whose episode goes on, in scene order; row j of the batch is playing[j]
     while playing:
@@ -111,6 +118,7 @@ def collect_episodes(envs, agent: Agent, scenes, generator, seeds, deterministic
             obs[i], reward, terminated, truncated, infos[i] = envs[i].step(action)
             r["rewards"].append(reward)
             r["near_miss"] |= bool(infos[i]["near_miss"])
+            r["states"].append(conflict_state(infos[i]))
             if not (terminated or truncated):
                 still.append(j)
         if len(still) < len(playing):  # drop the finished envs' rows from the batch and the LSTM state
@@ -125,6 +133,7 @@ def collect_episodes(envs, agent: Agent, scenes, generator, seeds, deterministic
             torch.tensor(r["rewards"], dtype=torch.float32),
             info,
             r["near_miss"],
+            np.stack(r["states"]),
         )
         for r, info in zip(record, infos, strict=True)
     ]
@@ -141,14 +150,15 @@ def replay_actions(env, scene, seed: int, actions) -> Episode:
     """Play ``actions`` again in ``env`` reset with ``seed`` on ``scene``: the observations and rewards of
     the episode that took them (the env is deterministic given the seed and the actions). Raises
     ``ValueError`` if the episode ends before the last action or goes on after it."""
-    obs, _ = env.reset(seed=seed, options={"ped_speed": scene[0], "ped_distance": scene[1]})
-    grids, scalars, rewards, near_miss, info = [], [], [], False, {}
+    obs, info = env.reset(seed=seed, options={"ped_speed": scene[0], "ped_distance": scene[1]})
+    grids, scalars, rewards, near_miss, states = [], [], [], False, [conflict_state(info)]
     for t, action in enumerate(actions):
         grids.append(np.array(obs["grid"]))  # copies, as collect_episodes keeps
         scalars.append(np.array(obs["scalars"]))
         obs, reward, terminated, truncated, info = env.step(int(action))
         rewards.append(reward)
         near_miss |= bool(info["near_miss"])
+        states.append(conflict_state(info))
         if (terminated or truncated) != (t == len(actions) - 1):
             raise ValueError(f"replayed episode on scene {scene} (seed {seed}) ended at step {t + 1} of {len(actions)}")
     return Episode(
@@ -158,6 +168,7 @@ def replay_actions(env, scene, seed: int, actions) -> Episode:
         torch.tensor(rewards, dtype=torch.float32),
         info,
         near_miss,
+        np.stack(states),
     )
 
 

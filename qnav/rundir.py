@@ -58,7 +58,11 @@ BASE_METRICS = (
 # the critic diagnostics (qnav.diagnostics), after the columns above; NaN where they do not apply. Files
 # written before these columns existed resume with them left empty (studies read an empty cell as NaN).
 COST_COLUMNS = ("est_qpu_seconds",)
-METRICS = BASE_METRICS + COST_COLUMNS + DIAGNOSTIC_COLUMNS
+# Then what the learner saw and how far PPO moved: the return of the rewards it learnt from (with
+# --shaping, the shaped ones; else the env's, the "return" column), and PPO's approximate KL and clipped
+# share of its last minibatch step and the minibatch steps it took (NaN for A2C).
+LEARNER_COLUMNS = ("shaped_return", "approx_kl", "clip_fraction", "ppo_steps")
+METRICS = BASE_METRICS + COST_COLUMNS + DIAGNOSTIC_COLUMNS + LEARNER_COLUMNS
 # Keys every checkpoint the trainer writes has; a file without them is not a qnav checkpoint.
 CHECKPOINT_KEYS = ("episode", "agent", "optimizer", "config")
 

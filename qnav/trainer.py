@@ -7,8 +7,9 @@
    batched actor forward per step, no gradients); an env whose episode ended waits until all have.
    With self-imitation (``config.sil_coef > 0``), also play up to ``sil_batch`` kept episodes again
    from their seeds and actions;
-2. **update** (:func:`qnav.a2c.update`): replay the batch with gradients, advantages and value targets,
-   one A2C step (its docstring has the steps);
+2. **update** (:func:`qnav.a2c.update`, or :func:`qnav.ppo.update` with ``config.algo="ppo"``): replay
+   the batch with gradients, advantages and value targets, one A2C step or PPO's epochs of minibatch steps
+   (their docstrings have the steps);
 3. **record**: the callbacks (:mod:`qnav.callbacks`) write the metrics rows, the TensorBoard scalars
    and the checkpoints, and move the progress bar.
 
@@ -32,7 +33,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .a2c import RunningMoments, clamped_returns, update
+from . import a2c, ppo
+from .a2c import RunningMoments, clamped_returns
 from .agent import Agent
 from .callbacks import CallbackList, default_callbacks
 from .config import TrainConfig
@@ -42,6 +44,11 @@ from .rollout import Batch, Episode, collect_episodes, replay_actions
 from .rundir import RunDir
 from .scene_sampling import SceneSampler
 from .self_imitation import SelfImitationBuffer, StoredEpisode
+from .shaping import learning_rewards
+
+# config.algo -> the module whose update(batch, state, inspect) -> Losses is the learning step (looked up
+# when a run starts, so that a test's spy on qnav.a2c.update sees the calls)
+ALGORITHMS = {"a2c": a2c, "ppo": ppo}
 
 # -- the state a checkpoint restores --------------------------------------------------------
 
@@ -167,6 +174,7 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
 
     loop = default_callbacks(run, config, resume=resume, fresh=checkpoint is None, progress=progress)
     loop = CallbackList([loop, *callbacks])
+    update = ALGORITHMS[config.algo].update
     try:
         loop.on_training_start(state)
         while state.episode < config.episodes:
@@ -210,7 +218,7 @@ def collect(envs, scenes: list, state: TrainState) -> Batch:
 def _replay(env, scenes: list, kept: StoredEpisode, config: TrainConfig) -> Episode:
     """A kept episode played again; its returns must be the stored ones (the env is deterministic)."""
     episode = replay_actions(env, scenes[kept.scene], kept.seed, kept.actions)
-    returns = clamped_returns(episode.rewards, config)
+    returns = clamped_returns(learning_rewards(episode, config), config)
     if not torch.allclose(returns, torch.tensor(kept.returns, dtype=returns.dtype), rtol=0, atol=1e-6):
         raise RuntimeError(
             f"self-imitation: scene {scenes[kept.scene]} (seed {kept.seed}) played again gave other returns "

@@ -26,6 +26,11 @@ INFO_KEYS = {
     "ped_speed",
     "ped_distance",
     "reward_terms",
+    "car_x",
+    "car_y",
+    "ped_x",
+    "ped_y",
+    "ped_walking",
 }
 
 
@@ -417,6 +422,34 @@ def test_steer_term_fires_when_the_controller_steers(env):
 
 
 # ---------------------------------------------------------------- pedestrian and observation
+def test_info_reports_the_scene_state_as_the_scene_defines_it():
+    """car_x / ped_y / ped_walking against the scene's own rules: the car starts at x = 0 in the right lane
+    (y = +2), the pedestrian at (70, -4) standing; it starts once the car is within ped_distance, walks
+    ped_speed * dt per 0.05 s step, and stands at +4.5 once across."""
+    env = make()
+    _, info = env.reset(options={"ped_speed": 2.0, "ped_distance": 30.0})
+    assert (info["car_x"], info["car_y"], info["ped_x"], info["ped_y"]) == (0.0, 2.0, 70.0, -4.0)
+    assert info["ped_walking"] is False
+    steps, walked = 0, []
+    done = False
+    while not done:
+        before = info
+        _, _, terminated, truncated, info = env.step(ACCELERATE if steps < 300 else MAINTAIN)
+        done, steps = terminated or truncated, steps + 1
+        assert info["car_y"] == pytest.approx(2.0) and info["ped_x"] == 70.0
+        # the car advances by its speed: between the speeds at both ends of the 0.05 s step
+        low, high = sorted((before["speed_kmh"], info["speed_kmh"]))
+        assert low * KMH * 0.05 - 1e-9 <= info["car_x"] - before["car_x"] <= high * KMH * 0.05 + 1e-9
+        if info["ped_walking"] and before["ped_walking"]:
+            walked.append(info["ped_y"] - before["ped_y"])
+        if not before["ped_walking"] and info["ped_walking"]:  # started in this step, the car within 30 m
+            assert 70.0 - info["car_x"] < 30.0 + 1e-9 and 70.0 - before["car_x"] >= 30.0 - 1.0
+        if not info["ped_walking"] and info["ped_y"] > -4.0:
+            assert info["ped_y"] == 4.5  # arrived: stands on the far side
+    assert walked and np.allclose(walked, 2.0 * 0.05)
+    env.close()
+
+
 def test_pedestrian_starts_within_ped_distance_and_stops_on_far_side(env):
     env.reset(options={"ped_speed": 2.0, "ped_distance": 10.0})
     ped = env.pedestrian

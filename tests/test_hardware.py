@@ -165,6 +165,8 @@ def test_budget_cli_json_matches_the_api(capsys):
         (["--device", "FakeManilaV2", "--shots", "10", "--episodes", "0"], ["--episodes", "positive"]),
         (["--device", "FakeManilaV2", "--shots", "10", "--diff-method", "backprop"], ["backprop", "parameter-shift"]),
         (["--device", "FakeManilaV2", "--shots", "10", "--qubits", "6"], ["6 qubits"]),
+        (["--device", "FakeManilaV2", "--shots", "10", "--ppo-epochs", "3"], ["--ppo-epochs", "algo 'ppo' only"]),
+        (["--device", "FakeManilaV2", "--shots", "10", "--algo", "trpo"], ["--algo", "a2c", "ppo"]),
     ],
 )
 def test_budget_bad_input_is_one_line_exit_2(capsys, args, words):
@@ -195,3 +197,24 @@ def test_budget_cli_refuses_a_bad_num_envs(capsys):
     assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "num_envs" in err[0]
+
+
+def test_budget_of_ppo_is_k_times_a2cs_update_plus_the_old_policy_pass(capsys):
+    """PPO's update, by hand from A2C's (1 + 2 x 5 circuits per decision for 1 qubit, latent 3): K epochs of
+    every step's forward and shifted circuits, plus the old policy's forward circuit per step; its calls are K
+    x M minibatch calls and the old pass (one job each at these sizes)."""
+    steps, episodes = 4, 8
+    common = dict(shots=100, episodes=episodes, steps=steps, qubits=1, layers=1, latent_dim=3, num_envs=4)
+    a2c = budget("FakeManilaV2", **common, diff_methods=("parameter-shift",))["rows"][0]
+    result = budget(
+        "FakeManilaV2", **common, diff_methods=("parameter-shift",), algo="ppo", ppo_epochs=3, ppo_minibatches=2
+    )
+    ppo = result["rows"][0]
+    assert a2c["circuits"] == steps * 11
+    assert ppo["circuits"] == 3 * steps * 11 + steps and ppo["a2c_circuits"] == a2c["circuits"]
+    assert ppo["fold"] == pytest.approx((3 * 11 + 1) / 11)
+    assert ppo["run_calls"] == 2 * (3 * 2 + 1) and ppo["run_jobs"] == ppo["run_calls"]  # 2 updates of 4 episodes
+    # the table says so
+    args = ["budget", "--device", "FakeManilaV2", "--shots", "100", "--steps", "4", "--qubits", "1", "--latent-dim"]
+    assert main([*args, "3", "--num-envs", "4", "--algo", "ppo", "--ppo-epochs", "3", "--ppo-minibatches", "2"]) == 0
+    assert "3 epochs x 2 minibatches" in capsys.readouterr().out

@@ -229,8 +229,29 @@ def _strip_wall(rows):
         (["--critic-input-norm", "batch"], (4, 9)),
         # self-imitation: its buffer (episodes, priorities) must come back from the checkpoint
         (["--num-envs", "2", "--sil-coef", "1", "--sil-batch", "2"], (5, 10)),
+        # PPO: its minibatch order is drawn from the seed and the update (no state), the return moments and the
+        # optimizer move K x M times per update; with shaping and GAE
+        (
+            [
+                "--algo",
+                "ppo",
+                "--num-envs",
+                "3",
+                "--ppo-minibatches",
+                "2",
+                "--ppo-epochs",
+                "2",
+                "--gae-lambda",
+                "0.95",
+                "--shaping",
+                "ttc",
+                "--checkpoint-every",
+                "5",
+            ],
+            (2, 11),
+        ),  # fmt: skip
     ],
-    ids=["exact", "gate-error-shots", "3-envs-gate-error-shots", "input-norm", "2-envs-self-imitation"],
+    ids=["exact", "gate-error-shots", "3-envs-gate-error-shots", "input-norm", "2-envs-self-imitation", "ppo-shaping"],
 )
 def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path, backend, kill_points):
     flags = [
@@ -337,6 +358,15 @@ def test_resume_drops_a_half_written_row(tmp_path):
         (["eval", "nowhere", "--record-scene", "1.0", "20"], ["--record-scene", "--record"]),
         (["eval", "nowhere", "--seed", str(2**64)], ["--seed", "below"]),
         (["train", "--threads", "0", "--out", "X"], ["--threads", ">= 1"]),
+        # PPO and shaping (issue 31)
+        (["train", "--algo", "sarsa", "--out", "X"], ["--algo", "a2c", "ppo"]),
+        (["train", "--ppo-epochs", "2", "--out", "X"], ["--ppo-epochs", "algo 'ppo' only"]),
+        (["train", "--algo", "ppo", "--ppo-epochs", "0", "--out", "X"], ["--ppo-epochs", ">= 1"]),
+        (["train", "--algo", "ppo", "--clip-range", "0", "--out", "X"], ["--clip-range", "> 0"]),
+        (["train", "--algo", "ppo", "--target-kl", "-1", "--out", "X"], ["--target-kl", "> 0"]),
+        (["train", "--algo", "ppo", "--sil-coef", "1", "--out", "X"], ["--sil-coef", "algo 'a2c' only"]),
+        (["train", "--shaping", "distance", "--out", "X"], ["--shaping", "none", "ttc"]),
+        (["train", "--shaping-scale", "0.2", "--out", "X"], ["--shaping-scale", "--shaping ttc"]),
     ],
 )
 def test_invalid_flags_exit_2_with_one_line(tmp_path, monkeypatch, capsys, args, words):

@@ -87,7 +87,9 @@ paper's 20 Hz both are the same.
 The authors also clamp the returns at -1; that belongs to the trainer and is not done here.
 
 ``info`` each step: ``goal_reached``, ``collision``, ``near_miss``, ``speed_kmh``, ``time`` [s],
-``distance_to_goal`` [m], ``ped_speed``, ``ped_distance``, ``reward_terms``.
+``distance_to_goal`` [m], ``ped_speed``, ``ped_distance``, ``reward_terms``, and the scene's state:
+``car_x``, ``car_y``, ``ped_x``, ``ped_y`` (centres [m], world frame) and ``ped_walking`` (the pedestrian
+walks at ``ped_speed`` now; it stands before it starts and after it arrives).
 
 Scenes: ``reset(options={"ped_speed": s, "ped_distance": d})`` plays that scene (both keys
 together); without them the scene is drawn uniformly from the training grid (``train_grid``,
@@ -750,6 +752,13 @@ class PedestrianCrossingEnv(AbstractEnv):
             "ped_speed": float(self._scene[0]),
             "ped_distance": float(self._scene[1]),
             "reward_terms": dict(terms) if terms is not None else dict.fromkeys(REWARD_TERMS, 0.0),
+            # the scene's state, for a potential on it (qnav.shaping): both centres [m], and whether the
+            # pedestrian walks now (it walks at ped_speed while walking, stands before and after)
+            "car_x": float(self.vehicle.position[0]),
+            "car_y": float(self.vehicle.position[1]),
+            "ped_x": float(self.pedestrian.position[0]),
+            "ped_y": float(self.pedestrian.position[1]),
+            "ped_walking": bool(self.pedestrian.walking),
         }
 
     # ------------------------------------------------------------------ rendering
