@@ -36,7 +36,7 @@ from qnav.envs.batched import polygon, polygons_intersecting
 from qnav.envs.pedestrian_crossing import KMH
 
 INFO_KEYS = ("goal_reached", "collision", "near_miss", "speed_kmh", "time", "distance_to_goal", "ped_speed")
-INFO_KEYS += ("ped_distance",)
+INFO_KEYS += ("ped_distance", "car_x", "car_y", "ped_x", "ped_y", "ped_walking")
 # the learning check's env (studies/learning_check.py): 0.5 s decisions, 10 km/h steps, the ped-speed channel
 LEARNING_CHECK = {**TRAINING_ENV, "policy_frequency": 2, "max_steps": 50, "speed_step_kmh": 10.0}
 LEARNING_CHECK["ped_speed_channel"] = True

@@ -592,6 +592,12 @@ class BatchedCrossing:
             "ped_speed": self.scenes[idx, 0],
             "ped_distance": self.scenes[idx, 1],
             "reward_terms": terms,
+            # the scene's state, as the scalar env reports it (a potential on it: qnav.shaping)
+            "car_x": self.x[idx].copy(),
+            "car_y": self.y[idx].copy(),
+            "ped_x": np.full(len(self.x[idx]), self.ped_x),
+            "ped_y": self.ped_y[idx].copy(),
+            "ped_walking": self.walking[idx].copy(),
         }
 
     # ------------------------------------------------------------------ observation
