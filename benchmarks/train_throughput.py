@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 import time
 from contextlib import contextmanager
@@ -34,7 +35,7 @@ import torch
 from qnav.agent import Agent
 from qnav.config import TrainConfig
 from qnav.critic import ClassicalCritic, QuantumCritic
-from qnav.envs import PedestrianCrossingEnv
+from qnav.envs import BatchedCrossing, PedestrianCrossingEnv
 from qnav.rundir import RunDir
 from qnav.trainer import train
 
@@ -64,6 +65,7 @@ SINGLE_VARIANTS = [
 # where the time goes: (part, owner, attribute) timed by wrapping; "rest" is the remainder
 PARTS = [
     ("env step", PedestrianCrossingEnv, "step"),
+    ("env step", BatchedCrossing, "step"),
     ("actor forward", Agent, "step"),
     ("rollout", "qnav.trainer", "collect_episodes"),
     ("replay", Agent, "unroll_episodes"),
@@ -111,17 +113,18 @@ def timers():
             setattr(target, name, original)
 
 
-def measure(kwargs: dict, episodes: int, seed: int, num_envs: int, breakdown: bool = False) -> dict:
+def measure(
+    kwargs: dict, episodes: int, seed: int, num_envs: int, breakdown: bool = False, env: dict | None = None
+) -> dict:
     """One row: ``episodes`` timed episodes after one warm-up update, CPU seconds of this process (one
     torch thread, so one core; robust to other jobs on a shared machine) and wall seconds (the
-    trainer's own ``wall_seconds``)."""
+    trainer's own ``wall_seconds``). ``env``: the env settings (default: every episode full length)."""
     if episodes % num_envs:
         raise SystemExit(f"--episodes {episodes} must be a multiple of every --num-envs ({num_envs})")
+    env = dict(FULL_LENGTH_ENV if env is None else env)
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / "run"
-        config = TrainConfig(
-            episodes=episodes + num_envs, seed=seed, num_envs=num_envs, env=dict(FULL_LENGTH_ENV), **kwargs
-        )
+        config = TrainConfig(episodes=episodes + num_envs, seed=seed, num_envs=num_envs, env=env, **kwargs)
         # one warm-up update (imports, QNode construction) is excluded from the timing
         warm_up = TrainConfig(**{**config.to_dict(), "episodes": num_envs})
         train(warm_up, run, progress=False)
@@ -170,8 +173,16 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=1, help="measure table 1 this often, keep each row's fastest")
     parser.add_argument("--no-single", action="store_true", help="skip table 2 (the N = 1 extras)")
     parser.add_argument("--breakdown", action="store_true", help="time env step, actor, update ... per row")
+    parser.add_argument(
+        "--env-impls",
+        action="store_true",
+        help="table 3 only: each variant at the learning check's settings (16 envs, its env and training "
+        "settings, the real scenes) on the highway-env env and on the batched simulation, and their ratio",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    if args.env_impls:
+        return env_impl_table(args)
     ns = [int(n) for n in args.num_envs.split(",")]
     if 1 not in ns:
         ns = [1, *ns]
@@ -237,6 +248,51 @@ def main(argv=None):
             overhead = 100 * (r_on["s_per_episode"] / r_off["s_per_episode"] - 1)
             ok = "ok" if overhead <= 10 else "MISSED (target 10 %)"
             print(f"critic diagnostics overhead, {on}: {overhead:+.1f} % per episode  {ok}")
+
+
+def env_impl_table(args) -> list[dict]:
+    """Table 3: whole-run episodes per CPU second at the learning check's settings, both env implementations of
+    each variant back to back (the same episodes: tests/test_batched_wiring.py)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
+    from learning_check import ENV, TRAINING
+
+    n = TRAINING["num_envs"]
+    rows = []
+    for label, kwargs in PARALLEL_VARIANTS:
+        pair = {}
+        for impl in ("highway", "batched"):
+            settings = {**kwargs, **{k: v for k, v in TRAINING.items() if k != "num_envs"}, "env_impl": impl}
+            if kwargs["model"] == "navq":
+                settings.update(qubits=2, layers=1, critic_input_norm="batch")
+            settings["latent_dim"] = 6
+            pair[impl] = measure(settings, args.episodes, args.seed, n, args.breakdown, env=dict(ENV))
+        rows.append(
+            {"variant": label, **pair, "ratio": pair["batched"]["episodes_per_s"] / pair["highway"]["episodes_per_s"]}
+        )
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return rows
+    print(
+        f"whole-run training throughput at the learning check's settings ({n} envs, env {ENV}), {args.episodes} "
+        f"timed episodes per row from seed {args.seed}; episodes per CPU second of this process (one core)"
+    )
+    head = f"{'variant':<32} {'highway-env ep/s':>17} {'batched ep/s':>13} {'ratio':>7}"
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        print(
+            f"{r['variant']:<32} {r['highway']['episodes_per_s']:>17.2f} {r['batched']['episodes_per_s']:>13.2f} "
+            f"{r['ratio']:>6.2f}x"
+        )
+    if args.breakdown:
+        names = list(dict.fromkeys([p for p, _, _ in PARTS] + ["rest"]))
+        print("\nCPU ms per episode by part (timers exclusive of nested timed calls)")
+        print(f"{'variant':<40} " + " ".join(f"{m[:10]:>10}" for m in names))
+        for r in rows:
+            for impl in ("highway", "batched"):
+                ms = r[impl]["ms_per_episode"]
+                print(f"{(r['variant'] + ', ' + impl)[:40]:<40} " + " ".join(f"{ms.get(m, 0.0):>10.2f}" for m in names))
+    return rows
 
 
 if __name__ == "__main__":

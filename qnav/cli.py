@@ -14,6 +14,7 @@ import sys
 import typing
 
 from .config import SEED_LIMIT, TRAINING_ENV, ConfigError, TrainConfig, field_type
+from .envs.env_config import ENV_IMPLS
 
 EXIT_USAGE = 2
 RECORD_SCENE = (1.5, 30.0)  # default scene of eval --record: ped_speed [m/s], ped_distance [m]
@@ -135,6 +136,13 @@ def _build_parser() -> argparse.ArgumentParser:
     e.add_argument("--limit", type=_positive_int, default=None, help="evaluate an even spread of N scenes")
     e.add_argument("--seed", type=_int_at_least(0, "non-negative", SEED_LIMIT), default=0, help="default 0")
     e.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    e.add_argument(
+        "--env-impl",
+        choices=ENV_IMPLS,
+        default="batched",
+        help="the scene's implementation: batched (numpy, default) or highway (highway-env, the reference; "
+        "the same metrics, slower)",
+    )
     e.add_argument(
         "--record",
         metavar="PATH",
@@ -279,6 +287,7 @@ def _cmd_eval(args) -> int:
             limit=args.limit,
             seed=args.seed,
             progress=not args.no_progress,
+            env_impl=args.env_impl,
         )
     except RunDirError as err:  # corrupt, foreign or missing checkpoints
         raise UsageError(f"qnav eval: {err}") from None

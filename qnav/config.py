@@ -21,6 +21,7 @@ from .backends import BACKENDS, DIFF_METHODS
 from .backends.registry import ENGINES
 from .backends.runtime import RUNTIME_MODES
 from .critic import INPUT_NORMS
+from .envs.env_config import ENV_IMPLS
 from .gradients import DEFAULT_EPSILON
 from .mitigation import MITIGATION_CHOICES, parse_scales
 from .noise import GateError
@@ -167,6 +168,13 @@ class TrainConfig:
     # 1 is the paper's one update per episode. A run cannot change it on resume (another action stream).
     num_envs: int = setting(
         1, "envs stepped in lockstep; one update on their episodes (1: one update per episode, the paper)", min=1
+    )
+    # the scene's implementation: numpy arrays for all envs at once (qnav.envs.batched), or one highway-env env
+    # per lockstep env (the reference). Equal results (tests/test_batched.py), so it changes only the speed.
+    env_impl: str = setting(
+        "batched",
+        "the scene's implementation: batched (all envs in numpy arrays) or highway (highway-env, the reference)",
+        choices=ENV_IMPLS,
     )
     # which training scene an episode plays (qnav.scene_sampling); evaluation always plays the full grids
     scene_sampling: str = setting(

@@ -89,38 +89,68 @@ def format_split(split: dict) -> str:
 # same whether it plays alone or beside others. (Evaluations saved before had one generator for all
 # scenes, played one after the other: other draws, the same distribution; studies evaluate again.)
 DRAWS = "per-scene"
-EVAL_BATCH = 16  # scenes played in lockstep, one batched actor forward per step
+EVAL_BATCH = 16  # scenes played in lockstep on highway-env envs, one batched actor forward per step
+BATCHED_EVAL_BATCH = 256  # the same on the batched simulation, where a scene costs far less than the actor
+
+
+def _check_impl(env_impl: str) -> None:
+    from .envs.env_config import ENV_IMPLS
+
+    if env_impl not in ENV_IMPLS:
+        raise ValueError(f"env_impl must be one of {', '.join(ENV_IMPLS)}, got {env_impl!r}")
+
+
+def _lockstep_envs(env, count: int, env_impl: str):
+    """``count`` lockstep envs with ``env``'s config: one batched simulation, or ``env`` and copies of it."""
+    from .envs import BatchedCrossing, PedestrianCrossingEnv
+
+    if env_impl == "batched":
+        return BatchedCrossing(count, dict(env.config))
+    return [env] + [PedestrianCrossingEnv(config=dict(env.config)) for _ in range(count - 1)]
 
 
 @torch.no_grad()
 def run_episodes(
-    agent, env, scenes, *, deterministic: bool, seed: int = 0, progress: bool = False, batch: int = EVAL_BATCH
+    agent,
+    env,
+    scenes,
+    *,
+    deterministic: bool,
+    seed: int = 0,
+    progress: bool = False,
+    batch: int | None = None,
+    env_impl: str = "batched",
 ) -> list[dict]:
     """Play each scene once with the actor; per-episode outcomes, in the order of ``scenes``.
 
-    ``batch`` scenes play in lockstep (``env`` and ``batch - 1`` copies of it), each with its own
-    action generator and env seed (:data:`DRAWS`), so the outcomes do not depend on ``batch``."""
+    ``batch`` scenes play in lockstep (default :data:`BATCHED_EVAL_BATCH` on the batched simulation,
+    :data:`EVAL_BATCH` on highway-env envs: ``env`` and copies of it, ``env_impl="highway"``), each with its
+    own action generator and env seed (:data:`DRAWS`), so the outcomes do not depend on ``batch`` or on
+    ``env_impl``."""
     from tqdm import tqdm
 
-    from .envs import PedestrianCrossingEnv
     from .rollout import collect_episodes
 
+    _check_impl(env_impl)
+    if batch is None:
+        batch = BATCHED_EVAL_BATCH if env_impl == "batched" else EVAL_BATCH
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise ValueError(f"batch must be a positive integer, got {batch!r}")
     scenes = list(scenes)
-    envs = [env] + [PedestrianCrossingEnv(config=dict(env.config)) for _ in range(min(batch, len(scenes)) - 1)]
+    envs = _lockstep_envs(env, min(batch, len(scenes)), env_impl)
     outcomes = []
     with tqdm(total=len(scenes), disable=not progress, unit="scene", desc="eval", dynamic_ncols=True) as bar:
         for first in range(0, len(scenes), batch):
             chunk = scenes[first : first + batch]
             seeds = [seed + first + k for k in range(len(chunk))]
             generators = [torch.Generator().manual_seed(s) for s in seeds]
-            episodes = collect_episodes(envs, agent, chunk, generators, seeds, deterministic)
+            episodes = collect_episodes(envs, agent, chunk, generators, seeds, deterministic, keep_observations=False)
             for scene, ep in zip(chunk, episodes, strict=True):
                 outcomes.append(_outcome(scene, len(ep.actions), float(ep.rewards.sum()), ep.info, ep.near_miss))
             bar.update(len(chunk))
-    for extra in envs[1:]:
-        extra.close()
+    if env_impl == "highway":
+        for extra in envs[1:]:
+            extra.close()
     return outcomes
 
 
@@ -153,8 +183,16 @@ def cruise_policy(target_kmh: float, max_speed_kmh: float, tolerance_kmh: float 
     return policy
 
 
-def run_policy_episodes(policy, env, scenes, *, seed: int = 0) -> list[dict]:
-    """Play each scene once with a stateless ``policy(obs) -> action``; outcomes as :func:`run_episodes`."""
+def run_policy_episodes(
+    policy, env, scenes, *, seed: int = 0, env_impl: str = "batched", batch: int = BATCHED_EVAL_BATCH
+) -> list[dict]:
+    """Play each scene once with ``policy(obs) -> action`` (a function, or a scripted driver that resets itself on
+    a reset observation); outcomes as :func:`run_episodes`. On the batched simulation ``batch`` scenes play
+    together, each with its own copy of ``policy``; on highway-env (``env_impl="highway"``) one after the
+    other in ``env``. The outcomes are the same."""
+    _check_impl(env_impl)
+    if env_impl == "batched":
+        return _run_policy_batched(policy, env, list(scenes), batch)
     outcomes = []
     for i, scene in enumerate(scenes):
         obs, _ = env.reset(seed=seed + i, options={"ped_speed": scene[0], "ped_distance": scene[1]})
@@ -163,6 +201,42 @@ def run_policy_episodes(policy, env, scenes, *, seed: int = 0) -> list[dict]:
             obs, reward, terminated, truncated, info = env.step(policy(obs))
             steps, ret, near, done = steps + 1, ret + reward, near or bool(info["near_miss"]), terminated or truncated
         outcomes.append(_outcome(scene, steps, ret, info, near))
+    return outcomes
+
+
+def _run_policy_batched(policy, env, scenes: list, batch: int) -> list[dict]:
+    import copy
+
+    import numpy as np
+
+    outcomes = []
+    sim = _lockstep_envs(env, max(1, min(batch, len(scenes))), "batched")
+    for first in range(0, len(scenes), batch):
+        chunk = scenes[first : first + batch]
+        policies = [copy.deepcopy(policy) for _ in chunk]  # a driver keeps per-episode state
+        obs, _ = sim.reset(chunk)
+        playing = np.arange(len(chunk))
+        steps, returns, near = np.zeros(len(chunk), dtype=int), [0.0] * len(chunk), np.zeros(len(chunk), dtype=bool)
+        last: list[dict | None] = [None] * len(chunk)
+        while len(playing):
+            actions = [
+                policies[i]({"grid": obs["grid"][j], "scalars": obs["scalars"][j]}) for j, i in enumerate(playing)
+            ]
+            obs, reward, terminated, truncated, info = sim.step(np.array(actions, dtype=np.intp), playing)
+            steps[playing] += 1
+            near[playing] |= info["near_miss"]
+            for j, i in enumerate(playing):
+                returns[i] += float(reward[j])  # the order of the highway-env loop's running sum
+            done = terminated | truncated
+            for j in np.flatnonzero(done):
+                last[playing[j]] = {
+                    "goal_reached": bool(info["goal_reached"][j]),
+                    "collision": bool(info["collision"][j]),
+                }
+            keep = np.flatnonzero(~done)
+            playing, obs = playing[keep], {k: v[keep] for k, v in obs.items()}
+        for k, scene in enumerate(chunk):
+            outcomes.append(_outcome(scene, int(steps[k]), returns[k], last[k], bool(near[k])))
     return outcomes
 
 
@@ -182,12 +256,14 @@ def evaluate_run(
     limit: int | None = None,
     seed: int = 0,
     progress: bool = False,
+    env_impl: str = "batched",
 ) -> dict:
     """Evaluate a run's trained agent and save the result in the run directory
     (``RunDir.eval_path``: ``eval_<scenes>[_deterministic][_limitN].json``).
 
     ``scenes="test"``: the authors' test grid; ``"train"``: the run's own training grid (its
-    env config's ``train_grid``).
+    env config's ``train_grid``). ``env_impl``: the batched simulation (default) or highway-env
+    (``"highway"``); the same outcomes.
     """
     from .factory import load_agent
 
@@ -198,11 +274,13 @@ def evaluate_run(
     agent, config, env = load_agent(run_dir, critic=False)  # driving needs the actor only
     grid = env.train_scenes() if scenes == "train" else paper_test_scenes()
     chosen = spread(grid, limit)  # an even spread over the grid, not just its first rows
-    outcomes = run_episodes(agent, env, chosen, deterministic=deterministic, seed=seed, progress=progress)
+    outcomes = run_episodes(
+        agent, env, chosen, deterministic=deterministic, seed=seed, progress=progress, env_impl=env_impl
+    )
     dt = 1.0 / env.config["policy_frequency"]
     metrics = driving_metrics(outcomes, dt)
     # Yield-required: the scenes where cruise(50 km/h) collides in this run's env (cached per env config).
-    metrics["split"] = split_metrics(outcomes, yield_required_scenes(chosen, env.config), dt)
+    metrics["split"] = split_metrics(outcomes, yield_required_scenes(chosen, env.config, env_impl=env_impl), dt)
     result = {
         "run": str(Path(run_dir).name),
         "scenes": scenes,

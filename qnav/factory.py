@@ -13,13 +13,21 @@ from .backends import make_backend
 from .circuit import QIDEP
 from .config import TrainConfig
 from .critic import ClassicalCritic, QuantumCritic
-from .envs import PedestrianCrossingEnv
+from .envs import BatchedCrossing, PedestrianCrossingEnv
 from .rundir import RunDir
 
 
 def make_env(config: TrainConfig, render_mode: str | None = None) -> PedestrianCrossingEnv:
     """The env with the run's settings (``config.env`` already holds the training defaults)."""
     return PedestrianCrossingEnv(config=dict(config.env), render_mode=render_mode)
+
+
+def make_envs(config: TrainConfig) -> BatchedCrossing | list[PedestrianCrossingEnv]:
+    """The run's ``config.num_envs`` lockstep envs: one :class:`BatchedCrossing` of that many scenes
+    (``env_impl="batched"``), or that many highway-env envs (``"highway"``, the reference)."""
+    if config.env_impl == "batched":
+        return BatchedCrossing(config.num_envs, dict(config.env))
+    return [make_env(config) for _ in range(config.num_envs)]
 
 
 def make_critic(config: TrainConfig) -> QuantumCritic | ClassicalCritic:
@@ -77,4 +85,4 @@ def load_agent(run_dir, *, critic: bool = True) -> tuple[Agent, TrainConfig, Ped
     return agent, config, env
 
 
-__all__ = ["load_agent", "make_agent", "make_critic", "make_env", "obs_tensors"]
+__all__ = ["load_agent", "make_agent", "make_critic", "make_env", "make_envs", "obs_tensors"]

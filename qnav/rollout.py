@@ -1,7 +1,8 @@
 """Playing episodes with an agent's actor: the rollout of training and of evaluation.
 
-:func:`collect_episodes` steps several envs in lockstep with one batched actor forward per step;
-:func:`collect_episode` is the one-env case.
+:func:`collect_episodes` steps several envs in lockstep with one batched actor forward per step: the scenes
+of one :class:`~qnav.envs.batched.BatchedCrossing` (one numpy step for all), or a list of highway-env envs
+(the reference; the same episodes, tests/test_rollout_batched.py). :func:`collect_episode` is the one-env case.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import numpy as np
 import torch
 
 from .agent import Agent
+from .envs.batched import BatchedCrossing
 from .shaping import conflict_state
 
 
@@ -66,7 +68,14 @@ class Batch:
         return [len(e.actions) for e in self.episodes]
 
 
-def collect_episodes(envs, agent: Agent, scenes, generator, seeds, deterministic: bool = False) -> list[Episode]:
+def lead_env(envs):
+    """The env whose config and spaces a run reads: the batched simulation itself, or the first of the list."""
+    return envs if isinstance(envs, BatchedCrossing) else envs[0]
+
+
+def collect_episodes(
+    envs, agent: Agent, scenes, generator, seeds, deterministic: bool = False, keep_observations: bool = True
+) -> list[Episode]:
     """Play one episode per scene, ``scenes[i]`` in ``envs[i]`` reset with ``seeds[i]``, all in lockstep.
 
     Every step runs the actor once on the batch of the envs still playing (an env whose episode
@@ -75,6 +84,10 @@ def collect_episodes(envs, agent: Agent, scenes, generator, seeds, deterministic
     (training's stream; with one env this is the draw sequence of playing the episodes one after the
     other). A list of generators, one per scene: each scene's actions come from its own generator, so
     its episode does not depend on which scenes play beside it (evaluation). ``deterministic``: greedy.
+
+    ``envs``: a :class:`BatchedCrossing` (scene ``i`` in its slot ``i``; a scene's episode does not depend on
+    the seed, which draws nothing once the scene is given) or a list of highway-env envs.
+    ``keep_observations=False`` (evaluation): the episodes' ``grids`` and ``scalars`` are left empty.
     """
     n = len(scenes)
     if n == 0 or len(seeds) != n or len(envs) < n:
@@ -82,6 +95,8 @@ def collect_episodes(envs, agent: Agent, scenes, generator, seeds, deterministic
     per_scene = not isinstance(generator, torch.Generator)
     if per_scene and len(generator) != n:
         raise ValueError(f"need one generator per scene (or one torch.Generator): {n} scenes, {len(generator)}")
+    if isinstance(envs, BatchedCrossing):
+        return _collect_batched(envs, agent, scenes, generator, deterministic, keep_observations)
     resets = [
         env.reset(seed=seed, options={"ped_speed": scene[0], "ped_distance": scene[1]})
         for env, scene, seed in zip(envs, scenes, seeds, strict=False)
@@ -97,18 +112,7 @@ def collect_episodes(envs, agent: Agent, scenes, generator, seeds, deterministic
     while playing:
         grid = np.stack([obs[i]["grid"] for i in playing])  # copies: the record keeps rows of these
         scalar = np.stack([obs[i]["scalars"] for i in playing])
-        # inference mode: no autograd bookkeeping per op (the replay recomputes with gradients)
-        with torch.inference_mode():
-            logits, _, state = agent.step(torch.from_numpy(grid), torch.from_numpy(scalar), state)
-            check_finite("the actor's logits", [logits])
-            if deterministic:
-                actions = logits.argmax(-1)
-            elif per_scene:
-                probs = torch.softmax(logits, -1)
-                draws = [torch.multinomial(probs[j], 1, generator=generator[i]) for j, i in enumerate(playing)]
-                actions = torch.cat(draws)
-            else:
-                actions = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator)[:, 0]
+        actions, state = _actions(agent, grid, scalar, state, generator, playing, deterministic)
         still = []
         for j, (i, action) in enumerate(zip(playing, actions.tolist(), strict=True)):
             r = record[i]
@@ -139,6 +143,89 @@ def collect_episodes(envs, agent: Agent, scenes, generator, seeds, deterministic
     ]
 
 
+def _actions(agent: Agent, grid, scalar, state, generator, playing, deterministic: bool):
+    """One actor step on the playing envs' observations: ``(actions, new LSTM state)``."""
+    # inference mode: no autograd bookkeeping per op (the replay recomputes with gradients)
+    with torch.inference_mode():
+        logits, _, state = agent.step(torch.from_numpy(grid), torch.from_numpy(scalar), state)
+        check_finite("the actor's logits", [logits])
+        if deterministic:
+            actions = logits.argmax(-1)
+        elif not isinstance(generator, torch.Generator):
+            probs = torch.softmax(logits, -1)
+            actions = torch.cat([torch.multinomial(probs[j], 1, generator=generator[i]) for j, i in enumerate(playing)])
+        else:
+            actions = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator)[:, 0]
+    return actions, state
+
+
+def _collect_batched(sim: BatchedCrossing, agent: Agent, scenes, generator, deterministic: bool, keep: bool):
+    """:func:`collect_episodes` on a batched simulation: the same actor calls and draws on the same batches,
+    one numpy step for all playing scenes. Each step's observations go straight into per-episode buffers
+    (one copy), whose rows become the episodes' tensors without another."""
+    n, horizon = len(scenes), sim.config["max_steps"]
+    obs, info = sim.reset(scenes)
+    grid, scalar = obs["grid"], obs["scalars"]
+    states = np.zeros((n, horizon + 1, 6))  # qnav.shaping.conflict_state of every step, the reset's first
+    states[:, 0] = conflict_state(info)
+    if keep:
+        grids = np.empty((n, horizon, *grid.shape[1:]), dtype=grid.dtype)
+        scalars = np.empty((n, horizon, scalar.shape[1]), dtype=scalar.dtype)
+    actions_taken = np.zeros((n, horizon), dtype=np.int64)
+    rewards = np.zeros((n, horizon))
+    lengths = np.zeros(n, dtype=np.intp)
+    near_miss = np.zeros(n, dtype=bool)
+    infos: list[dict | None] = [None] * n
+    state = agent.initial_state(n)
+    playing = np.arange(n)  # row j of the batch is scene playing[j], in scene order
+    t = 0
+    while len(playing):
+        actions, state = _actions(agent, grid, scalar, state, generator, playing.tolist(), deterministic)
+        actions = actions.numpy()
+        if keep:
+            grids[playing, t], scalars[playing, t] = grid, scalar
+        actions_taken[playing, t] = actions
+        obs, reward, terminated, truncated, info = sim.step(actions, playing)
+        rewards[playing, t] = reward
+        near_miss[playing] |= info["near_miss"]
+        states[playing, t + 1] = conflict_state(info)
+        t += 1
+        done = terminated | truncated
+        grid, scalar = obs["grid"], obs["scalars"]
+        if done.any():  # drop the finished scenes' rows from the batch and the LSTM state
+            for j in np.flatnonzero(done):
+                infos[playing[j]] = _info_row(info, j)
+            lengths[playing[done]] = t
+            still = np.flatnonzero(~done)
+            keep_rows = torch.from_numpy(still)
+            state = (state[0][keep_rows], state[1][keep_rows])
+            playing, grid, scalar = playing[still], grid[still], scalar[still]
+    empty = torch.zeros(0)
+    return [
+        Episode(
+            torch.from_numpy(grids[i, :length]) if keep else empty,
+            torch.from_numpy(scalars[i, :length]) if keep else empty,
+            torch.from_numpy(actions_taken[i, :length]),
+            torch.tensor(rewards[i, :length], dtype=torch.float32),
+            infos[i],
+            bool(near_miss[i]),
+            states[i, : length + 1],
+        )
+        for i, length in enumerate(lengths.tolist())
+    ]
+
+
+def _info_row(info: dict, j: int) -> dict:
+    """Row ``j`` of a batched info as the scalar env's info (Python bools and floats)."""
+    row = {}
+    for key, value in info.items():
+        if isinstance(value, dict):
+            row[key] = {k: float(v[j]) for k, v in value.items()}
+        else:
+            row[key] = bool(value[j]) if value.dtype == np.bool_ else float(value[j])
+    return row
+
+
 def collect_episode(
     env, agent: Agent, scene, generator: torch.Generator, seed: int, deterministic: bool = False
 ) -> Episode:
@@ -149,7 +236,10 @@ def collect_episode(
 def replay_actions(env, scene, seed: int, actions) -> Episode:
     """Play ``actions`` again in ``env`` reset with ``seed`` on ``scene``: the observations and rewards of
     the episode that took them (the env is deterministic given the seed and the actions). Raises
-    ``ValueError`` if the episode ends before the last action or goes on after it."""
+    ``ValueError`` if the episode ends before the last action or goes on after it. ``env``: a highway-env env,
+    or a :class:`BatchedCrossing` (played in its slot 0)."""
+    if isinstance(env, BatchedCrossing):
+        env = _OneSlot(env)
     obs, info = env.reset(seed=seed, options={"ped_speed": scene[0], "ped_distance": scene[1]})
     grids, scalars, rewards, near_miss, states = [], [], [], False, [conflict_state(info)]
     for t, action in enumerate(actions):
@@ -172,6 +262,27 @@ def replay_actions(env, scene, seed: int, actions) -> Episode:
     )
 
 
+class _OneSlot:
+    """Slot 0 of a batched simulation with the scalar env's ``reset`` / ``step``."""
+
+    def __init__(self, sim: BatchedCrossing):
+        self.sim = sim
+
+    def reset(self, seed=None, options=None):
+        obs, info = self.sim.reset([(options["ped_speed"], options["ped_distance"])], [0])
+        return {k: v[0] for k, v in obs.items()}, _info_row(info, 0)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.sim.step(np.array([action]), [0])
+        return (
+            {k: v[0] for k, v in obs.items()},
+            float(reward[0]),
+            bool(terminated[0]),
+            bool(truncated[0]),
+            _info_row(info, 0),
+        )
+
+
 __all__ = [
     "Batch",
     "Episode",
@@ -179,5 +290,6 @@ __all__ = [
     "check_finite",
     "collect_episode",
     "collect_episodes",
+    "lead_env",
     "replay_actions",
 ]

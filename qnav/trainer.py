@@ -39,8 +39,8 @@ from .agent import Agent
 from .callbacks import CallbackList, default_callbacks
 from .config import TrainConfig
 from .envs.scenes import scene_grid
-from .factory import make_agent, make_env
-from .rollout import Batch, Episode, collect_episodes, replay_actions
+from .factory import make_agent, make_envs
+from .rollout import Batch, Episode, collect_episodes, lead_env, replay_actions
 from .rundir import RunDir
 from .scene_sampling import SceneSampler
 from .self_imitation import SelfImitationBuffer, StoredEpisode
@@ -163,13 +163,13 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     torch.set_num_threads(config.threads)
     run = RunDir(out_dir)
     run.acquire_lock()  # one trainer per run directory (RunDirError names the holder)
-    envs = [make_env(config) for _ in range(config.num_envs)]  # the lockstep envs; each episode resets one
-    state = TrainState.start(config, envs[0])
+    envs = make_envs(config)  # the lockstep envs (config.env_impl: one batched simulation, or highway-env envs)
+    state = TrainState.start(config, lead_env(envs))
     checkpoint = run.load_checkpoint() if resume else None
     if checkpoint is not None:
         config.check_resume(TrainConfig.from_dict(checkpoint["config"]), checkpoint["episode"])
         state.load_state_dict(checkpoint)
-    scenes = scene_list(envs[0])
+    scenes = scene_list(lead_env(envs))
     run.write_config(config.to_dict())
 
     loop = default_callbacks(run, config, resume=resume, fresh=checkpoint is None, progress=progress)
@@ -211,7 +211,7 @@ def collect(envs, scenes: list, state: TrainState) -> Batch:
     batch = Batch(first, rollouts, indices, picks, seeds)
     if state.sil is not None:
         batch.kept = state.sil.sample(config.sil_batch, np.random.default_rng([config.seed, 3, first]))
-        batch.replays = [_replay(envs[0], scenes, state.sil.episodes[k], config) for k in batch.kept]
+        batch.replays = [_replay(lead_env(envs), scenes, state.sil.episodes[k], config) for k in batch.kept]
     return batch
 
 

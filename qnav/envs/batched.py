@@ -258,6 +258,10 @@ class BatchedCrossing:
         self.started = np.zeros(n, dtype=bool)
         self.done = np.zeros(n, dtype=bool)  # the episode ended (terminated or truncated)
 
+    def __len__(self) -> int:
+        """The number of slots (as a list of that many scalar envs has)."""
+        return self.capacity
+
     # ------------------------------------------------------------------ scenes
     def train_scenes(self) -> list[tuple[float, float]]:
         """The scenes of ``config["train_grid"]`` (as ``PedestrianCrossingEnv.train_scenes``)."""

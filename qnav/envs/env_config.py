@@ -79,6 +79,9 @@ RULES: dict[str, tuple[str, float | None, float | None]] = {
     "grid_side": ("number", None, None),  # > 0
     "ped_speed_channel": ("bool", None, None),
 }
+# the scene's implementations (TrainConfig.env_impl, qnav eval --env-impl): qnav.envs.batched's numpy arrays, or
+# the highway-env env (qnav.envs.pedestrian_crossing), the reference
+ENV_IMPLS = ("batched", "highway")
 POSITIVE = (
     "policy_frequency",
     "scaling",

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import highway_env
 
-from qnav.envs import pedestrian_crossing, scripted
+from qnav.envs import batched, pedestrian_crossing, scripted
+from qnav.envs.env_config import ENV_IMPLS
 from qnav.envs.pedestrian_crossing import PedestrianCrossingEnv
 
 Scene = tuple[float, float]
@@ -45,7 +46,7 @@ def resolved_config(config: dict | None) -> dict:
 
 def _code_fingerprint() -> str:
     digest = hashlib.sha256(highway_env.__version__.encode() if hasattr(highway_env, "__version__") else b"")
-    for module in (pedestrian_crossing, scripted):
+    for module in (pedestrian_crossing, batched, scripted):
         digest.update(Path(module.__file__).read_bytes())
     return digest.hexdigest()
 
@@ -60,10 +61,17 @@ def cache_key(scenes: list[Scene], config: dict | None = None, speed_kmh: float 
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=repr).encode()).hexdigest()
 
 
-def cruise_collisions(scenes: list[Scene], config: dict | None = None, speed_kmh: float = CRUISE_KMH) -> list[Scene]:
-    """Play every scene with ``cruise(speed_kmh)`` and return those that end in a collision (no cache)."""
+def cruise_collisions(
+    scenes: list[Scene], config: dict | None = None, speed_kmh: float = CRUISE_KMH, env_impl: str = "batched"
+) -> list[Scene]:
+    """Play every scene with ``cruise(speed_kmh)`` and return those that end in a collision (no cache): all
+    scenes at once on the batched simulation, or one after the other on highway-env (``env_impl="highway"``)."""
+    if env_impl not in ENV_IMPLS:
+        raise ValueError(f"env_impl must be one of {', '.join(ENV_IMPLS)}, got {env_impl!r}")
     cfg = resolved_config(config)
     driver = scripted.cruise(speed_kmh, cfg)
+    if env_impl == "batched":
+        return _cruise_collisions_batched(scenes, cfg, driver)
     env = PedestrianCrossingEnv(config=cfg)
     collided = []
     try:
@@ -80,14 +88,45 @@ def cruise_collisions(scenes: list[Scene], config: dict | None = None, speed_kmh
     return collided
 
 
+def _cruise_collisions_batched(scenes: list[Scene], cfg: dict, driver, batch: int = 1024) -> list[Scene]:
+    import copy
+
+    import numpy as np
+
+    collided = np.zeros(len(scenes), dtype=bool)
+    sim = batched.BatchedCrossing(max(1, min(batch, len(scenes))), cfg)
+    for first in range(0, len(scenes), batch):
+        chunk = scenes[first : first + batch]
+        drivers = [copy.deepcopy(driver) for _ in chunk]  # the driver keeps per-episode state
+        obs, _ = sim.reset(chunk)
+        playing = np.arange(len(chunk))
+        while len(playing):
+            actions = [
+                drivers[i]({"grid": obs["grid"][j], "scalars": obs["scalars"][j]}) for j, i in enumerate(playing)
+            ]
+            obs, _, terminated, truncated, info = sim.step(np.array(actions, dtype=np.intp), playing)
+            done = terminated | truncated
+            collided[first + playing[done & info["collision"]]] = True
+            keep = np.flatnonzero(~done)
+            playing, obs = playing[keep], {k: v[keep] for k, v in obs.items()}
+    return [(float(s), float(d)) for (s, d), hit in zip(scenes, collided, strict=True) if hit]
+
+
 def yield_required_scenes(
-    scenes: list[Scene], config: dict | None = None, *, speed_kmh: float = CRUISE_KMH, cache: bool = True
+    scenes: list[Scene],
+    config: dict | None = None,
+    *,
+    speed_kmh: float = CRUISE_KMH,
+    cache: bool = True,
+    env_impl: str = "batched",
 ) -> list[Scene]:
     """The scenes of ``scenes`` in which ``cruise(speed_kmh)`` collides, in grid order, for the env built
-    from ``config`` (overrides of the default config); cached in memory and on disk unless ``cache=False``."""
+    from ``config`` (overrides of the default config); cached in memory and on disk unless ``cache=False``.
+    ``env_impl``: where a missing result is computed (the batched simulation, or ``"highway"``: the same scenes);
+    the cache does not depend on it."""
     scenes = [(float(s), float(d)) for s, d in scenes]
     if not cache:
-        return cruise_collisions(scenes, config, speed_kmh)
+        return cruise_collisions(scenes, config, speed_kmh, env_impl)
     key = cache_key(scenes, config, speed_kmh)
     if key in _memory:
         return list(_memory[key])
@@ -98,7 +137,7 @@ def yield_required_scenes(
     except (OSError, ValueError, KeyError, TypeError):
         result = None
     if result is None:
-        result = cruise_collisions(scenes, config, speed_kmh)
+        result = cruise_collisions(scenes, config, speed_kmh, env_impl)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as tmp:
