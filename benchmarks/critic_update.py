@@ -154,7 +154,6 @@ def density_rows(rows, circuit, n_inputs, repeats) -> list[dict]:
             ref.name,
             PennyLaneEngine(ref.engine.noise, merge_rotations=merge, mixed="default.mixed"),
             shots=ref.shots,
-            gate_error=ref.gate_error,
             seed=0,
         )
         seconds, circuits = qnav_update(kwargs, "parameter-shift", circuit, n_inputs, repeats, backend)

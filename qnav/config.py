@@ -5,7 +5,8 @@ Each field of :class:`TrainConfig` carries its default, its help text and its ac
 CleanRL's ``Args`` dataclass: one declaration gives flag, default and help), and
 :meth:`TrainConfig.validate` checks every rule, so the API and the command line accept exactly the
 same settings. Choices come from the modules that define them (``BACKENDS``, ``DIFF_METHODS``,
-``ENGINES``, ``GateError.TARGETS``), never re-typed here.
+``ENGINES``), never re-typed here; the noise settings are not typed here at all: each is declared
+once with its noise model (:meth:`qnav.noise.Noise.options`) and becomes a field here.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from .critic import INPUT_NORMS
 from .envs.env_config import ENV_IMPLS
 from .gradients import DEFAULT_EPSILON
 from .mitigation import MITIGATION_CHOICES, parse_scales
-from .noise import GateError
+from .noise import Noise
 from .scene_sampling import SCENE_SAMPLING
 from .shaping import SHAPINGS
 
@@ -41,6 +42,8 @@ TRAINING_ENV = {"policy_frequency": 5, "max_steps": 125, "max_speed_kmh": 50.0}
 RETURN_NORMALIZATIONS = ("running", "episode", "none")
 # torch.manual_seed accepts seeds in [0, 2**64)
 SEED_LIMIT = 2**64
+# the noise settings of qnav train: every noise model's options but the API-only ones (gate_times)
+NOISE_OPTIONS = tuple(o for o in Noise.options() if o.cli)
 
 
 def _default(name: str):
@@ -90,26 +93,22 @@ class TrainConfig:
     backend: str = setting("exact", "quantum backend (base noise model)", quantum=True, choices=BACKENDS)
     engine: str = setting("pennylane", "simulator that executes the circuit", quantum=True, choices=tuple(ENGINES))
     diff_method: str = setting("backprop", "gradient method of the quantum critic", quantum=True, choices=DIFF_METHODS)
-    shots: int | None = setting(None, "shots per circuit (none: exact expectation values)", quantum=True, min=1)
-    p1: float | None = setting(None, "one-qubit depolarizing strength (none: 0.001)", quantum=True)
-    p2: float | None = setting(None, "two-qubit depolarizing strength (none: 0.01)", quantum=True)
-    gate_error: float | None = setting(None, "over-rotation strength (gate error)", quantum=True)
-    gate_error_targets: str = setting(
-        "ansatz", "gates the gate error perturbs", quantum=True, choices=GateError.TARGETS
-    )
-    device: str | None = setting(None, "device snapshot for --backend device", quantum=True)
     runtime_mode: str | None = setting(
         None, "IBM runtime execution mode, --engine runtime only (none: job)", quantum=True, choices=RUNTIME_MODES
     )
-    device_noise: str = setting(
-        "gate,readout,thermal", "parts of the device snapshot's noise (--backend device)", quantum=True
-    )
-    # hardware noise as separable parts (qnav.noise), modifiers on any base
-    t1: float | None = setting(None, "thermal relaxation T1 in seconds after every gate (with --t2)", quantum=True)
-    t2: float | None = setting(None, "thermal relaxation T2 in seconds (T2 <= 2 T1)", quantum=True)
-    amplitude_damping: float | None = setting(None, "amplitude damping gamma after every gate", quantum=True)
-    phase_damping: float | None = setting(None, "phase damping gamma after every gate", quantum=True)
-    readout_error: str | None = setting(None, "readout bit flips: p, or p01,p10", quantum=True)
+    shots: int | None = setting(None, "shots per circuit (none: exact expectation values)", quantum=True, min=1)
+    # the noise settings (device, device_noise, p1, p2, gate_error, gate_error_targets, t1, t2, amplitude_damping,
+    # phase_damping, readout_error), each declared once with its noise model (NOISE_OPTIONS): a field each, here
+    for _option in NOISE_OPTIONS:
+        __annotations__[_option.name] = _option.kind.__name__ + (" | None" if _option.default is None else "")
+        vars()[_option.name] = setting(
+            _option.default,
+            _option.help,
+            quantum=True,
+            **({"choices": _option.choices} if _option.choices else {}),
+            **_option.rules,
+        )
+    del _option
     # hardware-frugal gradients and error mitigation (qnav.gradients, qnav.mitigation)
     spsa_directions: int = setting(
         1, "SPSA: random directions per input, 1 + 2K circuits per input (--diff-method spsa)", quantum=True, min=1
@@ -306,26 +305,17 @@ class TrainConfig:
             raise ConfigError("shaping_scale", "shaping_scale applies only with a shaping (--shaping ttc)")
 
     def backend_options(self) -> dict:
-        """The keyword arguments of ``make_backend(self.backend, ...)`` for this run."""
-        device = {"device": self.device} if self.device is not None else {}
+        """The keyword arguments of ``make_backend(self.backend, ...)`` for this run: engine, shots, seed,
+        the engine option ``runtime_mode`` if set, and every noise setting (:data:`NOISE_OPTIONS`)."""
+        options = {"engine": self.engine, "shots": self.shots, "seed": self.seed}
         if self.runtime_mode is not None:  # an engine option: only engine 'runtime' takes it (_check_backend)
-            device["runtime_mode"] = self.runtime_mode
-        return dict(
-            device_noise=self.device_noise,
-            t1=self.t1,
-            t2=self.t2,
-            amplitude_damping=self.amplitude_damping,
-            phase_damping=self.phase_damping,
-            readout_error=_readout_error(self.readout_error),
-            engine=self.engine,
-            shots=self.shots,
-            p1=self.p1,
-            p2=self.p2,
-            gate_error=self.gate_error,
-            gate_error_targets=self.gate_error_targets,
-            seed=self.seed,
-            **device,
-        )
+            options["runtime_mode"] = self.runtime_mode
+        for option in NOISE_OPTIONS:
+            try:
+                options[option.name] = option.to_backend(getattr(self, option.name))
+            except ValueError as err:
+                raise ConfigError(option.name, str(err)) from None
+        return options
 
     def _check_frugal(self) -> None:
         """SPSA settings need ``diff_method="spsa"``, ZNE scales need ZNE, and the scales must parse."""
@@ -426,19 +416,6 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown config keys {unknown}; valid: {sorted(names)}")
         return cls(**data)
-
-
-def _readout_error(text: str | None):
-    """``"p"`` -> ``p``, ``"p01,p10"`` -> ``(p01, p10)`` (``make_backend``'s ``readout_error``)."""
-    if text is None:
-        return None
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise ConfigError("readout_error", f"readout_error must be p or p01,p10 (numbers), got {text!r}") from None
-    if len(values) not in (1, 2):
-        raise ConfigError("readout_error", f"readout_error must be p or p01,p10 (1 or 2 numbers), got {text!r}")
-    return values[0] if len(values) == 1 else values
 
 
 def field_type(annotation) -> tuple[type, bool]:

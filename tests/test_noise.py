@@ -314,7 +314,6 @@ def test_merged_rotations_unchanged(kwargs):
     plain = Backend(
         merged.name,
         PennyLaneEngine(merged.engine.noise, merge_rotations=False, mixed="default.mixed"),
-        gate_error=merged.gate_error,
         seed=1,
     )
     for method in ("backprop", "parameter-shift"):

@@ -75,8 +75,7 @@ def _outcome_run(backend, circuit):
     dep = backend.engine.noise.depolarizing
 
     def run(batch):
-        if backend.gate_error is not None and backend.gate_error.eps > 0:
-            batch = backend.gate_error.perturb(batch, circuit.angle_mask(backend.gate_error.targets), backend.rng)
+        batch = backend.perturb_angles(circuit, batch)  # the angle errors (gate error), as execute() applies them
         p = outcome_probabilities(circuit, batch, dep)
         if backend.shots is not None:
             p = p.clamp_min(0.0)

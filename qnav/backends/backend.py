@@ -1,5 +1,5 @@
-"""The middle layer: :class:`Backend`, an engine plus the shots, gate error and seed that define
-what "running the circuit" means.
+"""The middle layer: :class:`Backend`, an engine plus the shots and seed that define what "running
+the circuit" means; the angle errors of its noise (gate error) perturb each batch before the engine runs it.
 
 The split follows PennyLane's tapes-vs-devices idea: :class:`qnav.QIDEP`
 describes the circuit once, an :class:`Engine` only executes batches of angles,
@@ -16,7 +16,6 @@ import torch
 
 from ..circuit import QIDEP
 from ..gradients import Rule, make_rule, rule_expvals
-from ..noise import GateError
 from .engine import CIRCUIT_METHODS, DIFF_METHODS, Engine, Stats
 
 
@@ -28,29 +27,30 @@ def method_reason(engine: type[Engine] | Engine, method: str, *, shots: int | No
 
 
 class Backend:
-    """A ready-to-run configuration: engine, shots, gate error and random stream.
+    """A ready-to-run configuration: engine (with its :class:`~qnav.noise.Noise`), shots and random stream.
 
     Build one with :func:`qnav.make_backend`. All random draws (gate error,
     shot sampling) come from one ``numpy`` generator seeded by ``seed``.
     """
 
-    def __init__(
-        self,
-        name: str,
-        engine: Engine,
-        *,
-        shots: int | None = None,
-        gate_error: GateError | None = None,
-        seed: int | None = None,
-    ):
+    def __init__(self, name: str, engine: Engine, *, shots: int | None = None, seed: int | None = None):
         self.name = name
         self.engine = engine
         self.shots = shots
-        self.gate_error = gate_error
         self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.stats = Stats()
         self.meter = None  # estimated QPU time of what ran (make_backend sets one for backend 'device')
+
+    @property
+    def noise(self):
+        """The :class:`~qnav.noise.Noise` the engine simulates and the angle errors this backend applies."""
+        return self.engine.noise
+
+    @property
+    def gate_error(self):
+        """The paper's over-rotation (:class:`qnav.noise.GateError`), or None."""
+        return self.noise.gate_error
 
     # -- validity ------------------------------------------------------------------
     @property
@@ -91,9 +91,7 @@ class Backend:
         """Run several ``(circuit, angles)`` batches in ONE engine call (one submission; on a QPU one
         job up to the job limits): a ``[B_i, n]`` result per item. Counted as one call in ``stats``,
         and costed by ``meter`` (a :class:`qnav.backends.qpu_time.QPUMeter`, set for backend ``device`` with shots)."""
-        items = list(items)
-        if self.gate_error is not None and self.gate_error.eps > 0:
-            items = [(c, self.gate_error.perturb(a, c.angle_mask(self.gate_error.targets), self.rng)) for c, a in items]
+        items = [(c, self.perturb_angles(c, a)) for c, a in items]
         outs = self.engine.run_many(items, shots=self.shots, rng=self.rng, diff_method=diff_method)
         batch = sum(a.shape[0] for _, a in items)
         self.stats.calls += 1
@@ -102,6 +100,13 @@ class Backend:
         if self.meter is not None:
             self.meter.record([(c, a.shape[0]) for c, a in items], self.shots)
         return [o.reshape(a.shape[0], c.n_qubits).to(a.dtype) for o, (c, a) in zip(outs, items, strict=True)]
+
+    def perturb_angles(self, circuit: QIDEP, angles: torch.Tensor) -> torch.Tensor:
+        """The angles ``[B, G]`` as executed: each angle error of the noise in turn (gate error), each row
+        drawn independently from the backend's generator, so each row is one circuit execution."""
+        for error in self.noise.angle_errors:
+            angles = error.perturb_angles(circuit, angles, self.rng)
+        return angles
 
     def expvals(self, circuit: QIDEP, x: torch.Tensor, w: torch.Tensor, diff_method="parameter-shift") -> torch.Tensor:
         """``<Z_j>`` for each input row: ``[B, n]``, differentiable in ``x`` and ``w``.
@@ -128,46 +133,14 @@ class Backend:
 
     # -- description ---------------------------------------------------------------
     def config(self) -> dict:
-        noise = self.engine.noise
-        dep = noise.depolarizing
-        ge = self.gate_error
-        config = {
-            "backend": self.name,
-            "engine": self.engine.name,
-            "shots": self.shots,
-            "p1": dep.p1 if dep else None,
-            "p2": dep.p2 if dep else None,
-            "gate_error": ge.eps if ge else None,
-            "gate_error_targets": ge.targets if ge else None,
-            "t1": noise.thermal.t1 if noise.thermal else None,
-            "t2": noise.thermal.t2 if noise.thermal else None,
-            "gate_times": list(noise.thermal.gate_times) if noise.thermal else None,
-            "amplitude_damping": noise.amplitude_damping.gamma if noise.amplitude_damping else None,
-            "phase_damping": noise.phase_damping.gamma if noise.phase_damping else None,
-            "readout_error": [noise.readout.p01, noise.readout.p10] if noise.readout else None,
-            "seed": self.seed,
-        }
-        if noise.device is not None:
-            config["device"] = noise.device
-            config["device_noise"] = list(noise.device_noise)
-        return {**config, **self.engine.option_values}
+        """Every setting: name, engine, shots, each noise setting (:meth:`qnav.noise.Noise.settings`), seed,
+        and the engine options that differ from their defaults."""
+        head = {"backend": self.name, "engine": self.engine.name, "shots": self.shots}
+        return {**head, **self.noise.settings(), "seed": self.seed, **self.engine.option_values}
 
     def describe(self) -> str:
-        extras = []
-        if self.shots is not None:
-            extras.append(f"shots={self.shots}")
-        if self.gate_error is not None:
-            extras.append(f"gate_error={self.gate_error.eps}")
-        noise = self.engine.noise
-        if noise.thermal is not None:
-            extras.append(f"t1={noise.thermal.t1:g}, t2={noise.thermal.t2:g}")
-        for label, channel in (("amplitude_damping", noise.amplitude_damping), ("phase_damping", noise.phase_damping)):
-            if channel is not None:
-                extras.append(f"{label}={channel.gamma:g}")
-        if noise.readout is not None:
-            extras.append(f"readout_error=({noise.readout.p01:g}, {noise.readout.p10:g})")
-        if noise.device is not None:
-            extras.append(f"device={noise.device}[{','.join(noise.device_noise)}]")
+        extras = [f"shots={self.shots}"] if self.shots is not None else []
+        extras += self.noise.labels()
         return f"backend {self.name!r} on engine {self.engine.name!r}" + (f" ({', '.join(extras)})" if extras else "")
 
     def __repr__(self) -> str:

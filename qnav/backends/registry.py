@@ -26,18 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..noise import (
-    DEVICE_NOISE,
-    GATE_TIMES,
-    AmplitudeDamping,
-    Depolarizing,
-    GateError,
-    Noise,
-    PhaseDamping,
-    ReadoutError,
-    ThermalRelaxation,
-    check_device_noise,
-)
+from ..noise import DEVICE_NOISE, Noise
 from .backend import Backend, method_reason
 from .engine import DIFF_METHODS, Engine
 from .snapshot import DEFAULT_SNAPSHOT, check_snapshot
@@ -46,15 +35,8 @@ BASES = ("exact", "depolarizing", "device")
 # Accepted names that mean a base plus a modifier.
 ALIASES = {"shots": "exact", "gate-error": "exact"}
 BACKENDS = ("exact", "shots", "depolarizing", "gate-error", "device")
-# Modifiers beyond the base; "t1/t2" is thermal relaxation (t1= and t2= together).
-MODIFIERS = ("shots", "gate_error", "readout_error", "t1/t2", "amplitude_damping", "phase_damping")
-# Example strengths for the capability rows of the channel modifiers.
-_CAPABILITY_MODIFIERS = {
-    "readout_error": {"readout_error": 0.01},
-    "t1/t2": {"t1": 1e-4, "t2": 1e-4},
-    "amplitude_damping": {"amplitude_damping": 3e-4},
-    "phase_damping": {"phase_damping": 3e-4},
-}
+# Modifiers beyond the base: shots, and every noise part that is not a base's own (qnav.noise.Noise.PARTS)
+MODIFIERS = ("shots", *(part.name() for part in Noise.PARTS if part.BASES != ("depolarizing",)))
 # Engine name -> (module, class); imported on first use (the Aer engine pulls in Qiskit).
 ENGINES = {
     "pennylane": ("qnav.backends.pennylane", "PennyLaneEngine"),
@@ -95,7 +77,6 @@ class BackendSpec:
     engine: str
     noise: Noise
     shots: int | None = None
-    gate_error: GateError | None = None
     seed: int | None = None
     options: dict = field(default_factory=dict)
 
@@ -114,26 +95,19 @@ def check_backend(
     engine: str = "pennylane",
     diff_method: str | None = None,
     shots: int | None = None,
-    p1: float | None = None,
-    p2: float | None = None,
-    gate_error: float | None = None,
-    gate_error_targets: str = "ansatz",
+    seed: int | None = None,
+    noise: Noise | None = None,
     device: str | None = None,
     device_noise=DEVICE_NOISE,
-    t1: float | None = None,
-    t2: float | None = None,
-    gate_times: tuple[float, float] = GATE_TIMES,
-    amplitude_damping: float | None = None,
-    phase_damping: float | None = None,
-    readout_error=None,
-    seed: int | None = None,
-    **engine_options,
+    **settings,
 ) -> BackendSpec:
     """Check a backend configuration (and ``diff_method``, if given) without building any engine.
 
     Takes :func:`make_backend`'s arguments; raises ``ValueError`` (``TypeError`` for a
     non-number strength) naming the bad setting and what is accepted; returns the
-    checked :class:`BackendSpec`.
+    checked :class:`BackendSpec`. ``settings``: the noise settings (:meth:`qnav.noise.Noise.options`)
+    and the engine's options (``Engine.options``); or ``noise``, a :class:`~qnav.noise.Noise` as
+    :meth:`Noise.of <qnav.noise.Noise.of>` builds it, in place of the noise settings.
     """
     if not isinstance(name, str) or name not in BACKENDS:
         raise ValueError(f"unknown backend {name!r}; valid: {', '.join(BACKENDS)}")
@@ -145,6 +119,9 @@ def check_backend(
             f"backend {name!r} is not available on engine {engine!r}; "
             f"engines that run it: {', '.join(supporting) or 'none installed'}"
         )
+    noise_names = {o.name for o in Noise.options()}
+    noise_settings = {k: v for k, v in settings.items() if k in noise_names}
+    engine_options = {k: v for k, v in settings.items() if k not in noise_names}
     cls.check_options(engine_options)
     if shots is not None:
         if isinstance(shots, bool) or not isinstance(shots, (int, np.integer)) or shots < 1:
@@ -155,43 +132,16 @@ def check_backend(
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
         raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
 
-    if (p1 is not None or p2 is not None) and base != "depolarizing":
-        raise ValueError(f"p1/p2 set the depolarizing strength and apply only to backend 'depolarizing', not {name!r}")
-    depolarizing = None
-    if base == "depolarizing":
-        defaults = Depolarizing()
-        depolarizing = Depolarizing(defaults.p1 if p1 is None else p1, defaults.p2 if p2 is None else p2)
-    if device is not None and base != "device":
-        raise ValueError(f"device={device!r} applies only to backend 'device', not {name!r}")
-    if base == "device":
-        # an engine may accept more than the offline snapshots (runtime: IBM backend names)
-        device = getattr(cls, "check_device", check_snapshot)(DEFAULT_SNAPSHOT if device is None else device)
-    device_noise = check_device_noise(device_noise)
-    if base != "device" and device_noise != DEVICE_NOISE:
-        raise ValueError(f"device_noise applies only to backend 'device', not {name!r}")
-    if (t1 is None) != (t2 is None):
-        raise ValueError(f"t1 and t2 set thermal relaxation together; got t1={t1!r}, t2={t2!r}")
-    relaxation = {"t1/t2": t1, "amplitude_damping": amplitude_damping, "phase_damping": phase_damping}
-    given = [k for k, v in relaxation.items() if v is not None]
-    if base == "device" and given:
-        raise ValueError(
-            f"{given[0]} does not apply to backend 'device': the snapshot brings its own relaxation "
-            f"(choose its parts with device_noise={DEVICE_NOISE})"
-        )
-    thermal = ThermalRelaxation(t1, t2, gate_times) if t1 is not None else None
-    if thermal is None and gate_times != GATE_TIMES:
-        raise ValueError("gate_times set the durations of thermal relaxation and need t1= and t2=")
-    damping = AmplitudeDamping(amplitude_damping) if amplitude_damping is not None else None
-    dephasing = PhaseDamping(phase_damping) if phase_damping is not None else None
-    readout = ReadoutError.of(readout_error) if readout_error is not None else None
-    if name == "gate-error" and gate_error is None:
-        gate_error = GateError().eps
-    error = GateError(gate_error, gate_error_targets) if gate_error is not None else None
-    if error is None and gate_error_targets not in GateError.TARGETS:
-        raise ValueError(f"gate_error_targets must be one of {GateError.TARGETS}, got {gate_error_targets!r}")
-
-    noise = Noise(depolarizing, thermal, damping, dephasing, readout, device, device_noise)
-    spec = BackendSpec(name, base, engine, noise, shots, error, seed, dict(engine_options))
+    if noise is None:
+        if base == "device":
+            # an engine may accept more than the offline snapshots (runtime: IBM backend names)
+            device = getattr(cls, "check_device", check_snapshot)(DEFAULT_SNAPSHOT if device is None else device)
+        noise = Noise.of(name, base, device=device, device_noise=device_noise, **noise_settings)
+    elif noise_settings or device is not None or device_noise != DEVICE_NOISE:
+        raise ValueError(f"give noise= or noise settings, not both (got noise= and {sorted(noise_settings)})")
+    elif not isinstance(noise, Noise):
+        raise TypeError(f"noise must be a qnav.noise.Noise (Noise.of(...)), got {type(noise).__name__}")
+    spec = BackendSpec(name, base, engine, noise, shots, seed, dict(engine_options))
     if diff_method is not None:
         reason = spec.reason(diff_method)
         if reason is not None:
@@ -217,7 +167,7 @@ def make_backend(name: str, **settings) -> Backend:
     """
     spec = check_backend(name, **settings)
     engine = engine_class(spec.engine)(spec.noise, **spec.options)
-    backend = Backend(spec.name, engine, shots=spec.shots, gate_error=spec.gate_error, seed=spec.seed)
+    backend = Backend(spec.name, engine, shots=spec.shots, seed=spec.seed)
     if spec.base == "device" and spec.shots is not None:
         from .qpu_time import QPUMeter
 
@@ -237,7 +187,7 @@ def capabilities() -> list[dict]:
     """
     rows = []
     entries = [(name, name, {}) for name in BACKENDS]
-    entries += [(f"exact+{m}", "exact", kwargs) for m, kwargs in _CAPABILITY_MODIFIERS.items()]
+    entries += [(f"exact+{part.name()}", "exact", part.EXAMPLE) for part in Noise.PARTS if part.EXAMPLE is not None]
     for engine, cls in installed_engines().items():
         for label, name, kwargs in entries:
             base = ALIASES.get(name, name)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._checks import check_number
+from .part import Option, Part
 
 PAULIS = (
     np.eye(2, dtype=complex),
@@ -24,11 +25,36 @@ PAULIS = (
 
 
 @dataclass(frozen=True)
-class Depolarizing:
+class Depolarizing(Part):
     """Depolarizing error after every gate (Qiskit's ``lam`` convention)."""
 
     p1: float = 0.001
     p2: float = 0.01
+
+    FIELD = "depolarizing"
+    OPTIONS = (
+        Option("p1", "one-qubit depolarizing strength (none: 0.001)"),
+        Option("p2", "two-qubit depolarizing strength (none: 0.01)"),
+    )
+    BASES = ("depolarizing",)
+    SUMMARY = "`depolarizing` base: `lam` after every one-qubit gate (`p1`) and two-qubit gate (`p2`)"
+
+    @classmethod
+    def from_settings(cls, backend, base, p1=None, p2=None):
+        """The ``depolarizing`` base always has one (the defaults where ``p1``/``p2`` are None)."""
+        if base != "depolarizing":
+            if p1 is not None or p2 is not None:
+                raise ValueError(
+                    f"p1/p2 set the depolarizing strength and apply only to backend 'depolarizing', not {backend!r}"
+                )
+            return None
+        return cls(cls.p1 if p1 is None else p1, cls.p2 if p2 is None else p2)
+
+    def settings(self) -> dict:
+        return {"p1": self.p1, "p2": self.p2}
+
+    def label(self) -> None:
+        return None  # the backend's name says it
 
     def __post_init__(self):
         # lam may go up to 4^n / (4^n - 1) (the fully depolarizing point is lam = 1).

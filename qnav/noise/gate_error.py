@@ -13,10 +13,11 @@ import numpy as np
 import torch
 
 from ._checks import check_number
+from .part import Option, Part
 
 
 @dataclass(frozen=True)
-class GateError:
+class GateError(Part):
     """Angle-proportional over-rotation ``t -> t + eps * t * delta``, ``delta ~ U(0, 1)``.
 
     ``targets="ansatz"`` perturbs the trainable rotations only (as the authors'
@@ -27,6 +28,39 @@ class GateError:
     targets: str = "ansatz"
 
     TARGETS = ("ansatz", "all")
+    FIELD = "gate_error"
+    OPTIONS = (
+        Option("gate_error", "over-rotation strength (gate error)"),
+        Option("gate_error_targets", "gates the gate error perturbs", kind=str, default="ansatz", choices=TARGETS),
+    )
+    ACTS_ON = "angles"
+    SUMMARY = (
+        "the paper's over-rotation: each rotation angle `t` executed as `t + eps t delta`, `delta ~ U(0, 1)` per "
+        'gate per execution; ansatz rotations only (`gate_error_targets="all"`: every rotation)'
+    )
+
+    @classmethod
+    def from_settings(cls, backend, base, gate_error=None, gate_error_targets=None):
+        """Backend ``gate-error`` is ``exact`` with ``gate_error=0.01`` unless given."""
+        targets = "ansatz" if gate_error_targets is None else gate_error_targets
+        if backend == "gate-error" and gate_error is None:
+            gate_error = cls.eps
+        if gate_error is None:
+            if targets not in cls.TARGETS:
+                raise ValueError(f"gate_error_targets must be one of {cls.TARGETS}, got {targets!r}")
+            return None
+        return cls(gate_error, targets)
+
+    def settings(self) -> dict:
+        return {"gate_error": self.eps, "gate_error_targets": self.targets}
+
+    def label(self) -> str:
+        return f"gate_error={self.eps}"
+
+    def perturb_angles(self, circuit, angles: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
+        if self.eps == 0:  # nothing drawn: the stream is the one without gate error
+            return angles
+        return self.perturb(angles, circuit.angle_mask(self.targets), rng)
 
     def __post_init__(self):
         # Finite: an infinite eps would turn every perturbed angle into inf and the outputs into NaN.

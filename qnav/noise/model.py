@@ -1,49 +1,37 @@
-"""What an engine must simulate: the noise models a backend carries, composed.
+"""What an engine must simulate: the noise models a backend carries, composed, and the one place
+that lists them.
 
-:class:`Noise` is data: the registry builds it from ``make_backend``'s base
-model and modifiers, and every engine reads the same object. Gate error is not
-part of it: it perturbs the angle batch before any engine sees it
-(:class:`qnav.noise.GateError`, held by the backend).
+:class:`Noise` is data: :meth:`Noise.of` builds it from ``make_backend``'s base model and noise
+settings, and every engine reads the same object. Each part declares its own settings
+(:class:`qnav.noise.part.Part`); :attr:`Noise.PARTS` lists the parts, and everything that names a
+noise setting (``make_backend``, ``Backend.config()`` and ``describe()``, ``TrainConfig``,
+``qnav train``'s flags, the README's noise table) is derived from there. A new part is its module
+(a :class:`~qnav.noise.part.Part` with its ``OPTIONS``) and one field plus one ``PARTS`` entry here;
+a part that acts on the angle batch (``ACTS_ON = "angles"``) needs nothing else.
 
-Order of composition, on the qubits of every gate: the gate, then depolarizing,
-then thermal relaxation, then amplitude damping, then phase damping; readout
-error acts on the outcome probabilities at the end. For ``device``, the
-snapshot's noise comes in three parts (:data:`DEVICE_NOISE`), any subset of which
-applies: ``"gate"`` (each gate's depolarizing error), ``"thermal"`` (relaxation
-for each gate's duration with each qubit's T1, T2) and ``"readout"`` (each
-qubit's two measured assignment errors), as qiskit-ibm-runtime's local testing
-mode builds them from the snapshot's properties (:mod:`qnav.backends.snapshot`);
-a ``readout_error`` modifier then flips bits after the device's own readout.
+Order of composition, on the qubits of every gate: the gate, then depolarizing, then thermal
+relaxation, then amplitude damping, then phase damping; readout error acts on the outcome
+probabilities at the end. Angle errors (gate error) perturb the angle batch before any engine sees it,
+in the order of :attr:`Noise.PARTS`. For ``device``, the snapshot's noise comes in three parts
+(:data:`DEVICE_NOISE`, :mod:`qnav.noise.device`); a ``readout_error`` modifier then flips bits after
+the device's own readout.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from . import device as _device
 from .depolarizing import Depolarizing
+from .device import DEVICE_NOISE, check_device_noise
+from .gate_error import GateError
 from .readout import ReadoutError
 from .relaxation import AmplitudeDamping, PhaseDamping, ThermalRelaxation
-
-DEVICE_NOISE = ("gate", "readout", "thermal")
-
-
-def check_device_noise(parts) -> tuple[str, ...]:
-    """``parts`` (a string "gate,readout" or an iterable) as a sorted tuple of :data:`DEVICE_NOISE` names."""
-    if isinstance(parts, str):
-        parts = [p.strip() for p in parts.split(",") if p.strip()]
-    try:
-        parts = tuple(parts)
-    except TypeError:
-        raise ValueError(f"device_noise must be a subset of {DEVICE_NOISE}, got {parts!r}") from None
-    bad = [p for p in parts if p not in DEVICE_NOISE]
-    if bad:
-        raise ValueError(f"device_noise part {bad[0]!r} is not one of {', '.join(DEVICE_NOISE)}")
-    return tuple(p for p in DEVICE_NOISE if p in parts)
 
 
 @dataclass(frozen=True)
 class Noise:
-    """The noise of one backend, besides gate error.
+    """The noise of one backend: one field per part of :attr:`PARTS` (None: absent).
 
     ``device``: the name of an IBM device snapshot whose calibrated noise applies
     (``device_noise``: which parts); the circuit then runs transpiled to that
@@ -51,12 +39,70 @@ class Noise:
     """
 
     depolarizing: Depolarizing | None = None
+    gate_error: GateError | None = None
     thermal: ThermalRelaxation | None = None
     amplitude_damping: AmplitudeDamping | None = None
     phase_damping: PhaseDamping | None = None
     readout: ReadoutError | None = None
     device: str | None = None
     device_noise: tuple[str, ...] = DEVICE_NOISE
+
+    # every part, in the order its settings are listed and its angle errors are applied
+    PARTS = (Depolarizing, GateError, ThermalRelaxation, AmplitudeDamping, PhaseDamping, ReadoutError)
+
+    @classmethod
+    def options(cls) -> tuple:
+        """Every noise setting (:class:`qnav.noise.part.Option`): the device base's, then each part's."""
+        return (*_device.OPTIONS, *(o for part in cls.PARTS for o in part.OPTIONS))
+
+    @classmethod
+    def of(cls, backend: str = "exact", base: str | None = None, *, device=None, device_noise=DEVICE_NOISE, **settings):
+        """The noise of backend ``backend`` (base model ``base``, by default ``backend`` itself) with these
+        settings (each part's options; None or absent: not set). ``device`` must already be checked by
+        the engine that runs it; ``device_noise`` is checked here. Raises ``ValueError`` naming a setting
+        that does not apply to the base, ``TypeError`` for an unknown one."""
+        base = backend if base is None else base
+        known = {o.name for part in cls.PARTS for o in part.OPTIONS}
+        unknown = sorted(set(settings) - known)
+        if unknown:
+            raise TypeError(f"unknown noise setting(s) {unknown}; valid: {', '.join(o.name for o in cls.options())}")
+        if device is not None and base != "device":
+            raise ValueError(f"device={device!r} applies only to backend 'device', not {backend!r}")
+        device_noise = check_device_noise(device_noise)
+        if base != "device" and device_noise != DEVICE_NOISE:
+            raise ValueError(f"device_noise applies only to backend 'device', not {backend!r}")
+        parts = {
+            part.FIELD: part.from_settings(backend, base, **{o.name: settings.get(o.name) for o in part.OPTIONS})
+            for part in cls.PARTS
+        }
+        return cls(**parts, device=device, device_noise=device_noise)
+
+    def parts(self) -> list:
+        """The parts present, in :attr:`PARTS` order."""
+        return [p for p in (getattr(self, part.FIELD) for part in self.PARTS) if p is not None]
+
+    def settings(self) -> dict:
+        """Every part's settings (None for an absent part's), then ``device`` and ``device_noise`` for
+        a device: what ``Backend.config()`` records."""
+        out = {}
+        for part in self.PARTS:
+            present = getattr(self, part.FIELD)
+            out.update(present.settings() if present is not None else dict.fromkeys(o.name for o in part.OPTIONS))
+        if self.device is not None:
+            out.update(device=self.device, device_noise=list(self.device_noise))
+        return out
+
+    def labels(self) -> list[str]:
+        """The parts of ``Backend.describe()``."""
+        out = [label for label in (p.label() for p in self.parts()) if label is not None]
+        if self.device is not None:
+            out.append(f"device={self.device}[{','.join(self.device_noise)}]")
+        return out
+
+    @property
+    def angle_errors(self) -> tuple:
+        """The parts that perturb the angle batch before any engine sees it (gate error)."""
+        return tuple(p for p in self.parts() if p.ACTS_ON == "angles")
 
     @property
     def channels(self) -> tuple:
@@ -78,3 +124,6 @@ class Noise:
         device snapshot always runs as a density matrix.
         """
         return bool(self.channels) or self.device is not None
+
+
+__all__ = ["Noise"]

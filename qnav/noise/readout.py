@@ -15,14 +15,46 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._checks import check_number
+from .part import Option, Part
+
+
+def parse_readout(text: str):
+    """``"p"`` -> ``p``, ``"p01,p10"`` -> ``(p01, p10)``: ``--readout-error`` as ``make_backend`` takes it."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"readout_error must be p or p01,p10 (numbers), got {text!r}") from None
+    if len(values) not in (1, 2):
+        raise ValueError(f"readout_error must be p or p01,p10 (1 or 2 numbers), got {text!r}")
+    return values[0] if len(values) == 1 else values
 
 
 @dataclass(frozen=True)
-class ReadoutError:
+class ReadoutError(Part):
     """Independent bit flips at measurement: ``p01`` (0 read as 1), ``p10`` (1 read as 0)."""
 
     p01: float
     p10: float | None = None
+
+    FIELD = "readout"
+    OPTIONS = (Option("readout_error", "readout bit flips: p, or p01,p10", kind=str, parse=parse_readout),)
+    ACTS_ON = "readout"
+    SUMMARY = (
+        "`readout_error=p` or `(p01, p10)`: each measured bit flips, 0 read as 1 with `p01`, 1 read as 0 with "
+        "`p10`, on the outcome probabilities (exact on every engine, with or without shots): "
+        "`<Z> -> (1 - p01 - p10) <Z> + (p10 - p01)`"
+    )
+    EXAMPLE = {"readout_error": 0.01}
+
+    @classmethod
+    def from_settings(cls, backend, base, readout_error=None):
+        return None if readout_error is None else cls.of(readout_error)
+
+    def settings(self) -> dict:
+        return {"readout_error": [self.p01, self.p10]}
+
+    def label(self) -> str:
+        return f"readout_error=({self.p01:g}, {self.p10:g})"
 
     def __post_init__(self):
         p01 = check_number("readout_error p01", self.p01, 0.0, 1.0)

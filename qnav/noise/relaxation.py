@@ -26,18 +26,67 @@ import math
 from dataclasses import dataclass
 
 from ._checks import check_number
+from .device import DEVICE_NOISE
+from .part import Option, Part
 
 # (one-qubit gate, two-qubit gate) durations in seconds: FakeManilaV2's sx and cx(0, 1).
 GATE_TIMES = (35.56e-9, 277.3e-9)
+# the bases a relaxation modifier applies to: a device snapshot brings its own relaxation
+RELAXATION_BASES = ("exact", "depolarizing")
+
+
+class _Relaxation(Part):
+    BASES = RELAXATION_BASES
+
+    @classmethod
+    def refusal(cls, setting: str, backend: str) -> str:
+        return (
+            f"{setting} does not apply to backend 'device': the snapshot brings its own relaxation "
+            f"(choose its parts with device_noise={DEVICE_NOISE})"
+        )
 
 
 @dataclass(frozen=True)
-class ThermalRelaxation:
+class ThermalRelaxation(_Relaxation):
     """Thermal relaxation with times ``t1``, ``t2`` (seconds) for each gate's duration."""
 
     t1: float
     t2: float
     gate_times: tuple[float, float] = GATE_TIMES
+
+    FIELD = "thermal"
+    OPTIONS = (
+        Option("t1", "thermal relaxation T1 in seconds after every gate (with --t2)"),
+        Option("t2", "thermal relaxation T2 in seconds (T2 <= 2 T1)"),
+        Option(
+            "gate_times", "(one-qubit, two-qubit) gate durations in seconds", kind=tuple, default=GATE_TIMES, cli=False
+        ),
+    )
+    SUMMARY = (
+        "thermal relaxation after every gate, on its qubits, for that gate's duration (seconds; `T2 <= 2 T1`; "
+        "`gate_times` default 35.56 ns per one-qubit and 277.3 ns per two-qubit gate, FakeManilaV2's `sx` and "
+        "`cx(0, 1)`); Aer's `thermal_relaxation_error`, PennyLane's `ThermalRelaxationError`"
+    )
+    EXAMPLE = {"t1": 1e-4, "t2": 1e-4}
+
+    @classmethod
+    def from_settings(cls, backend, base, t1=None, t2=None, gate_times=None):
+        gate_times = GATE_TIMES if gate_times is None else gate_times
+        if (t1 is None) != (t2 is None):
+            raise ValueError(f"t1 and t2 set thermal relaxation together; got t1={t1!r}, t2={t2!r}")
+        if t1 is None:
+            if gate_times != GATE_TIMES:
+                raise ValueError("gate_times set the durations of thermal relaxation and need t1= and t2=")
+            return None
+        if base not in cls.BASES:
+            raise ValueError(cls.refusal(cls.name(), backend))
+        return cls(t1, t2, gate_times)
+
+    def settings(self) -> dict:
+        return {"t1": self.t1, "t2": self.t2, "gate_times": list(self.gate_times)}
+
+    def label(self) -> str:
+        return f"t1={self.t1:g}, t2={self.t2:g}"
 
     def __post_init__(self):
         t1 = check_number("t1", self.t1, 0.0)
@@ -65,20 +114,30 @@ class ThermalRelaxation:
 
 
 @dataclass(frozen=True)
-class AmplitudeDamping:
+class AmplitudeDamping(_Relaxation):
     """Amplitude damping with probability ``gamma`` on each qubit of every gate."""
 
     gamma: float
+
+    FIELD = "amplitude_damping"
+    OPTIONS = (Option("amplitude_damping", "amplitude damping gamma after every gate"),)
+    SUMMARY = "amplitude damping `gamma` after every gate, on each of its qubits"
+    EXAMPLE = {"amplitude_damping": 3e-4}
 
     def __post_init__(self):
         object.__setattr__(self, "gamma", check_number("amplitude_damping", self.gamma, 0.0, 1.0))
 
 
 @dataclass(frozen=True)
-class PhaseDamping:
+class PhaseDamping(_Relaxation):
     """Phase damping with probability ``gamma`` on each qubit of every gate."""
 
     gamma: float
+
+    FIELD = "phase_damping"
+    OPTIONS = (Option("phase_damping", "phase damping gamma after every gate"),)
+    SUMMARY = "phase damping `gamma` after every gate, on each of its qubits"
+    EXAMPLE = {"phase_damping": 3e-4}
 
     def __post_init__(self):
         object.__setattr__(self, "gamma", check_number("phase_damping", self.gamma, 0.0, 1.0))
