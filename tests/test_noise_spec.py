@@ -18,6 +18,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import qnav
 from qnav.config import NOISE_OPTIONS, TrainConfig
 from qnav.noise import Noise
@@ -120,6 +122,7 @@ def _changed(a: Path, b: Path) -> list[str]:
     return sorted(out)
 
 
+@pytest.mark.slow
 def test_a_new_noise_setting_needs_three_files_and_everything_follows(tmp_path):
     original, copy = tmp_path / "original", tmp_path / "copy"
     for root in (original, copy):
