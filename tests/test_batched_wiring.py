@@ -49,8 +49,10 @@ def _same_runs(a, b) -> None:
         # one env (the paper's one update per episode) with self-imitation, whose replays play kept episodes again
         dict(model="nava2c", episodes=5, env={"max_steps": 30}, sil_coef=0.5, sil_batch=4),
         dict(model="navq", diff_method="parameter-shift", episodes=4, num_envs=2, env={"max_steps": 20}),
+        # PPO with the potential-based shaping, which reads the scene's state at every step
+        dict(model="nava2c", algo="ppo", shaping="ttc", episodes=8, num_envs=4, env={"max_steps": 30}),
     ],
-    ids=["learning-check-16-envs", "one-env-self-imitation", "navq-2-envs"],
+    ids=["learning-check-16-envs", "one-env-self-imitation", "navq-2-envs", "ppo-shaping-4-envs"],
 )
 def test_training_gives_the_same_metrics_on_both_paths(tmp_path, settings):
     runs = {}

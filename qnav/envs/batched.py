@@ -201,10 +201,20 @@ class BatchedCrossing:
         self.target_speeds = speeds_kmh * KMH  # SpeedAction's target_speeds
         self.kp_a = 1.0 / cfg["speed_tau"]  # EgoVehicle.KP_A
         self.initial_speed = cfg["initial_speed_kmh"] * KMH
+        # MDPVehicle.__init__ then the env: the target is the speed grid's entry nearest the initial speed
+        self.initial_target = float(self.target_speeds[self._speed_index(np.array([self.initial_speed]))[0]])
         # Vehicle.clip_actions limits the acceleration only beyond +-MAX_SPEED. The speed moves towards targets
         # in [0, top] by a fraction kp_a * dt of the gap per frame; with that fraction at most 1 it never leaves
         # [0, top] by more than rounding, so below MAX_SPEED (with a margin) the clip cannot act.
         self.clip_free = bool(self.target_speeds[-1] < MAX_SPEED - 1 and self.kp_a * self.dt <= 1)
+        # The travelled path of a car that only ever drove straight ahead: with a gain below 1 its speed never
+        # turns negative, so the past x positions never decrease, and while one frame moves it less than a grid
+        # row their rows are a contiguous run, from the latest past position's row to the start's.
+        self.simple_trails = bool(
+            self.clip_free
+            and self.kp_a * self.dt < 1 - 1e-9
+            and self.target_speeds[-1] * self.dt < float(cfg["grid_resolution"][0]) * (1 - 1e-6)
+        )
         # the road as PedestrianCrossingEnv._reset builds it (the lane's own arithmetic gives its points)
         width, margin = cfg["lane_width"], cfg["road_margin"]
         lane = StraightLane([-margin, width / 2], [cfg["goal_distance"] + margin, width / 2], width=width)
@@ -250,6 +260,7 @@ class BatchedCrossing:
         self.max_trail = cfg["max_steps"] * self.frames + 1
         self.trail_x, self.trail_y = np.zeros((n, self.max_trail)), np.zeros((n, self.max_trail))
         self.trail_length = np.zeros(n, dtype=np.intp)
+        self.trail_straight = np.zeros(n, dtype=bool)  # every past position on the lane centre, x never decreasing
         self.last_reward = np.zeros(n)
         self.last_action = np.full(n, MAINTAIN, dtype=np.intp)
         self.crash_speed = np.full(n, np.nan)  # NaN: no collision yet
@@ -276,9 +287,9 @@ class BatchedCrossing:
             raise ValueError(f"index must be a 1-d array of slot numbers, got {index!r}")
         if len(index) and (index.min() < 0 or index.max() >= self.capacity):
             raise ValueError(f"slot index out of range [0, {self.capacity}): {index!r}")
-        if len(np.unique(index)) != len(index):
+        if len(index) > 1 and not (index[1:] > index[:-1]).all() and len(np.unique(index)) != len(index):
             raise ValueError(f"slot index has repeated slots: {index!r}")
-        return index.astype(np.intp)
+        return index.astype(np.intp, copy=False)
 
     # ------------------------------------------------------------------ reset
     def reset(self, scenes, index=None):
@@ -296,8 +307,7 @@ class BatchedCrossing:
         self.x[idx], self.y[idx] = self.start
         self.heading[idx] = self.lane_heading
         self.speed[idx] = self.initial_speed
-        # MDPVehicle.__init__ then the env: the target is the speed grid's entry nearest the initial speed
-        self.target[idx] = self.target_speeds[self._speed_index(np.array([self.initial_speed]))[0]]
+        self.target[idx] = self.initial_target
         self.steering[idx] = 0.0
         self.impact[idx] = 0.0
         self.has_impact[idx] = self.crashed[idx] = False
@@ -307,6 +317,7 @@ class BatchedCrossing:
         self.walking[idx] = self.arrived[idx] = False
         self.trail_x[idx, 0], self.trail_y[idx, 0] = self.start
         self.trail_length[idx] = 1
+        self.trail_straight[idx] = True
         self.last_reward[idx] = 0.0
         self.last_action[idx] = MAINTAIN
         self.crash_speed[idx] = np.nan
@@ -362,19 +373,84 @@ class BatchedCrossing:
     def _simulate(self, idx: np.ndarray, actions: np.ndarray) -> None:
         """``PedestrianCrossingEnv._simulate``: the decision's frames, each slot stopping at a collision or the goal.
 
-        The frames work on the slots' state gathered into local arrays; a slot that finishes is written back and
-        dropped from them."""
+        Frame 0's act sets the targets; then the slots that can neither meet the pedestrian nor reach the goal
+        within the decision take all frames at once (:meth:`_free_frames`), the others the frame loop
+        (:meth:`_frame_loop`)."""
+        # frame 0's act: MDPVehicle.act("FASTER" / "SLOWER") moves the target one grid step from the current speed
+        change = actions != MAINTAIN
+        if change.any():
+            g = idx[change]
+            top = self.target_speeds.size - 1
+            moved = self._speed_index(self.speed[g]) + np.where(actions[change] == ACCELERATE, 1, -1)
+            self.target[g] = self.target_speeds[np.clip(moved, 0, top)]
+        busy = self._free_frames(idx) if self.clip_free else idx
+        if len(busy):
+            self._frame_loop(busy)
+
+    def _free_frames(self, idx: np.ndarray) -> np.ndarray:
+        """All frames of the decision at once for the slots whose car is on the lane centre with heading 0 and no
+        pending impact, and that stay clear of the pedestrian's collision pre-check and of the goal throughout:
+        for them each frame is ``v += kp_a (target - v) dt`` after ``x += v dt`` (steering exactly 0, the clip
+        inactive), the pedestrian walks as it would, and nothing ends the decision early. The same operations as
+        the frame loop, in the same order. Returns the other slots."""
+        dt, frames, kp_a = self.dt, self.frames, self.kp_a
+        x, speed, target = self.x[idx], self.speed[idx], self.target[idx]
+        xs, vs = np.empty((frames + 1, len(idx))), np.empty((frames + 1, len(idx)))
+        xs[0], vs[0] = x, speed
+        for f in range(frames):
+            acceleration = kp_a * (target - speed)
+            x = x + speed * dt
+            speed = speed + acceleration * dt
+            xs[f + 1], vs[f + 1] = x, speed
+        after, threshold = xs[1:], self.diagonals + vs[1:] * dt
+        free = (self.y[idx] == self.lane_y) & (self.heading[idx] == self.lane_heading) & ~self.has_impact[idx]
+        free &= ~(after >= self.goal_near_x).any(axis=0)
+        near_x = np.abs(self.ped_x - after) <= threshold
+        if not free.any():
+            return idx
+        # Pedestrian.update, each frame before the car moves (the car's position before frame f is xs[f])
+        walking, arrived, ped_y = self.walking[idx], self.arrived[idx], self.ped_y[idx]
+        starts = (np.abs(self.ped_x - xs[:-1]) < self.trigger[idx]) & ~arrived
+        moves = walking.any() or starts.any()
+        if moves:
+            walk_step, stop, sign = self.walk_step[idx], self.ped_stop, self.ped_sign
+            ped_ys = np.empty((frames, len(idx)))
+            for f in range(frames):
+                walking = walking | (starts[f] & ~arrived)
+                new_y = ped_y + walk_step
+                there = walking & ((new_y - stop) * sign >= 0)
+                ped_y = np.where(walking, np.where(there, stop, new_y), ped_y)
+                arrived, walking = arrived | there, walking & ~there
+                ped_ys[f] = ped_y
+        else:
+            ped_ys = ped_y[None]
+        # the pre-check's centre distance is at least max(|dx|, |dy|): beyond the threshold in either, no contact
+        free &= ~(near_x & (np.abs(ped_ys - self.lane_y) <= threshold)).any(axis=0)
+        if not free.any():
+            return idx
+        k = np.flatnonzero(free)
+        g = idx[k]
+        self.x[g], self.speed[g], self.steering[g] = x[k], speed[k], 0.0
+        tlen = self.trail_length[g]
+        columns = tlen[:, None] + np.arange(frames)[None]
+        self.trail_x[g[:, None], columns] = after[:, k].T
+        self.trail_y[g[:, None], columns] = self.lane_y
+        self.trail_length[g] = tlen + frames
+        if moves:
+            self.walking[g], self.arrived[g], self.ped_y[g] = walking[k], arrived[k], ped_y[k]
+            self.ped_speed[g] = np.where(walking[k], self.walk_speed[g], 0.0)
+        else:
+            self.ped_speed[g] = 0.0
+        return idx[~free]
+
+    def _frame_loop(self, idx: np.ndarray) -> None:
+        """The decision's frames one by one: the slots' state gathered into local arrays; a slot that finishes
+        is written back and dropped from them."""
         dt, frames, kp_a = self.dt, self.frames, self.kp_a
         ped_x, stop, sign = self.ped_x, self.ped_stop, self.ped_sign
         (x, y, heading, speed, target, steering, walking, arrived, ped_y, ped_speed, crashed, has_impact, impact,
          tlen) = (getattr(self, k)[idx] for k in self.FRAME_STATE)  # fmt: skip
         walk_speed, walk_step, trigger = self.walk_speed[idx], self.walk_step[idx], self.trigger[idx]
-        # frame 0's act: MDPVehicle.act("FASTER" / "SLOWER") moves the target one grid step from the current speed
-        change = actions != MAINTAIN
-        if change.any():
-            top = self.target_speeds.size - 1
-            moved = self._speed_index(speed) + np.where(actions == ACCELERATE, 1, -1)
-            target = np.where(change, self.target_speeds[np.clip(moved, 0, top)], target)
         # on the lane centre with heading 0 steering_control gives exactly 0 and the car moves exactly along x
         straight = bool(((y == self.lane_y) & (heading == self.lane_heading)).all())
         if straight:
@@ -386,6 +462,7 @@ class BatchedCrossing:
             if not straight:
                 steering = np.zeros(len(g))
                 off = np.flatnonzero((y != self.lane_y) | (heading != self.lane_heading))
+                self.trail_straight[g[off]] = False
                 steering[off] = self._steering_control(y[off] - self.lane_y, heading[off], speed[off])
             acceleration = kp_a * (target - speed)
             # Pedestrian.update, before the car moves
@@ -424,7 +501,8 @@ class BatchedCrossing:
             speed = speed + acceleration * dt
             # Road.step: the car's handle_collisions with the pedestrian (the goal is not collidable)
             threshold = self.diagonals + speed * dt
-            near = np.abs(ped_x - x) <= threshold  # the centre distance is at least |dx|
+            # the centre distance is at least |dx| and |dy|
+            near = (np.abs(ped_x - x) <= threshold) & (np.abs(ped_y - y) <= threshold)
             if near.any():
                 crashed, has_impact, impact = self._collide(
                     np.flatnonzero(near), x, y, heading, speed, ped_y, ped_speed, threshold, crashed, has_impact, impact
@@ -528,8 +606,8 @@ class BatchedCrossing:
             for i in tilted:
                 c[i], s[i] = math.cos(heading[i]), math.sin(heading[i])
             ahead, right = rx * c + ry * s, -rx * s + ry * c
-        else:
-            ahead, right = rx * 1.0 + ry * 0.0, -rx * 0.0 + ry * 1.0
+        else:  # rx * 1.0 + ry * 0.0 and -rx * 0.0 + ry * 1.0: rx and ry up to the sign of a zero
+            ahead, right = rx, ry
         status = {
             "distance": distance,
             "goal": (distance <= cfg["goal_tolerance"]) | (x >= self.goal[0]),
@@ -646,18 +724,34 @@ class BatchedCrossing:
         j = np.floor((self.lane_y - y0 + self.side) / self.res_lat).astype(np.intp)
         to_goal = self.goal[0] - x0
         path = (self._a_top[None] >= 0.0) & (self._a_top[None] - self.res_long < to_goal[:, None])
-        k = np.flatnonzero((j >= 0) & (j < w))
+        inside = (j >= 0) & (j < w)
+        k = np.flatnonzero(inside)
         grid[k, 2, :, j[k]] = path[k]
         # travelled path: the car's past positions, one per frame, all but the current one
         lengths = self.trail_length[idx] - 1
-        longest = int(lengths.max()) if n else 0
+        general = np.ones(n, dtype=bool)
+        if self.simple_trails:
+            # a straight trail: every past position in column j, and its rows the run from the latest past
+            # position's row to the start's (see __init__); each row index as the general case computes it
+            simple = self.trail_straight[idx] & (lengths > 0)
+            if simple.any():
+                s = np.flatnonzero(simple & inside)
+                first = np.floor((self.ahead - (self.trail_x[idx[s], 0] - x0[s])) / self.res_long).astype(np.intp)
+                last_x = self.trail_x[idx[s], lengths[s] - 1]
+                last = np.floor((self.ahead - (last_x - x0[s])) / self.res_long).astype(np.intp)
+                rows = np.arange(h)[None]
+                grid[s, 3, :, j[s]] = (rows >= last[:, None]) & (rows <= first[:, None])
+                general = ~simple
+        longest = int(lengths[general].max()) if general.any() else 0
         if longest:
+            idx, x0, y0, lengths = idx[general], x0[general], y0[general], lengths[general]
+            rows_of = np.flatnonzero(general)
             px, py = self.trail_x[idx, :longest], self.trail_y[idx, :longest]
             i = np.floor((self.ahead - (px - x0[:, None])) / self.res_long).astype(np.intp)
             jj = np.floor((py - y0[:, None] + self.side) / self.res_lat).astype(np.intp)
             keep = (i >= 0) & (i < h) & (jj >= 0) & (jj < w) & (np.arange(longest)[None] < lengths[:, None])
             scene, point = np.nonzero(keep)
-            grid[scene, 3, i[scene, point], jj[scene, point]] = 1.0
+            grid[rows_of[scene], 3, i[scene, point], jj[scene, point]] = 1.0
         return grid
 
 
