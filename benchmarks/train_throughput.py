@@ -72,7 +72,7 @@ PARTS = [
     ("critic forward", QuantumCritic, "forward"),
     ("critic forward", ClassicalCritic, "forward"),
     ("backward", torch.Tensor, "backward"),
-    ("diagnostics", "qnav.trainer", "critic_diagnostics"),
+    ("diagnostics", "qnav.callbacks", "critic_diagnostics"),
     ("optimizer", torch.optim.Adam, "step"),
 ]
 

@@ -131,6 +131,7 @@ SWEEP = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(SWEEP))
 def test_batched_equals_highway_env_on_grids_and_random_scenes(name, monkeypatch):
     """Training grid, test grid and random off-grid scenes, with random actions and both scripted drivers."""

@@ -35,6 +35,7 @@ def _same_runs(a, b) -> None:
         assert ra == rb
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "settings",
     [
