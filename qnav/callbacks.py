@@ -14,17 +14,29 @@ the loop calls them:
   already past the batch;
 - :meth:`Callback.close` ``()``: always, also when training raised.
 
+Beyond what every run writes (:func:`default_callbacks`), a study may pass (``train(callbacks=)``)
+:class:`LevelSnapshot`, a kept copy of the state at the update in which the run first reaches a level
+of :mod:`qnav.learning_speed`, and :class:`CriticSplit`, the critic diagnostics of each update split
+into the episodes of a set of scenes (the yield-required ones) and the rest.
+
 The order matters (:func:`default_callbacks`): a checkpoint covers the rows and scalars written before
 it, so :class:`Checkpoints` comes after :class:`MetricsCSV` and flushes :class:`TensorBoard` first.
 """
 
 from __future__ import annotations
 
+import csv
+import io
 import math
+import os
+from pathlib import Path
+
+import torch
 
 from .diagnostics import COLUMNS as DIAGNOSTIC_COLUMNS
-from .diagnostics import critic_diagnostics
-from .rundir import RunDir
+from .diagnostics import critic_diagnostics, explained_variance, noiseless_values
+from .learning_speed import Level, LevelWatch
+from .rundir import RunDir, RunDirError, atomic_torch_save, atomic_write_bytes
 from .shaping import learning_rewards
 
 
@@ -243,13 +255,191 @@ class ProgressBar(Callback):
             self.bar.close()
 
 
-def default_callbacks(run: RunDir, config, *, resume: bool, fresh: bool, progress: bool) -> CallbackList:
+def default_callbacks(run: RunDir, config, *, resume: bool, fresh: bool, progress: bool, extra=()) -> CallbackList:
     """What every run writes, in the order it must be written: diagnostics (if on), metrics, TensorBoard,
-    checkpoints (after the rows and scalars they cover), progress bar."""
+    the ``extra`` callbacks (:func:`qnav.trainer.train`'s), checkpoints (after the rows, scalars and
+    extra files they cover, so a resumed run neither loses nor repeats an update's), progress bar."""
     tensorboard = TensorBoard(run, resume)
     callbacks = [CriticDiagnostics()] if config.critic_diagnostics == "on" else []
-    callbacks += [MetricsCSV(run), tensorboard, Checkpoints(run, fresh, [tensorboard.flush]), ProgressBar(progress)]
-    return CallbackList(callbacks)
+    callbacks += [MetricsCSV(run), tensorboard, *extra, Checkpoints(run, fresh, [tensorboard.flush])]
+    return CallbackList([*callbacks, ProgressBar(progress)])
+
+
+def _scene_key(scene) -> tuple[float, float]:
+    return float(scene[0]), float(scene[1])
+
+
+class LevelSnapshot(Callback):
+    """Keep the state of the update in which the run first reaches ``level`` on the episodes of the
+    ``selected`` scenes (``(ped_speed, ped_distance)`` pairs; :class:`qnav.learning_speed.LevelWatch`):
+    ``checkpoints/<name>.pt``, a checkpoint like the periodic ones, plus ``level_reached`` (the episodes
+    played when the window passed; the state itself is at the end of that update, ``episode``).
+
+    It only reads and saves, so the run trains exactly as without it. On resume the watch is rebuilt
+    from ``metrics.csv``. Being a ``train(callbacks=)`` callback it saves before the update's periodic
+    checkpoint, so a kill between the two replays the update and saves the same state again; if the
+    level was passed before this callback watched the run (no snapshot, a resumed run past the
+    crossing), :class:`qnav.rundir.RunDirError` says so."""
+
+    def __init__(self, run_dir, selected, level: Level, name: str = "level"):
+        self.run = RunDir(run_dir)
+        self.selected = {_scene_key(s) for s in selected}
+        self.level, self.name = level, name
+        self.watch, self.done = LevelWatch(level), False
+
+    @property
+    def path(self) -> Path:
+        return self.run.snapshots / f"{self.name}.pt"
+
+    def on_training_start(self, state) -> None:
+        self.watch, self.done = LevelWatch(self.level), self.path.exists()
+        if self.done:
+            return
+        for row in self.run.read_metrics()[: state.episode]:
+            self.watch.add(_scene_key((row["ped_speed"], row["ped_distance"])) in self.selected, int(row["goal"]))
+        if self.watch.reached is not None:
+            step = state.config.num_envs
+            end = min(-(-self.watch.reached // step) * step, state.config.episodes)  # its update's last episode
+            if end != state.episode:
+                raise RunDirError(
+                    f"{self.run.path} reached the level at episode {self.watch.reached}, before {self.path.name} "
+                    "was watched for; its state there cannot be saved now (train the run again)"
+                )
+            self._save(state)
+
+    def on_update_end(self, state, batch, losses) -> None:
+        if self.done:
+            return
+        for rollout, scene in zip(batch.episodes, batch.scenes, strict=True):
+            if self.watch.add(_scene_key(scene) in self.selected, bool(rollout.info["goal_reached"])):
+                self._save(state)
+                return
+
+    def _save(self, state) -> None:
+        self.run.snapshots.mkdir(parents=True, exist_ok=True)
+        atomic_torch_save({**state.state_dict(), "level_reached": self.watch.reached}, self.path)
+        self.done = True
+
+
+SPLIT_GROUPS = ("selected", "other")
+SPLIT_PARTS = ("rows", "value_rmse", "grad_cos_hidden", "value_explained_variance")
+SPLIT_COLUMNS = (
+    "episode",
+    "episodes",
+    "selected_episodes",
+    *DIAGNOSTIC_COLUMNS,
+    *(f"{part}_{group}" for group in SPLIT_GROUPS for part in SPLIT_PARTS),
+)
+
+
+class CriticSplit(Callback):
+    """Per update, one row of ``critic_split.csv`` (:data:`SPLIT_COLUMNS`): the update's first episode,
+    its episodes and how many played a ``selected`` scene, the update's own critic diagnostics (the
+    columns of :mod:`qnav.diagnostics`, NaN where off), and for the rows of the selected episodes and of
+    the others apart: their number, the value RMSE against the noiseless twin, the cosine of the value
+    loss's gradient into the hidden states with the noiseless one, and the explained variance of the
+    value targets (:func:`qnav.diagnostics.critic_diagnostics`'s definitions on a subset of the rows; on
+    all rows they are its values). The gradient into a hidden state comes from that state's own row of
+    the loss, so a subset's gradient is its rows' part of the update's. Circuit-weight and head gradients
+    are sums over all rows and are not split. NaN where a part does not apply (a classical critic has only
+    the explained variance; a group without rows).
+
+    Draws no random numbers and leaves the update's graph intact (``retain_graph``), so the run trains
+    as without it. On resume, rows of updates after the checkpoint are dropped (they are replayed)."""
+
+    FILE = "critic_split.csv"
+
+    def __init__(self, run_dir, selected):
+        self.run = RunDir(run_dir)
+        self.selected = {_scene_key(s) for s in selected}
+        self.rows = None
+
+    @property
+    def path(self) -> Path:
+        return self.run.path / self.FILE
+
+    def on_training_start(self, state) -> None:
+        kept = [r for r in read_split(self.path) if int(float(r["episode"])) < state.episode]
+        self._write(kept, mode="rewrite")
+
+    def on_update_start(self, state) -> None:
+        self.rows = None
+
+    def on_critic(self, state, p) -> None:
+        if self.rows is not None:  # one inspection per update (a later one sees the same rows again)
+            return None
+        from .critic import QuantumCritic
+
+        n = p.rows
+        values, targets = p.values[:n], p.targets.detach()
+        rows = {"values": values.detach().double(), "targets": targets.double()}
+        if isinstance(p.critic, QuantumCritic) and values.requires_grad and p.h.requires_grad:
+            (used,) = torch.autograd.grad(p.value_loss(values, targets), [p.h], retain_graph=True)
+            h0 = p.h.detach().requires_grad_(True)
+            v0 = noiseless_values(p.critic, h0)[:n]
+            (exact,) = torch.autograd.grad(p.value_loss(v0, targets), [h0])
+            rows.update(noiseless=v0.detach().double(), used=used[:n].double(), exact=exact[:n].double())
+        self.rows = rows
+        return None
+
+    def on_update_end(self, state, batch, losses) -> None:
+        lengths = batch.lengths
+        chosen = [_scene_key(scene) in self.selected for scene in batch.scenes]
+        row = {"episode": batch.first, "episodes": len(lengths), "selected_episodes": sum(chosen)}
+        row |= {key: losses.columns.get(key, math.nan) for key in DIAGNOSTIC_COLUMNS}
+        rows = self.rows
+        if rows is None or len(rows["values"]) != sum(lengths):
+            rows = None  # no inspection, or its rows are not the batch's episodes
+        for group, want in zip(SPLIT_GROUPS, (True, False), strict=True):
+            mask = torch.tensor([c == want for c, n in zip(chosen, lengths, strict=True) for _ in range(n)], dtype=bool)
+            row |= split_diagnostics(rows, mask, group)
+        self._write([row])
+
+    def _write(self, rows: list[dict], mode: str = "append") -> None:
+        out = io.StringIO()
+        writer = csv.DictWriter(out, fieldnames=SPLIT_COLUMNS, lineterminator="\n", extrasaction="ignore")
+        if mode == "rewrite":
+            writer.writeheader()
+            writer.writerows(rows)
+            self.run.path.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(self.path, out.getvalue().encode())
+            return
+        writer.writerows(rows)
+        with open(self.path, "a") as f:
+            f.write(out.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def split_diagnostics(rows: dict | None, mask: torch.Tensor, group: str) -> dict:
+    """:class:`CriticSplit`'s columns of one group: ``rows`` holds the update's per-row ``values``,
+    ``targets`` and, for a quantum critic, the ``noiseless`` values and the ``used`` and ``exact``
+    gradients into the hidden states; ``mask`` picks the group's rows."""
+    out = {f"{part}_{group}": math.nan for part in SPLIT_PARTS}
+    count = int(mask.sum())
+    out[f"rows_{group}"] = count
+    if rows is None or count == 0:
+        return out
+    values, targets = rows["values"][mask], rows["targets"][mask]
+    out[f"value_explained_variance_{group}"] = explained_variance(values, targets)
+    if "noiseless" in rows:
+        out[f"value_rmse_{group}"] = float((values - rows["noiseless"][mask]).pow(2).mean().sqrt())
+        g, g0 = rows["used"][mask].reshape(-1), rows["exact"][mask].reshape(-1)
+        norms = float(g.norm()) * float(g0.norm())
+        out[f"grad_cos_hidden_{group}"] = float(g @ g0) / norms if norms > 0 else math.nan
+    return out
+
+
+def read_split(path) -> list[dict]:
+    """The complete rows of a ``critic_split.csv`` (none if there is no file; a line cut short by a kill
+    is dropped)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    lines = path.read_text().splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):
+        lines = lines[:-1]
+    return [r for r in csv.DictReader(lines) if None not in r.values()]
 
 
 def crosses(start: int, stop: int, every: int) -> bool:
@@ -269,14 +459,19 @@ def split_counts(total: int, lengths: list[int]) -> list[int]:
 
 
 __all__ = [
+    "SPLIT_COLUMNS",
     "Callback",
     "CallbackList",
     "Checkpoints",
     "CriticDiagnostics",
+    "CriticSplit",
+    "LevelSnapshot",
     "MetricsCSV",
     "ProgressBar",
     "TensorBoard",
     "crosses",
     "default_callbacks",
+    "read_split",
     "split_counts",
+    "split_diagnostics",
 ]

@@ -31,6 +31,8 @@ from .shaping import SHAPINGS
 
 MODELS = ("navq", "nava2c")
 ALGOS = ("a2c", "ppo")
+# where a run's weights start, besides a checkpoint file (qnav.initialisation): at random from the seed
+INIT_FROM = ("none",)
 # The agent decides every 0.2 s (4 simulation steps of 0.05 s) for at most 125 decisions, i.e. the
 # paper's 500 simulation steps (25 s). Deciding every 0.05 s, the policy gradient of one-update-per-
 # episode A2C was too noisy to learn within 2500 episodes here. The car's top speed is the 50 km/h
@@ -223,6 +225,11 @@ class TrainConfig:
     shaping_scale: float = setting(
         0.1, "the potential's largest magnitude in reward units (--shaping ttc; 0.1: the hit penalty)", above=0
     )
+    # a new run that starts from another run's weights (qnav.initialisation): a checkpoint file (*.pt); its
+    # agent and return moments are loaded, everything else starts fresh from this run's seed
+    init_from: str = setting(
+        "none", "start from random weights (none) or from the agent of a qnav checkpoint file (*.pt)"
+    )
     # bookkeeping
     checkpoint_every: int = setting(10, "episodes between resumable checkpoints", min=1)
     snapshot_every: int = setting(500, "episodes between kept copies under checkpoints/", min=1)
@@ -280,6 +287,12 @@ class TrainConfig:
             if self.sil_coef == 0 and getattr(self, name) != _default(name):
                 raise ConfigError(name, f"{name} applies only with sil_coef above 0 (self-imitation is off)")
         self._check_algo()
+        if self.init_from not in INIT_FROM and not self.init_from.endswith(".pt"):
+            raise ConfigError(
+                "init_from",
+                f"init_from must be one of {', '.join(INIT_FROM)} or a checkpoint file ending in .pt, "
+                f"got {self.init_from!r}",
+            )
         for name in ("replay_window", "replay_staleness"):
             if self.scene_sampling != "plr" and getattr(self, name) != _default(name):
                 raise ConfigError(name, f"{name} applies to scene_sampling 'plr' only, not {self.scene_sampling!r}")

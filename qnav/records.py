@@ -18,6 +18,11 @@ The gzip header carries no time stamp, so writing the same record again gives th
 a committed file unchanged. Values that are not numbers (NaN: no QPU estimate, no diagnostics, a
 metric with no episode to average) are written as ``NaN``, the extension of JSON that Python's ``json``
 reads and writes and that ``qnav eval``'s own files use.
+
+A study that reads more than these may add, in the same format: per-episode columns of
+:data:`OPTIONAL_CURVES` (the 0/1 flag of an episode that played a yield-required scene, its near miss),
+and ``extra``, any JSON object of its own (per-update tables, greedy evaluations, a snapshot's episode);
+a record without them reads as before (``extra`` empty).
 """
 
 from __future__ import annotations
@@ -32,23 +37,30 @@ from .rundir import atomic_write_bytes
 
 FORMAT = 1
 CURVES = ("return", "entropy", "goal", "collision")  # the per-episode columns a study summary reads
-INTEGER_CURVES = ("goal", "collision")  # 0 / 1 per episode
+# per-episode columns a study may add: an episode played one of the study's selected scenes (the
+# yield-required ones), it had a near miss
+OPTIONAL_CURVES = ("yield_required", "near_miss")
+INTEGER_CURVES = ("goal", "collision", *OPTIONAL_CURVES)  # 0 / 1 per episode
 
 
 class RecordError(ValueError):
     """A record that cannot be read, or that holds another run than the one asked for."""
 
 
-def encode(config: dict, curves: dict, totals: dict, evaluation: dict) -> bytes:
-    """A record's bytes. ``curves``: per-episode arrays for every key of :data:`CURVES`; ``totals``: the
-    run's scalar summaries (NaN allowed); ``evaluation``: the saved test-grid evaluation's settings and
-    metrics (``limit``, ``seed``, ``deterministic``, ``draws``, ``metrics``)."""
-    lengths = {len(curves[key]) for key in CURVES}
+def encode(config: dict, curves: dict, totals: dict, evaluation: dict, extra: dict | None = None) -> bytes:
+    """A record's bytes. ``curves``: per-episode arrays for every key of :data:`CURVES`, and any of
+    :data:`OPTIONAL_CURVES`; ``totals``: the run's scalar summaries (NaN allowed); ``evaluation``: the
+    saved test-grid evaluation's settings and metrics (``limit``, ``seed``, ``deterministic``, ``draws``,
+    ``metrics``); ``extra``: a JSON object of the study's own (omitted when None)."""
+    unknown = sorted(set(curves) - set(CURVES) - set(OPTIONAL_CURVES))
+    if unknown:
+        raise ValueError(f"a record holds the curves {CURVES + OPTIONAL_CURVES}, not {unknown}")
+    keys = [*CURVES, *(key for key in OPTIONAL_CURVES if key in curves)]
+    lengths = {len(curves[key]) for key in keys}
     if len(lengths) != 1:
         raise ValueError(f"a record's curves must have one length, got {sorted(lengths)}")
     episodes = {
-        key: [int(v) for v in curves[key]] if key in INTEGER_CURVES else [float(v) for v in curves[key]]
-        for key in CURVES
+        key: [int(v) for v in curves[key]] if key in INTEGER_CURVES else [float(v) for v in curves[key]] for key in keys
     }
     body = {
         "qnav_record": FORMAT,
@@ -57,20 +69,24 @@ def encode(config: dict, curves: dict, totals: dict, evaluation: dict) -> bytes:
         "totals": {key: float(value) for key, value in totals.items()},
         "episodes": episodes,
     }
+    if extra is not None:
+        body["extra"] = extra
     text = json.dumps(body, separators=(",", ":"))
     return gzip.compress(text.encode(), mtime=0)
 
 
-def write(path: Path, config: dict, curves: dict, totals: dict, evaluation: dict) -> Path:
+def write(path: Path, config: dict, curves: dict, totals: dict, evaluation: dict, extra: dict | None = None) -> Path:
     """Write a record (atomically: readers see the old file or the new one, never half)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(path, encode(config, curves, totals, evaluation))
+    atomic_write_bytes(path, encode(config, curves, totals, evaluation, extra))
     return path
 
 
 def read(path: Path) -> dict:
-    """A record as ``{"config", "evaluation", "totals", "curves"}``, the curves as numpy arrays.
+    """A record as ``{"config", "evaluation", "totals", "curves", "extra"}``, the curves (those of
+    :data:`CURVES`, and of :data:`OPTIONAL_CURVES` it holds) as numpy arrays, ``extra`` as written (empty
+    if none).
     Raises :class:`RecordError` naming the file if it is no record."""
     path = Path(path)
     try:
@@ -80,8 +96,18 @@ def read(path: Path) -> dict:
     if not isinstance(body, dict) or body.get("qnav_record") != FORMAT:
         raise RecordError(f"{path} is not a qnav record of format {FORMAT}")
     try:
-        curves = {key: np.asarray(body["episodes"][key], dtype=float) for key in CURVES}
+        keys = [*CURVES, *(key for key in OPTIONAL_CURVES if key in body["episodes"])]
+        curves = {key: np.asarray(body["episodes"][key], dtype=float) for key in keys}
         totals = {key: float(value) for key, value in body["totals"].items()}
-        return {"config": body["config"], "evaluation": body["evaluation"], "totals": totals, "curves": curves}
+        extra = body.get("extra", {})
+        if not isinstance(extra, dict):
+            raise TypeError("extra")
+        return {
+            "config": body["config"],
+            "evaluation": body["evaluation"],
+            "totals": totals,
+            "curves": curves,
+            "extra": extra,
+        }
     except (KeyError, TypeError, ValueError) as err:
         raise RecordError(f"{path} is not a complete qnav record (missing or bad {err})") from None

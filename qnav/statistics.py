@@ -13,6 +13,10 @@ confidence interval, and its conclusion is worded from the interval (:func:`verd
   initial weights. Where both variants have the same seeds, :func:`paired_difference` uses the per-seed
   differences ``a_k - b_k`` and a Student-t interval ``mean +- t_{n-1, 0.975} sd / sqrt(n)``, which is
   exact for normal differences and, unlike a bootstrap, does not shrink to a point at 2-3 seeds.
+- Rates of runs (the share of runs that meet a criterion) are binomial: :func:`wilson_interval` (Wilson's
+  score interval), :func:`rate_difference` (the difference of two rates with Newcombe's hybrid score
+  interval, his method 10) and :func:`exact_test` (Barnard's or Fisher's exact test of equal rates, from
+  scipy.stats). :func:`paired_rate_test` is McNemar's exact test for the same two rates on paired runs.
 """
 
 from __future__ import annotations
@@ -175,6 +179,74 @@ def performance_profile(
     )
 
 
+def _z(level: float) -> float:
+    return float(scipy.stats.norm.ppf(0.5 + level / 2))
+
+
+def _counts(k, n, name: str) -> tuple[int, int]:
+    if isinstance(k, bool) or isinstance(n, bool) or int(k) != k or int(n) != n:
+        raise ValueError(f"{name}: counts must be integers, got {k!r} of {n!r}")
+    k, n = int(k), int(n)
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"{name}: need 0 <= successes <= runs and at least one run, got {k} of {n}")
+    return k, n
+
+
+def wilson_interval(k: int, n: int, *, level: float = LEVEL) -> Interval:
+    """The rate ``k / n`` with Wilson's score interval (Wilson 1927; Newcombe 1998, "Two-sided confidence
+    intervals for the single proportion", method 3): the rates ``p`` for which ``|k/n - p| <= z
+    sqrt(p (1 - p) / n)``. Unlike ``k/n +- z se`` it stays inside [0, 1] and is not a point at 0 or n."""
+    k, n = _counts(k, n, "wilson_interval")
+    z = _z(level)
+    centre = (k + z * z / 2) / (n + z * z)
+    half = z / (n + z * z) * math.sqrt(k * (n - k) / n + z * z / 4)
+    return Interval(k / n, max(0.0, centre - half), min(1.0, centre + half), n, level)
+
+
+def rate_difference(k1: int, n1: int, k2: int, n2: int, *, level: float = LEVEL) -> Interval:
+    """``k1/n1 - k2/n2`` with Newcombe's hybrid score interval (Newcombe 1998, "Interval estimation for the
+    difference between independent proportions", method 10), built from the two Wilson intervals
+    ``(l1, u1)``, ``(l2, u2)``: ``[d - sqrt((p1 - l1)^2 + (u2 - p2)^2), d + sqrt((u1 - p1)^2 + (p2 - l2)^2)]``.
+    ``n`` of the result is the smaller group."""
+    a, b = wilson_interval(k1, n1, level=level), wilson_interval(k2, n2, level=level)
+    d = a.estimate - b.estimate
+    low = d - math.sqrt((a.estimate - a.low) ** 2 + (b.high - b.estimate) ** 2)
+    high = d + math.sqrt((a.high - a.estimate) ** 2 + (b.estimate - b.low) ** 2)
+    return Interval(d, low, high, min(n1, n2), level)
+
+
+EXACT_TESTS = ("barnard", "fisher")
+
+
+def exact_test(k1: int, n1: int, k2: int, n2: int, method: str = "barnard") -> float:
+    """Two-sided p-value of an exact test that two groups of runs have the same rate: Barnard's
+    unconditional test (pooled score statistic; ``scipy.stats.barnard_exact``) or Fisher's conditional
+    one (``scipy.stats.fisher_exact``). Barnard's does not condition on the total number of successes, and
+    is the more powerful one for two groups of fixed size (scipy's documentation)."""
+    k1, n1 = _counts(k1, n1, "exact_test")
+    k2, n2 = _counts(k2, n2, "exact_test")
+    if method not in EXACT_TESTS:
+        raise ValueError(f"method must be one of {', '.join(EXACT_TESTS)}, got {method!r}")
+    # scipy's tables: one column per group, successes in the first row
+    table = [[k1, k2], [n1 - k1, n2 - k2]]
+    if method == "barnard":
+        return float(scipy.stats.barnard_exact(table, alternative="two-sided").pvalue)
+    return float(scipy.stats.fisher_exact(table, alternative="two-sided").pvalue)
+
+
+def paired_rate_test(a, b) -> tuple[int, int, float]:
+    """McNemar's exact test on paired yes/no outcomes ``a_k``, ``b_k`` (seed ``k`` of two variants):
+    ``(only a, only b, p)``, the discordant pairs and the two-sided binomial p-value of ``only a`` among
+    them at 1/2 (1 when there are none)."""
+    a, b = np.asarray(a, dtype=bool).reshape(-1), np.asarray(b, dtype=bool).reshape(-1)
+    if a.shape != b.shape:
+        raise ValueError(f"paired outcomes need the same seeds: got {a.size} and {b.size}")
+    only_a, only_b = int((a & ~b).sum()), int((b & ~a).sum())
+    if only_a + only_b == 0:
+        return 0, 0, 1.0
+    return only_a, only_b, float(scipy.stats.binomtest(only_a, only_a + only_b, 0.5).pvalue)
+
+
 def verdict(diff: Interval, a: str, b: str, what: str) -> str:
     """A sentence that says only what the interval of ``a - b`` supports."""
     if diff.n < 2 or math.isnan(diff.low):
@@ -191,12 +263,17 @@ def verdict(diff: Interval, a: str, b: str, what: str) -> str:
 
 
 __all__ = [
+    "EXACT_TESTS",
     "Interval",
     "aggregate_interval",
+    "exact_test",
     "iqm",
     "mean_interval",
     "paired_difference",
+    "paired_rate_test",
     "performance_profile",
     "probability_of_improvement",
+    "rate_difference",
     "verdict",
+    "wilson_interval",
 ]

@@ -960,8 +960,9 @@ def study_main(name: str, presets: dict, body, results_root, argv=None, add_argu
         parser.error("--out must name a folder, got an empty string")
     out = Path(args.out) if args.out else Path(results_root) / f"{name}-{args.preset}"
     preset = presets[args.preset]
-    if args.seeds is not None:
-        preset = dataclasses.replace(preset, seeds=tuple(range(args.seeds)))
+    if args.seeds is not None:  # a preset that nests its runs' settings says how (``with_seeds``)
+        seeds = tuple(range(args.seeds))
+        preset = preset.with_seeds(seeds) if hasattr(preset, "with_seeds") else dataclasses.replace(preset, seeds=seeds)
     if getattr(args, "status", False):
         try:
             print(study_status(variants, preset, out))

@@ -36,10 +36,11 @@ import torch
 from . import a2c, ppo
 from .a2c import RunningMoments, clamped_returns
 from .agent import Agent
-from .callbacks import CallbackList, default_callbacks
+from .callbacks import default_callbacks
 from .config import TrainConfig
 from .envs.scenes import scene_grid
 from .factory import make_agent, make_envs
+from .initialisation import initialise
 from .rollout import Batch, Episode, collect_episodes, lead_env, replay_actions
 from .rundir import RunDir
 from .scene_sampling import SceneSampler
@@ -155,8 +156,9 @@ def scene_list(env) -> list:
 def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool = True, callbacks=()) -> Path:
     """Train into ``out_dir`` (created), or continue the run there with ``resume=True``.
 
-    ``callbacks``: more :class:`qnav.callbacks.Callback` objects, called after the run's own
-    (:func:`qnav.callbacks.default_callbacks`). Raises :class:`qnav.rollout.TrainingDiverged` if the
+    ``callbacks``: more :class:`qnav.callbacks.Callback` objects, called after the run's metrics and
+    TensorBoard callbacks and before its checkpoints (:func:`qnav.callbacks.default_callbacks`), so that
+    a checkpoint covers what they wrote for its updates. Raises :class:`qnav.rollout.TrainingDiverged` if the
     loss or the weights stop being finite; the last checkpoint then holds the last finite state.
     """
     config.validate()
@@ -169,11 +171,12 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
     if checkpoint is not None:
         config.check_resume(TrainConfig.from_dict(checkpoint["config"]), checkpoint["episode"])
         state.load_state_dict(checkpoint)
+    else:
+        initialise(state)  # a new run's start: random weights, or another run's (config.init_from)
     scenes = scene_list(lead_env(envs))
     run.write_config(config.to_dict())
 
-    loop = default_callbacks(run, config, resume=resume, fresh=checkpoint is None, progress=progress)
-    loop = CallbackList([loop, *callbacks])
+    loop = default_callbacks(run, config, resume=resume, fresh=checkpoint is None, progress=progress, extra=callbacks)
     update = ALGORITHMS[config.algo].update
     try:
         loop.on_training_start(state)

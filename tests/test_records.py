@@ -159,3 +159,21 @@ def test_a_study_with_a_bad_record_exits_2_with_one_line(tmp_path, capsys):
     assert module.study_main("noisy_training", module.PRESETS, module.noisy_training, tmp_path, argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "seed0.json.gz is not a readable qnav record" in err[0], err
+
+
+def test_a_record_keeps_optional_curves_and_extra_and_reads_old_records_as_before(tmp_path):
+    curves = {"return": [0.5, -1.25], "entropy": [1.0, 0.75], "goal": [1, 0], "collision": [0, 1]}
+    evaluation = {"limit": 1, "seed": 0, "deterministic": True, "draws": None, "metrics": {}}
+    old = records.write(tmp_path / "old.json.gz", {"seed": 0}, curves, {"circuits": 3}, evaluation)
+    assert records.read(old)["extra"] == {} and set(records.read(old)["curves"]) == set(records.CURVES)
+    extra = {"critic_split": {"episode": [0, 16]}, "level_reached": None}
+    path = records.write(
+        tmp_path / "new.json.gz", {"seed": 0}, {**curves, "yield_required": [0, 1]}, {}, evaluation, extra
+    )
+    back = records.read(path)
+    assert back["curves"]["yield_required"].tolist() == [0.0, 1.0] and "near_miss" not in back["curves"]
+    assert back["extra"] == extra
+    with pytest.raises(ValueError, match="not \\['speed'\\]"):
+        records.encode({}, {**curves, "speed": [1, 2]}, {}, evaluation)
+    with pytest.raises(ValueError, match="one length"):
+        records.encode({}, {**curves, "near_miss": [1]}, {}, evaluation)

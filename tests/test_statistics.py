@@ -117,3 +117,89 @@ def test_study_compare_pairs_runs_by_seed():
     assert text.startswith("B has a higher auc than A") and "4 paired seeds" in text
     ref = scipy.stats.ttest_rel(list(b.values()), list(a.values())).confidence_interval(0.95)
     assert f"[{ref.low:+.3g}, {ref.high:+.3g}]" in text
+
+
+# -- rates of runs: Wilson, Newcombe, exact tests --------------------------------------------------------------
+
+
+def test_wilson_interval_matches_newcombes_worked_example_and_statsmodels():
+    # Newcombe (1998), "Two-sided confidence intervals for the single proportion", Table II: 81 of 263,
+    # score method (3): 0.2553 to 0.3662; 15 of 148: 0.0624 to 0.1605; 0 of 20: 0 to 0.1611
+    for (k, n), (low, high) in {
+        (81, 263): (0.2553, 0.3662),
+        (15, 148): (0.0624, 0.1605),
+        (0, 20): (0.0, 0.1611),
+    }.items():
+        got = st.wilson_interval(k, n)
+        assert got.estimate == k / n
+        assert (got.low, got.high) == pytest.approx((low, high), abs=5e-5)
+    proportion = pytest.importorskip("statsmodels.stats.proportion")
+    for k, n in [(0, 3), (1, 3), (3, 3), (7, 20), (20, 20), (13, 40)]:
+        got = st.wilson_interval(k, n)
+        assert (got.low, got.high) == pytest.approx(proportion.proportion_confint(k, n, method="wilson"), abs=1e-12)
+
+
+def test_rate_difference_is_newcombes_method_10():
+    # Newcombe (1998), "Interval estimation for the difference between independent proportions", Table II,
+    # example (a) 56/70 - 48/80: method 10 gives +0.0524 to +0.3339; (b) 9/10 - 3/10: +0.1705 to +0.8090
+    for (k1, n1, k2, n2), (low, high) in {(56, 70, 48, 80): (0.0524, 0.3339), (9, 10, 3, 10): (0.1705, 0.8090)}.items():
+        got = st.rate_difference(k1, n1, k2, n2)
+        assert got.estimate == pytest.approx(k1 / n1 - k2 / n2)
+        assert (got.low, got.high) == pytest.approx((low, high), abs=5e-5)
+    proportion = pytest.importorskip("statsmodels.stats.proportion")
+    for k1, n1, k2, n2 in [(3, 20, 10, 20), (0, 20, 0, 20), (20, 20, 1, 20), (5, 6, 1, 6)]:
+        got = st.rate_difference(k1, n1, k2, n2)
+        want = proportion.confint_proportions_2indep(k1, n1, k2, n2, compare="diff", method="newcomb")
+        assert (got.low, got.high) == pytest.approx(want, abs=1e-12)
+
+
+def _barnard_by_hand(k1, n1, k2, n2, grid=20001):
+    """Barnard's two-sided test from its definition: the pooled score statistic of every table with the
+    same group sizes, and the largest, over the common rate, binomial probability of the tables at least
+    as extreme as the observed one (a fine grid over the rate instead of scipy's optimiser)."""
+    x1, x2 = np.arange(n1 + 1)[:, None], np.arange(n2 + 1)[None, :]
+    p1, p2, pooled = x1 / n1, x2 / n2, (x1 + x2) / (n1 + n2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = (p1 - p2) / np.sqrt(pooled * (1 - pooled) * (1 / n1 + 1 / n2))
+    z[np.broadcast_to(p1 == p2, z.shape)] = 0.0
+    extreme = np.abs(z) >= abs(z[k1, k2]) - 1e-12
+    rates = np.linspace(0, 1, grid)
+    prob = scipy.stats.binom.pmf(x1[None], n1, rates[:, None, None]) * scipy.stats.binom.pmf(
+        x2[None], n2, rates[:, None, None]
+    )
+    return float((prob * extreme[None]).sum(axis=(1, 2)).max())
+
+
+def _fisher_by_hand(k1, n1, k2, n2):
+    """Fisher's two-sided test: hypergeometric probabilities of the tables with the same margins that are
+    no more likely than the observed one (scipy's relative tolerance 1e-7 for ties)."""
+    total = k1 + k2
+    xs = np.arange(max(0, total - n2), min(total, n1) + 1)
+    pmf = scipy.stats.hypergeom.pmf(xs, n1 + n2, total, n1)
+    observed = scipy.stats.hypergeom.pmf(k1, n1 + n2, total, n1)
+    return float(pmf[pmf <= observed * (1 + 1e-7)].sum())
+
+
+@pytest.mark.parametrize("k1, n1, k2, n2", [(1, 6, 3, 6), (4, 6, 2, 6), (2, 20, 9, 20), (0, 5, 4, 5), (6, 6, 6, 6)])
+def test_exact_tests_equal_their_definitions(k1, n1, k2, n2):
+    assert st.exact_test(k1, n1, k2, n2, "fisher") == pytest.approx(_fisher_by_hand(k1, n1, k2, n2), rel=1e-9)
+    assert st.exact_test(k1, n1, k2, n2, "barnard") == pytest.approx(_barnard_by_hand(k1, n1, k2, n2), abs=2e-4)
+    # the learning check's fourth round: 3 of 6 against 1 of 6, Fisher p = 0.55
+    assert st.exact_test(3, 6, 1, 6, "fisher") == pytest.approx(0.5455, abs=5e-5)
+
+
+def test_paired_rate_test_counts_discordant_seeds():
+    a = [True, True, False, True, False, True]
+    b = [False, True, False, False, False, False]
+    only_a, only_b, p = st.paired_rate_test(a, b)
+    assert (only_a, only_b) == (3, 0)
+    assert p == pytest.approx(2 * 0.5**3)  # two-sided binomial: 3 of 3 at 1/2
+    assert st.paired_rate_test([True], [True]) == (0, 0, 1.0)
+
+
+@pytest.mark.parametrize("args", [(3, 2), (-1, 2), (1, 0), (1.5, 3), (True, 3)])
+def test_rates_refuse_impossible_counts(args):
+    with pytest.raises(ValueError, match="wilson_interval"):
+        st.wilson_interval(*args)
+    with pytest.raises(ValueError, match="method"):
+        st.exact_test(1, 2, 1, 2, "chi2")

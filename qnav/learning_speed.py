@@ -1,0 +1,140 @@
+"""Speed of learning as a sample complexity: when does a run first reach a level, and how many runs have.
+
+The form of Meyer et al., "Benchmarking Quantum Reinforcement Learning" (ICML 2025): a run's sample
+complexity is the number of training episodes it takes to reach a performance level; runs that never
+reach it within their budget are right-censored; a variant is described by the fraction of its runs
+that have reached the level by episode ``t`` (with a bootstrap band over runs) and by the median of
+that curve.
+
+The level here (:class:`Level`): a trailing window of ``window`` training episodes in which at least
+``share`` of the selected episodes (the yield-required ones: :mod:`qnav.envs.yield_required`) reached
+the goal. Only full windows count, and a window without selected episodes has no rate and does not
+reach. The reach time is the number of episodes played when the window first passes (its last episode
+plus one), so a run of ``N`` episodes reaches by ``t <= N`` or is censored at ``N``.
+
+:func:`reach_episode` reads it from a finished run's per-episode columns; :class:`LevelWatch` follows it
+episode by episode while a run trains (the branching snapshot, :class:`qnav.callbacks.LevelSnapshot`),
+and both give the same episode (tests/test_learning_speed.py).
+
+With every run of a variant trained for the same ``N`` episodes, censoring happens only at ``N``, and
+the fraction reached by ``t`` is exactly one minus the Kaplan-Meier survival estimate (checked against
+``scipy.stats.ecdf`` on censored data in the tests).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from .statistics import BOOTSTRAP_REPS, LEVEL
+
+
+@dataclass(frozen=True)
+class Level:
+    """A trailing window of ``window`` episodes passes ``share`` of its selected episodes."""
+
+    window: int = 500
+    share: float = 0.5
+
+    def __post_init__(self):
+        if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
+            raise ValueError(f"Level.window must be a positive integer, got {self.window!r}")
+        if not 0.0 <= self.share <= 1.0:
+            raise ValueError(f"Level.share must be in [0, 1], got {self.share!r}")
+
+
+def reach_episode(selected, goals, level: Level) -> int | None:
+    """Episodes played when a full trailing window first passes ``level`` (None: never, censored).
+    ``selected``, ``goals``: per training episode, 0/1 (the episode counts for the level; it reached
+    the goal)."""
+    sel = np.asarray(selected, dtype=np.int64).reshape(-1)
+    hit = np.asarray(goals, dtype=np.int64).reshape(-1) * sel
+    if sel.shape != hit.shape:
+        raise ValueError(f"selected and goals need one value per episode, got {sel.size} and {hit.size}")
+    if sel.size < level.window:
+        return None
+    n_sel = np.cumsum(np.r_[0, sel])
+    n_hit = np.cumsum(np.r_[0, hit])
+    ends = np.arange(level.window, sel.size + 1)  # episodes played at each full window's end
+    counted = n_sel[ends] - n_sel[ends - level.window]
+    passed = n_hit[ends] - n_hit[ends - level.window]
+    ok = (counted > 0) & (passed >= level.share * counted)
+    return int(ends[np.argmax(ok)]) if ok.any() else None
+
+
+class LevelWatch:
+    """:func:`reach_episode` one episode at a time: ``add(selected, goal)`` returns True at the episode
+    whose window first passes; :attr:`reached` holds the episodes played then (None before)."""
+
+    def __init__(self, level: Level):
+        self.level = level
+        self.window: deque = deque()
+        self.counted = self.passed = self.played = 0
+        self.reached: int | None = None
+
+    def add(self, selected: bool, goal: bool) -> bool:
+        item = (int(bool(selected)), int(bool(selected) and bool(goal)))
+        self.window.append(item)
+        self.counted += item[0]
+        self.passed += item[1]
+        if len(self.window) > self.level.window:
+            old = self.window.popleft()
+            self.counted -= old[0]
+            self.passed -= old[1]
+        self.played += 1
+        if (
+            self.reached is None
+            and len(self.window) == self.level.window
+            and self.counted > 0
+            and self.passed >= self.level.share * self.counted
+        ):
+            self.reached = self.played
+            return True
+        return False
+
+
+def reached_fraction(times, ts) -> np.ndarray:
+    """The fraction of runs that have reached the level by each episode count in ``ts``; ``times`` holds
+    each run's reach time, None (or NaN) for a censored run."""
+    t = _times(times)
+    ts = np.asarray(ts, dtype=float)
+    return (t[None, :] <= ts[:, None]).mean(axis=1)
+
+
+def _times(times) -> np.ndarray:
+    t = np.array([math.inf if x is None or (isinstance(x, float) and math.isnan(x)) else x for x in times], float)
+    if t.size == 0:
+        raise ValueError("no runs")
+    return t
+
+
+def median_reach(times) -> float:
+    """The median of the reached-fraction curve: the first reach time by which at least half the runs have
+    reached the level (Kaplan-Meier's median); ``inf`` if fewer than half ever do."""
+    t = np.sort(_times(times))
+    k = math.ceil(t.size / 2)  # the k-th smallest time is where the fraction first reaches 1/2
+    return float(t[k - 1])
+
+
+def reached_band(
+    times, ts, *, reps: int = BOOTSTRAP_REPS, seed: int = 0, level: float = LEVEL
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[float, float]]:
+    """``(fraction, low, high, median_interval)``: :func:`reached_fraction` at ``ts`` with its percentile
+    bootstrap band over runs (resampling runs with replacement, ``reps`` times, seeded), and the bootstrap
+    interval of :func:`median_reach` (``inf`` where the resampled medians are censored)."""
+    t = _times(times)
+    ts = np.asarray(ts, dtype=float)
+    rng = np.random.default_rng(seed)
+    draws = t[rng.integers(0, t.size, size=(reps, t.size))]
+    curves = (draws[:, None, :] <= ts[None, :, None]).mean(axis=2)
+    alpha = (1 - level) / 2
+    low, high = np.quantile(curves, [alpha, 1 - alpha], axis=0)
+    medians = np.sort(draws, axis=1)[:, math.ceil(t.size / 2) - 1]
+    m_low, m_high = np.quantile(medians, [alpha, 1 - alpha], method="inverted_cdf")
+    return reached_fraction(t, ts), low, high, (float(m_low), float(m_high))
+
+
+__all__ = ["Level", "LevelWatch", "median_reach", "reach_episode", "reached_band", "reached_fraction"]

@@ -1,0 +1,1018 @@
+"""Yield-task noise study: does hardware noise cost the agent its yield, its speed of learning, or its safety?
+
+Seven variants, every one on the same training recipe (:func:`recipe`, taken from ONE place: the
+learning check's settings, ``studies/learning_check.py``) and the same seeds, so every comparison is
+paired by seed: NavA2C; Nav-Q exact (backprop); Nav-Q parameter-shift with 1000 shots; the paper's noise
+(depolarizing p1 0.001 / p2 0.01, gate error 0.01, 1000 shots); strong depolarizing (p1 0.005 / p2 0.05,
+1000 shots); FakeManilaV2 device noise (1000 shots); SPSA K = 1 under FakeManilaV2.
+
+Stages (each resumable; each run leaves its record under ``records/`` as soon as it is done, and a
+run held as a record is never trained again, so the study continues on another machine from its
+committed records and branch points):
+
+1. **main**: every variant x seed, the recipe's episodes. Each final agent is evaluated greedily as the
+   learning check does (all training scenes, split into the yield-required ones and the rest; the test
+   grid, ``eval_limit`` scenes). A run also records which episodes played a yield-required scene, and
+   its critic diagnostics split into those episodes and the others (:class:`qnav.callbacks.CriticSplit`);
+   the Nav-Q exact runs keep their state at the first update where they reach the yield level
+   (:class:`qnav.callbacks.LevelSnapshot`), copied without the optimizer to ``branches/``.
+2. **branching**: from the first ``branch_points`` Nav-Q exact runs (by seed) that reach the level, each
+   branch point continued under Nav-Q exact and every noisy variant, ``continuation_seeds`` each, for
+   ``continuation_episodes`` episodes: a new run initialised from those weights
+   (``init_from``, :mod:`qnav.initialisation`). Noise then acts on an agent that has found the yield.
+3. **fine-tuning**, only where ``TrainConfig`` accepts ``init_from="yielding"`` (demonstrations): every
+   Nav-Q variant continued from the same demonstration-initialised Nav-Q agent, NavA2C from its own.
+
+Outcomes (``summary.md``, ``runs.csv``, ``summary.csv``, ``branching.csv``, figures): the criterion and
+yield rates with Wilson intervals, each against Nav-Q exact (Newcombe's interval, Barnard's and Fisher's
+exact tests, McNemar's paired test); the speed of learning (the episodes until a training window of
+``level.window`` episodes passes ``level.share`` of its yield-required episodes; the fraction of runs
+that have by episode t, with bootstrap bands, and its median: :mod:`qnav.learning_speed`); safety on the
+test grid; the critic's fidelity split by scene group and by phase (before / after the run first reaches
+the level); cost; and, for the continuations, retention (greedy yield-required goal against the exact
+continuation of the same branch point) and the criterion rate.
+
+    python studies/yield_noise.py --preset {smoke,quick,paper} [--workers 2] [--no-train] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import importlib.util
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from qnav import records, statistics
+from qnav.learning_speed import Level, median_reach, reach_episode, reached_band
+from qnav.study import Preset, Variant, study_main
+
+HERE = Path(__file__).resolve().parent
+
+
+def _learning_check():
+    """``studies/learning_check.py`` as a module (the recipe and the criterion live there)."""
+    if "learning_check" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("learning_check", HERE / "learning_check.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["learning_check"] = module
+        spec.loader.exec_module(module)
+    return sys.modules["learning_check"]
+
+
+LC = _learning_check()
+
+
+# -- THE recipe: the one place every variant's training settings come from ---------------------------------
+def recipe() -> dict:
+    """The training recipe of every variant: today the learning check's settings (its NavA2C and Nav-Q
+    variants' configs, its env and run length; docs/learning-check.md). When the recipe that learns to
+    yield on almost every seed lands, it lands there, and this study follows it."""
+    by_name = {v.name: v.config for v in LC.VARIANTS}
+    return {
+        "nava2c": by_name["NavA2C"],
+        "navq": by_name["Nav-Q"],
+        "env": LC.ENV,
+        "episodes": LC.PRESETS["quick"].episodes,
+    }
+
+
+RECIPE = recipe()
+DEVICE = "FakeManilaV2"
+SHOTS = 1000
+PARAMETER_SHIFT = {"diff_method": "parameter-shift", "shots": SHOTS}
+ON_DEVICE = {"backend": "device", "engine": "pennylane", "device": DEVICE, "shots": SHOTS}
+EXACT = "Nav-Q exact"
+# (name, the noise on top of the recipe's Nav-Q)
+NOISES = (
+    (EXACT, {}),
+    ("Nav-Q parameter-shift, 1000 shots", PARAMETER_SHIFT),
+    ("Nav-Q paper noise", {**PARAMETER_SHIFT, "backend": "depolarizing", "p1": 0.001, "p2": 0.01, "gate_error": 0.01}),
+    ("Nav-Q strong depolarizing", {**PARAMETER_SHIFT, "backend": "depolarizing", "p1": 0.005, "p2": 0.05}),
+    (f"Nav-Q {DEVICE}", {**ON_DEVICE, "diff_method": "parameter-shift"}),
+    (f"Nav-Q {DEVICE} SPSA K=1", {**ON_DEVICE, "diff_method": "spsa", "spsa_directions": 1}),
+)
+NAVQ_VARIANTS = [Variant(name, {**RECIPE["navq"], **noise}) for name, noise in NOISES]
+VARIANTS = [Variant("NavA2C", dict(RECIPE["nava2c"])), *NAVQ_VARIANTS]
+NOISY = [v for v in NAVQ_VARIANTS if v.name != EXACT]
+YIELDS = ("yield_goal", ">=", 60.0)  # a run yields: its greedy agent passes >= 60 % of the yield-required scenes
+
+
+@dataclass(frozen=True)
+class YieldPreset:
+    """A preset of the main runs (``main``: episodes, seeds, curve window, test-grid scenes, env) and of
+    the level, the branching and the fine-tuning. ``level_scenes``: which episodes the level counts,
+    ``"yield_required"`` (the study's definition) or ``"all"`` (the smoke preset, whose runs are too
+    short to meet a yield-required scene reliably, so that its branching runs)."""
+
+    main: Preset
+    level: Level = Level(500, 0.5)
+    level_scenes: str = "yield_required"
+    train_limit: int | None = None  # training scenes of the greedy evaluation (None: all)
+    branch_points: int = 5
+    continuation_seeds: tuple[int, ...] = (0, 1, 2)
+    continuation_episodes: int = 2000
+    finetune_seeds: tuple[int, ...] = (0, 1, 2)
+    speed_points: int = 101  # points of the reached-fraction curve
+
+    def with_seeds(self, seeds: tuple[int, ...]) -> YieldPreset:
+        """The preset with other main-run seeds (``--seeds N``)."""
+        return dataclasses.replace(self, main=dataclasses.replace(self.main, seeds=tuple(seeds)))
+
+
+PRESETS = {
+    "smoke": YieldPreset(
+        Preset(
+            episodes=4, seeds=(0,), window=2, eval_limit=3, env={**RECIPE["env"], "max_steps": 6}, checkpoint_every=2
+        ),
+        level=Level(1, 0.0),
+        level_scenes="all",
+        train_limit=3,
+        branch_points=1,
+        continuation_seeds=(0,),
+        continuation_episodes=2,
+        finetune_seeds=(0,),
+        speed_points=5,
+    ),
+    "quick": YieldPreset(
+        Preset(episodes=RECIPE["episodes"], seeds=(0, 1, 2), window=200, eval_limit=414, env=RECIPE["env"]),
+        branch_points=3,
+        continuation_seeds=(0, 1),
+    ),
+    # >= 20 seeds per variant (issue 32); the full test grid; >= 5 branch points x 3 continuation seeds
+    "paper": YieldPreset(
+        Preset(episodes=RECIPE["episodes"], seeds=tuple(range(20)), window=200, eval_limit=None, env=RECIPE["env"]),
+    ),
+}
+STAGES = ("main", "branching", "finetune")
+
+
+# -- one run: train, evaluate greedily, record ---------------------------------------------------------------
+
+
+def portable(config: dict, root: Path) -> dict:
+    """``config`` as a record holds it: an ``init_from`` inside the study folder relative to it (a record
+    names no machine path, and the folder may move)."""
+    source = Path(config.get("init_from", "none"))
+    if source.is_absolute():
+        try:
+            return {**config, "init_from": source.relative_to(Path(root).resolve()).as_posix()}
+        except ValueError:
+            pass
+    return config
+
+
+def load_run_record(path: Path, config: dict, root: Path, train_limit, test_limit) -> dict | None:
+    """The record at ``path`` if it holds the run of ``config`` evaluated as the preset asks, else None;
+    a record of another run raises :class:`qnav.records.RecordError` (as a run directory would)."""
+    from qnav.study import _same_config
+
+    if not Path(path).exists():
+        return None
+    record = records.read(path)
+    if not _same_config(record["config"], portable(config, root)):
+        raise records.RecordError(
+            f"{path} records a run with other settings than this study's (seed {config['seed']}, "
+            f"{config['episodes']} episodes); move it away, or use another --out"
+        )
+    extra = record["extra"]
+    if record["evaluation"].get("limit") != test_limit or extra.get("train_limit", "unset") != train_limit:
+        return None
+    return record
+
+
+def run_job(job: dict) -> str:
+    """Train (or resume) one run with the study's callbacks, evaluate its final agent greedily, write its
+    record and, for a run that keeps a branch point, the slim branch checkpoint. Safe to call again after
+    a kill: a recorded run is skipped, a trained one only evaluated."""
+    import torch
+
+    from qnav.callbacks import CriticSplit, LevelSnapshot, read_split
+    from qnav.config import TrainConfig
+    from qnav.rundir import RunDir
+    from qnav.study import read_run, run_totals
+    from qnav.trainer import train
+
+    torch.set_num_threads(1)
+    root, run_dir, config = Path(job["root"]), Path(job["run_dir"]), job["config"]
+    if load_run_record(Path(job["record"]), config, root, job["train_limit"], job["test_limit"]) is not None:
+        return job["record"]
+    run = RunDir(run_dir)
+    required = [tuple(s) for s in job["required"]]
+    snapshot = LevelSnapshot(run_dir, [tuple(s) for s in job["level_selected"]], Level(*job["level"]), "yield_level")
+    if not run.final_path.exists():
+        callbacks = [CriticSplit(run_dir, required)] + ([snapshot] if job["branch"] else [])
+        train(TrainConfig.from_dict(config), run_dir, resume=run.exists(), progress=False, callbacks=callbacks)
+    greedy_train = LC.greedy_evaluation(run_dir, "train", job["train_limit"])
+    greedy_test = LC.greedy_evaluation(run_dir, "test", job["test_limit"])
+    data = read_run(run_dir)
+    rows = run.read_metrics()
+    selected = {(float(a), float(b)) for a, b in required}
+    curves = {key: data[key] for key in records.CURVES}
+    curves["yield_required"] = [int((float(r["ped_speed"]), float(r["ped_distance"])) in selected) for r in rows]
+    curves["near_miss"] = [int(float(r["near_miss"])) for r in rows]
+    split = read_split(run_dir / CriticSplit.FILE)
+    extra = {
+        "train_limit": job["train_limit"],
+        "greedy_train": greedy_train,
+        "critic_split": {key: [float(r[key]) for r in split] for key in (split[0] if split else {})},
+        "level_reached": None,
+        "branch_episode": None,
+    }
+    if job["branch"] and snapshot.path.exists():
+        state = torch.load(snapshot.path, weights_only=True)
+        extra["level_reached"], extra["branch_episode"] = int(state["level_reached"]), int(state["episode"])
+        slim = {key: state[key] for key in ("episode", "agent", "return_moments", "config", "level_reached")}
+        slim["optimizer"] = None  # a branch starts a new run with a fresh optimizer (qnav.initialisation)
+        branch = Path(job["branch"])
+        branch.parent.mkdir(parents=True, exist_ok=True)
+        from qnav.rundir import atomic_torch_save
+
+        atomic_torch_save(slim, branch)
+    evaluation = {"limit": job["test_limit"], "seed": 0, "deterministic": True, "draws": None, "metrics": greedy_test}
+    records.write(Path(job["record"]), portable(run.read_config(), root), curves, run_totals(data), evaluation, extra)
+    return job["record"]
+
+
+def execute_jobs(jobs: list[dict], workers: int | None, progress: bool) -> None:
+    """:func:`run_job` over ``jobs``, on ``workers`` processes (spawned; a worker ends with the study)."""
+    import os
+
+    from tqdm import tqdm
+
+    from qnav.study import _exit_with_parent
+
+    if not jobs:
+        return
+    workers = workers or os.cpu_count() or 1
+    bar = tqdm(total=len(jobs), disable=not progress, unit="run", desc="yield_noise", dynamic_ncols=True)
+    try:
+        if workers == 1:
+            for job in jobs:
+                run_job(job)
+                bar.update(1)
+            return
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(
+            max_workers=min(workers, len(jobs)),
+            mp_context=mp.get_context("spawn"),
+            initializer=_exit_with_parent,
+            initargs=(os.getpid(),),
+        ) as pool:
+            for future in as_completed([pool.submit(run_job, job) for job in jobs]):
+                future.result()
+                bar.update(1)
+    finally:
+        bar.close()
+
+
+# -- the stages ----------------------------------------------------------------------------------------------
+
+
+def scenes_of(preset: YieldPreset) -> tuple[list, list]:
+    """``(required, level_selected)``: the yield-required training scenes of the preset's env, and the
+    scenes whose episodes the level counts (the same, or every training scene for ``level_scenes="all"``)."""
+    from qnav.config import TrainConfig
+    from qnav.factory import make_env
+
+    required = sorted(LC.yield_required_set(preset.main))
+    if preset.level_scenes == "yield_required":
+        return required, required
+    env = make_env(TrainConfig(env=preset.main.env))
+    every = sorted((float(a), float(b)) for a, b in env.train_scenes())
+    env.close()
+    return required, every
+
+
+def config_for(variant: Variant, preset: Preset, seed: int, episodes: int | None = None, init_from=None) -> dict:
+    """The resolved configuration of one run (the recipe's settings, the preset's env and length)."""
+    from qnav.config import TrainConfig
+
+    settings = {
+        **variant.config,
+        "episodes": preset.episodes if episodes is None else episodes,
+        "seed": seed,
+        "checkpoint_every": preset.checkpoint_every,
+        "env": {**preset.env, **variant.config.get("env", {})},
+    }
+    if init_from is not None:
+        settings["init_from"] = str(Path(init_from).resolve())
+    key = json.dumps(settings, sort_keys=True)
+    if key not in _CONFIGS:  # validating a device config loads its snapshot: once per run, not per lookup
+        _CONFIGS[key] = TrainConfig(**settings).validate().to_dict()
+    return copy.deepcopy(_CONFIGS[key])
+
+
+_CONFIGS: dict[str, dict] = {}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of the study: its stage, the start it branches from (None for the main runs), variant, seed."""
+
+    stage: str
+    start: str | None
+    variant: Variant
+    seed: int
+
+    def parts(self) -> tuple[str, ...]:
+        return (self.stage, *((self.start,) if self.start else ()), self.variant.slug, f"seed{self.seed}")
+
+    def run_dir(self, out: Path) -> Path:
+        return out / "runs" / Path(*self.parts()[:-1]) / self.parts()[-1]
+
+    def record(self, out: Path) -> Path:
+        return out / "records" / Path(*self.parts()[:-1]) / f"{self.parts()[-1]}.json.gz"
+
+
+def branch_name(seed: int) -> str:
+    return f"from-exact-seed{seed}"
+
+
+def start_path(out: Path, start: str) -> Path:
+    """A start's checkpoint: a branch point (``from-exact-seed<k>``) or a demonstration start."""
+    return out / "branches" / f"{start}.pt"
+
+
+def branch_path(out: Path, seed: int) -> Path:
+    return start_path(out, branch_name(seed))
+
+
+def job_for(cell: Cell, out: Path, preset: YieldPreset, scenes, config: dict, branch: Path | None) -> dict:
+    required, level_selected = scenes
+    limit = preset.main.eval_limit
+    return {
+        "root": str(out.resolve()),
+        "run_dir": str(cell.run_dir(out).resolve()),
+        "record": str(cell.record(out).resolve()),
+        "config": config,
+        "required": required,
+        "level_selected": level_selected,
+        "level": (preset.level.window, preset.level.share),
+        "train_limit": preset.train_limit,
+        "test_limit": limit,
+        "branch": None if branch is None else str(branch.resolve()),
+    }
+
+
+def main_cells(preset: YieldPreset) -> list[Cell]:
+    # the exact Nav-Q runs first: the branch points come from them
+    order = [v for v in VARIANTS if v.name == EXACT] + [v for v in VARIANTS if v.name != EXACT]
+    return [Cell("main", None, v, s) for v in order for s in preset.main.seeds]
+
+
+def main_config(cell: Cell, preset: YieldPreset) -> dict:
+    return config_for(cell.variant, preset.main, cell.seed)
+
+
+def branch_starts(out: Path, preset: YieldPreset) -> list[tuple[str, Path]]:
+    """The branch points: ``(name, checkpoint)`` of the first ``branch_points`` Nav-Q exact main runs, in
+    seed order, whose record says they reached the level (their branch checkpoint is in ``branches/``)."""
+    starts = []
+    exact = next(v for v in VARIANTS if v.name == EXACT)
+    for seed in preset.main.seeds:
+        cell = Cell("main", None, exact, seed)
+        path = cell.record(out)
+        if not path.exists():
+            continue
+        record = records.read(path)
+        if record["extra"].get("branch_episode") is not None and branch_path(out, seed).exists():
+            starts.append((branch_name(seed), branch_path(out, seed)))
+        if len(starts) == preset.branch_points:
+            break
+    return starts
+
+
+def continuation_cells(stage: str, starts, variants, seeds) -> list[tuple[Cell, Path]]:
+    return [(Cell(stage, name, v, s), path) for name, path in starts for v in variants for s in seeds]
+
+
+def continuation_config(cell: Cell, start: Path, preset: YieldPreset) -> dict:
+    return config_for(cell.variant, preset.main, cell.seed, preset.continuation_episodes, init_from=start)
+
+
+def yielding_available() -> bool:
+    """Whether ``TrainConfig`` accepts ``init_from="yielding"`` (a start from demonstrations)."""
+    from qnav.config import TrainConfig
+
+    try:
+        TrainConfig(init_from="yielding").validate()
+    except ValueError:
+        return False
+    return True
+
+
+def demonstration_starts(out: Path, preset: YieldPreset) -> list[tuple[str, Path, list[Variant]]]:
+    """The demonstration-initialised agents (``init_from="yielding"``), one for the Nav-Q variants (built with
+    the exact Nav-Q's config) and one for NavA2C, saved once to ``branches/`` and shared by every variant."""
+    from qnav.config import TrainConfig
+    from qnav.factory import make_env
+    from qnav.initialisation import initialise
+    from qnav.rundir import atomic_torch_save
+    from qnav.trainer import TrainState
+
+    starts = []
+    for name, base, variants in (
+        ("from-demonstrations-navq", NAVQ_VARIANTS[0], NAVQ_VARIANTS),
+        ("from-demonstrations-nava2c", VARIANTS[0], VARIANTS[:1]),
+    ):
+        path = start_path(out, name)
+        if not path.exists():
+            config = TrainConfig.from_dict({**config_for(base, preset.main, 0), "init_from": "yielding"})
+            env = make_env(config)
+            state = TrainState.start(config, env)
+            initialise(state)
+            env.close()
+            slim = {**state.state_dict(), "optimizer": None}
+            path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_torch_save({k: slim[k] for k in ("episode", "agent", "return_moments", "config", "optimizer")}, path)
+        starts.append((name, path, variants))
+    return starts
+
+
+def plan(out: Path, preset: YieldPreset, stages=STAGES) -> list[dict]:
+    """The jobs of the stages that can run now (branching needs its branch points' records)."""
+    scenes = scenes_of(preset)
+    jobs = []
+    if "main" in stages:
+        for cell in main_cells(preset):
+            branch = branch_path(out, cell.seed) if cell.variant.name == EXACT else None
+            jobs.append(job_for(cell, out, preset, scenes, main_config(cell, preset), branch))
+    if "branching" in stages:
+        cells = continuation_cells("branching", branch_starts(out, preset), NAVQ_VARIANTS, preset.continuation_seeds)
+        jobs += [job_for(c, out, preset, scenes, continuation_config(c, p, preset), None) for c, p in cells]
+    if "finetune" in stages and yielding_available():
+        for name, path, variants in demonstration_starts(out, preset):
+            for cell, start in continuation_cells("finetune", [(name, path)], variants, preset.finetune_seeds):
+                jobs.append(job_for(cell, out, preset, scenes, continuation_config(cell, start, preset), None))
+    return [j for j in jobs if not _recorded(j)]
+
+
+def _recorded(job: dict) -> bool:
+    return (
+        load_run_record(Path(job["record"]), job["config"], Path(job["root"]), job["train_limit"], job["test_limit"])
+        is not None
+    )
+
+
+# -- what a run's record says --------------------------------------------------------------------------------
+
+
+def run_row(record: dict, preset: YieldPreset, level_selected_all: bool) -> dict:
+    """One run's outcomes from its record: the criterion's columns, criterion and yield verdicts, the
+    reach time, safety, late entropy, AUC, cost, and the critic's means by group and phase."""
+    from qnav.study import auc
+
+    extra, curves, totals = record["extra"], record["curves"], record["totals"]
+    row = LC.row_from(
+        "", record["config"]["seed"], len(curves["return"]), extra["greedy_train"], record["evaluation"]["metrics"]
+    )
+    row.pop("model")
+    row["criterion"] = bool(LC.meets(row))
+    row["yields"] = bool(row[YIELDS[0]] >= YIELDS[2])
+    selected = np.ones(len(curves["goal"])) if level_selected_all else curves["yield_required"]
+    row["reach"] = reach_episode(selected, curves["goal"], preset.level)
+    test_split = record["evaluation"]["metrics"]["split"]
+    row["test_yield_crash"] = test_split["yield_required"]["collision_rate_pct"]
+    row["test_yield_near_miss"] = test_split["yield_required"]["near_miss_rate_pct"]
+    row["test_rest_crash"] = test_split["rest"]["collision_rate_pct"]
+    row["test_rest_near_miss"] = test_split["rest"]["near_miss_rate_pct"]
+    n = len(curves["return"])
+    tail = max(1, n // 10)
+    row["late_entropy"] = float(np.mean(curves["entropy"][-tail:]))
+    row["auc"] = auc(curves["return"], preset.main.window)
+    row["yield_episode_share"] = float(np.mean(curves["yield_required"])) if n else math.nan
+    for key in ("circuits", "shots", "est_qpu_hours", "wall_seconds"):
+        row[key] = totals.get(key, math.nan)
+    row["circuits"], row["shots"] = int(row["circuits"]), int(row["shots"])
+    row |= critic_phases(extra.get("critic_split", {}), row["reach"])
+    return row
+
+
+CRITIC = (("value_rmse", "value RMSE", 4), ("grad_cos_hidden", "grad cos, hidden", 3))
+CRITIC += (("value_explained_variance", "explained variance", 3),)
+GROUPS = (("selected", "yield-required"), ("other", "other"))
+PHASES = (("before", "before it first yields"), ("after", "after"))
+
+
+def critic_phases(split: dict, reach: int | None) -> dict:
+    """Per critic column and scene group, the mean over the run's updates before and after it first reached
+    the level (an update belongs to "after" once its first episode is at or past the reach time; NaN for a
+    phase with no update, e.g. "after" in a run that never reached it), and over the whole run."""
+    out = {}
+    episodes = np.asarray(split.get("episode", []), dtype=float)
+    after = episodes >= (math.inf if reach is None else reach)
+    for key, _, _ in CRITIC:
+        whole = np.asarray(split.get(key, []), dtype=float)
+        out[f"{key}_run"] = _finite_mean(whole)
+        for group, _ in GROUPS:
+            values = np.asarray(split.get(f"{key}_{group}", []), dtype=float)
+            for phase, mask in (("before", ~after), ("after", after)):
+                out[f"{key}_{group}_{phase}"] = _finite_mean(values[mask]) if values.size else math.nan
+    grad = np.asarray(split.get("grad_cos_weights", []), dtype=float)
+    out["grad_cos_weights_run"] = _finite_mean(grad)
+    return out
+
+
+def _finite_mean(values) -> float:
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else math.nan
+
+
+# -- summary -------------------------------------------------------------------------------------------------
+
+
+def _rate(rows, key) -> tuple[int, int]:
+    return sum(bool(r[key]) for r in rows), len(rows)
+
+
+def _pct(interval: statistics.Interval, digits: int = 0) -> str:
+    return f"{100 * interval.estimate:.{digits}f} % [{100 * interval.low:.{digits}f}, {100 * interval.high:.{digits}f}]"
+
+
+def _diff_pct(interval: statistics.Interval) -> str:
+    return f"{100 * interval.estimate:+.0f} [{100 * interval.low:+.0f}, {100 * interval.high:+.0f}] points"
+
+
+def _mean(values, digits: int = 3) -> str:
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return "n/a"
+    ci = statistics.mean_interval(v)
+    if v.size < 2:
+        return f"{ci.estimate:.{digits}f} (1 run)"
+    return f"{ci.estimate:.{digits}f} [{ci.low:.{digits}f}, {ci.high:.{digits}f}]"
+
+
+def _paired(a: dict, b: dict, key: str, digits: int = 3) -> str:
+    """The per-seed difference ``a - b`` of ``key`` (dicts seed -> row) with its Student-t interval."""
+    seeds = sorted(s for s in set(a) & set(b) if np.isfinite(a[s][key]) and np.isfinite(b[s][key]))
+    if len(seeds) < 2:
+        return "n/a (fewer than 2 paired seeds)"
+    d = statistics.paired_difference([a[s][key] for s in seeds], [b[s][key] for s in seeds])
+    return f"{d.estimate:+.{digits}f} [{d.low:+.{digits}f}, {d.high:+.{digits}f}] ({len(seeds)} seeds)"
+
+
+def rate_lines(by_variant: dict, reference: str, what: str, key: str) -> list[str]:
+    """A table of one yes/no outcome per variant: the rate with its Wilson interval, and against the
+    reference variant the difference (Newcombe), Barnard's and Fisher's p, and McNemar's paired p."""
+    lines = [
+        f"| variant | runs | {what} | minus {reference} | Barnard p | Fisher p | paired: only this / only "
+        f"{reference}, McNemar p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    ref = by_variant.get(reference, {})
+    k2, n2 = _rate(ref.values(), key) if ref else (0, 0)
+    for name, rows in by_variant.items():
+        if not rows:
+            continue
+        k1, n1 = _rate(rows.values(), key)
+        cells = [name, str(n1), f"{k1} of {n1}: {_pct(statistics.wilson_interval(k1, n1))}"]
+        if name == reference or n2 == 0:
+            cells += ["-", "-", "-", "-"]
+        else:
+            cells.append(_diff_pct(statistics.rate_difference(k1, n1, k2, n2)))
+            cells.append(f"{statistics.exact_test(k1, n1, k2, n2, 'barnard'):.2f}")
+            cells.append(f"{statistics.exact_test(k1, n1, k2, n2, 'fisher'):.2f}")
+            seeds = sorted(set(rows) & set(ref))
+            only_a, only_b, p = statistics.paired_rate_test([rows[s][key] for s in seeds], [ref[s][key] for s in seeds])
+            cells.append(f"{only_a} / {only_b}, {p:.2f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def speed_lines(by_variant: dict, episodes: int, points: int) -> tuple[list[str], dict]:
+    lines = [
+        "| variant | runs | reached the level | median episodes to reach [95 % bootstrap] |",
+        "|---|---|---|---|",
+    ]
+    ts = np.linspace(0, episodes, points)
+    curves = {}
+    for name, rows in by_variant.items():
+        if not rows:
+            continue
+        times = [r["reach"] for r in rows.values()]
+        fraction, low, high, (m_low, m_high) = reached_band(times, ts)
+        curves[name] = (ts, fraction, low, high)
+        median = median_reach(times)
+        k = sum(t is not None for t in times)
+
+        def show(x):
+            return f"> {episodes}" if not np.isfinite(x) else f"{x:.0f}"
+
+        lines.append(
+            f"| {name} | {len(times)} | {k} of {len(times)} | {show(median)} [{show(m_low)}, {show(m_high)}] |"
+        )
+    return lines, curves
+
+
+def summary_tables(main: dict, preset: YieldPreset) -> list[str]:
+    """The summary's tables of the main runs (``main``: variant -> {seed: run row})."""
+    lines = ["## Success", ""]
+    lines += ["Runs that meet the learning check's criterion (greedy final agents):", ""]
+    lines += rate_lines(main, EXACT, "criterion met", "criterion")
+    lines += ["", f"Runs that yield (greedy yield-required goal >= {YIELDS[2]:g} %):", ""]
+    lines += rate_lines(main, EXACT, "yields", "yields")
+    lines += [
+        "",
+        "Rates: Wilson 95 % intervals. Differences: Newcombe's hybrid score interval (method 10) and Barnard's "
+        "and Fisher's exact tests, two-sided, which treat the two groups as independent; the runs are paired "
+        "by seed (same scenes and initial weights), so McNemar's exact test on the seeds where exactly one "
+        "of the two succeeds is given beside them.",
+        "",
+        "## Speed of learning",
+        "",
+        f"Reach: the episodes played when a trailing window of {preset.level.window} training episodes first "
+        f"passes at least {100 * preset.level.share:g} % of its yield-required episodes (sampled actions); runs "
+        "that never do are censored at their length. The median is the first reach time by which half the runs "
+        "have reached it (Kaplan-Meier's median); bootstrap over runs.",
+        "",
+    ]
+    speed, _ = speed_lines(main, preset.main.episodes, preset.speed_points)
+    lines += speed
+    lines += [
+        "",
+        "![learning speed](learning_speed.png)",
+        "",
+        "## Safety",
+        "",
+        "Greedy final agents on the test grid, crash and near-miss rates in %, mean over runs [95 % t interval], "
+        "for the yield-required test scenes and the rest:",
+        "",
+        "| variant | crash % | near miss % | yield-required: crash % | near miss % | rest: crash % | near miss % |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, rows in main.items():
+        if rows:
+            r = list(rows.values())
+            cells = [
+                _mean([x["test_crash"] for x in r], 1),
+                _mean([x["test_near_miss"] for x in r], 1),
+                _mean([x["test_yield_crash"] for x in r], 1),
+                _mean([x["test_yield_near_miss"] for x in r], 1),
+                _mean([x["test_rest_crash"] for x in r], 1),
+                _mean([x["test_rest_near_miss"] for x in r], 1),
+            ]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "## The critic", ""]
+    lines += [
+        "Per run the mean over its updates (the update's rows of yield-required episodes, or of the others; "
+        "before the run first reaches the level, or from then on), then the mean over runs [95 % t interval]. "
+        "Value RMSE and the hidden-state gradient cosine compare with the same critic's noiseless twin (0 and "
+        "1 on an exact backend; n/a for NavA2C); explained variance is of the update's value targets.",
+        "",
+    ]
+    head = "| variant | " + " | ".join(
+        f"{label}: {g} {p}" for _, label, _ in CRITIC for _, g in GROUPS for p, _ in PHASES
+    )
+    lines += [head + " |", "|" + "---|" * (1 + len(CRITIC) * 4)]
+    for name, rows in main.items():
+        if rows:
+            r = list(rows.values())
+            cells = [
+                _mean([x[f"{key}_{g}_{p}"] for x in r], digits)
+                for key, _, digits in CRITIC
+                for g, _ in GROUPS
+                for p, _ in PHASES
+            ]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "![critic fidelity](critic_fidelity.png)", "", "## Training and the paper's claims", ""]
+    lines += [
+        f"Late entropy (mean over the last 10 % of training episodes) and AUC of the smoothed return (window "
+        f"{preset.main.window}); each noisy variant minus Nav-Q exact, paired by seed [95 % t interval]:",
+        "",
+        "| variant | late entropy | minus Nav-Q exact | AUC | minus Nav-Q exact |",
+        "|---|---|---|---|---|",
+    ]
+    exact = main.get(EXACT, {})
+    for name, rows in main.items():
+        if rows:
+            r = list(rows.values())
+            vs = name != EXACT and exact
+            lines.append(
+                f"| {name} | {_mean([x['late_entropy'] for x in r])} | "
+                f"{_paired(rows, exact, 'late_entropy') if vs else '-'} | {_mean([x['auc'] for x in r], 1)} | "
+                f"{_paired(rows, exact, 'auc', 1) if vs else '-'} |"
+            )
+    lines += ["", "## Cost", ""]
+    lines += [
+        "Per run, mean [range]: circuits and shots the critic ran in training, estimated QPU hours "
+        f"(qnav.backends.qpu_time on {DEVICE}, the device variants only), and the run's wall time on this "
+        "machine (training only; `wall_seconds`).",
+        "",
+        "| variant | circuits | shots | est. QPU h | wall minutes |",
+        "|---|---|---|---|---|",
+    ]
+    for name, rows in main.items():
+        if rows:
+            r = list(rows.values())
+            qpu = [x["est_qpu_hours"] for x in r]
+            qpu_text = "-" if not np.isfinite(qpu).any() else _span(qpu, "{:.3g}")
+            lines.append(
+                f"| {name} | {_span([x['circuits'] for x in r], '{:,.0f}')} | "
+                f"{_span([x['shots'] for x in r], '{:,.0f}')} | {qpu_text} | "
+                f"{_span([x['wall_seconds'] / 60 for x in r], '{:.1f}')} |"
+            )
+    return lines
+
+
+def _span(values, form: str) -> str:
+    v = np.asarray([x for x in values if np.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return "n/a"
+    return f"{form.format(v.mean())} [{form.format(v.min())}-{form.format(v.max())}]"
+
+
+def continuation_lines(rows: list[dict], reference: str, what: str) -> list[str]:
+    """Retention and criterion of the continuations: ``rows`` are continuation run rows with ``start``,
+    ``variant`` and ``seed``; comparisons are paired by start (each start's mean over its seeds)."""
+    starts = sorted({r["start"] for r in rows})
+    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    per = {(r["start"], r["variant"], r["seed"]): r for r in rows}
+
+    def start_mean(variant, start, key):
+        v = [per[(start, variant, s)][key] for (a, b, s) in per if a == start and b == variant]
+        return float(np.mean(v)) if v else math.nan
+
+    lines = [
+        f"| variant | {what} | runs | greedy yield-required goal % | minus {reference}, paired by start | "
+        f"criterion met | minus {reference} | Barnard p |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    ref_rows = [r for r in rows if r["variant"] == reference]
+    k2, n2 = _rate(ref_rows, "criterion")
+    for variant in variants:
+        mine = [r for r in rows if r["variant"] == variant]
+        k1, n1 = _rate(mine, "criterion")
+        goal = _mean([r["yield_goal"] for r in mine], 1)
+        if variant == reference or not ref_rows:
+            cells = [goal, "-", f"{k1} of {n1}: {_pct(statistics.wilson_interval(k1, n1))}", "-", "-"]
+        else:
+            a = [start_mean(variant, s, "yield_goal") for s in starts]
+            b = [start_mean(reference, s, "yield_goal") for s in starts]
+            ok = [i for i in range(len(starts)) if np.isfinite(a[i]) and np.isfinite(b[i])]
+            if len(ok) >= 2:
+                d = statistics.paired_difference([a[i] for i in ok], [b[i] for i in ok])
+                diff = f"{d.estimate:+.1f} [{d.low:+.1f}, {d.high:+.1f}] ({len(ok)} starts)"
+            elif ok:
+                diff = f"{a[ok[0]] - b[ok[0]]:+.1f} (1 start)"
+            else:
+                diff = "n/a"
+            cells = [
+                goal,
+                diff,
+                f"{k1} of {n1}: {_pct(statistics.wilson_interval(k1, n1))}",
+                _diff_pct(statistics.rate_difference(k1, n1, k2, n2)),
+                f"{statistics.exact_test(k1, n1, k2, n2, 'barnard'):.2f}",
+            ]
+        lines.append(f"| {variant} | {len(starts)} | {n1} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def yield_noise(preset: YieldPreset, out: Path, args) -> str:
+    """Train the seven variants on the recipe, branch the exact Nav-Q runs at their first yield under every
+    noisy variant, fine-tune from demonstrations if available; summarise from the records."""
+    stages = tuple(args.stages.split(",")) if args.stages else STAGES
+    bad = sorted(set(stages) - set(STAGES))
+    if bad:
+        raise ValueError(f"--stages takes {', '.join(STAGES)} (comma-separated), got {', '.join(bad)}")
+    if not args.no_train:
+        progress = not args.no_progress
+        for stage in STAGES:  # each stage's jobs are planned once the stage before has recorded its runs
+            if stage in stages:
+                execute_jobs(plan(out, preset, (stage,)), args.workers, progress)
+    return summarise(out, preset)
+
+
+def collect_rows(out: Path, preset: YieldPreset) -> tuple[dict, list[dict], list[dict]]:
+    """The recorded runs: ``main`` (variant -> {seed: row}), and the branching and fine-tuning rows."""
+    everything = preset.level_scenes == "all"
+    main = {v.name: {} for v in VARIANTS}
+    for cell in main_cells(preset):
+        path = cell.record(out)
+        record = load_run_record(path, main_config(cell, preset), out, preset.train_limit, preset.main.eval_limit)
+        if record is not None:
+            main[cell.variant.name][cell.seed] = {"variant": cell.variant.name, **run_row(record, preset, everything)}
+    continuation = {"branching": [], "finetune": []}
+    for stage in continuation:
+        for path in sorted((out / "records" / stage).glob("*/*/seed*.json.gz")):
+            start, slug, seed = path.parent.parent.name, path.parent.name, int(path.name.split(".")[0][4:])
+            variant = next((v for v in VARIANTS if v.slug == slug), None)
+            source = start_path(out, start)
+            if variant is None or not source.exists():
+                continue
+            config = config_for(variant, preset.main, seed, preset.continuation_episodes, init_from=source)
+            record = load_run_record(path, config, out, preset.train_limit, preset.main.eval_limit)
+            if record is not None:
+                row = run_row(record, preset, everything)
+                continuation[stage].append({"stage": stage, "start": start, "variant": variant.name, **row})
+    return main, continuation["branching"], continuation["finetune"]
+
+
+def summarise(out: Path, preset: YieldPreset) -> str:
+    """``summary.md``, ``runs.csv``, ``summary.csv``, ``branching.csv`` and the figures, from the records."""
+    from qnav.study import write_csv
+
+    main, branching, finetune = collect_rows(out, preset)
+    runs = [row for rows in main.values() for row in rows.values()]
+    write_csv(out / "runs.csv", runs)
+    write_csv(out / "branching.csv", branching + finetune)
+    table = []
+    for name, rows in main.items():
+        if not rows:
+            continue
+        r = list(rows.values())
+        k, n = _rate(r, "criterion")
+        y, _ = _rate(r, "yields")
+        wk, wy = statistics.wilson_interval(k, n), statistics.wilson_interval(y, n)
+        times = [x["reach"] for x in r]
+        row = {"variant": name, "runs": n, "criterion_met": k, "criterion_rate": wk.estimate}
+        row |= {"criterion_low": wk.low, "criterion_high": wk.high, "yields": y, "yield_rate": wy.estimate}
+        row |= {"yield_low": wy.low, "yield_high": wy.high, "reached": sum(t is not None for t in times)}
+        row["median_reach"] = median_reach(times)
+        for key in ("late_entropy", "auc", "test_crash", "test_near_miss", "wall_seconds"):
+            row[f"{key}_mean"] = float(np.mean([x[key] for x in r]))
+        table.append(row)
+    write_csv(out / "summary.csv", table)
+    plot_success(main, out / "success_rates.png")
+    _, curves = speed_lines(main, preset.main.episodes, preset.speed_points)
+    plot_speed(curves, preset, out / "learning_speed.png")
+    plot_critic(out, preset, out / "critic_fidelity.png")
+    total = sum(len(r) for r in main.values())
+    expected = len(VARIANTS) * len(preset.main.seeds)
+    env = ", ".join(f"`{k}={v}`" for k, v in preset.main.env.items())
+    lines = [
+        "# Yield-task noise study",
+        "",
+        f"**This summary rests on {total} of the {expected} main runs** ({len(preset.main.seeds)} seeds x "
+        f"{len(VARIANTS)} variants, {preset.main.episodes} episodes each), {len(branching)} branching and "
+        f"{len(finetune)} fine-tuning continuations. Runs per variant: "
+        + ", ".join(f"{name} {len(rows)}" for name, rows in main.items())
+        + ".",
+        "",
+        "Recipe (every variant): the learning check's settings (`studies/learning_check.py`): "
+        + ", ".join(f"`{k}={v:.6g}`" if isinstance(v, float) else f"`{k}={v}`" for k, v in LC.TRAINING.items())
+        + f"; Nav-Q also {', '.join(f'`{k}={v}`' for k, v in {**LC.REDUCED, **LC.STANDARDISED}.items())}; env {env}. "
+        "Criterion (greedy final agents): "
+        + ", ".join(f"{k} {op} {t:g} %" for k, (op, t) in LC.CRITERION.items())
+        + f"; training scenes: {'all' if preset.train_limit is None else preset.train_limit}, test scenes: "
+        f"{'all 1242' if preset.main.eval_limit is None else preset.main.eval_limit}.",
+        "",
+        "![success rates](success_rates.png)",
+        "",
+        *summary_tables(main, preset),
+        "",
+        "## Branching: noise on an agent that has found the yield",
+        "",
+    ]
+    if branching:
+        lines += [
+            f"Each branch point is the state of a Nav-Q exact run at the end of the update in which it first "
+            f"reached the level; it is continued for {preset.continuation_episodes} episodes under each "
+            f"variant, {len(preset.continuation_seeds)} continuation seeds (a new run from those weights and "
+            "return moments, a fresh optimizer: qnav.initialisation). Retention: the continuation's greedy "
+            "yield-required goal, minus the exact continuation of the same start (per start the mean over its "
+            "seeds, then Student t over starts).",
+            "",
+            *continuation_lines(branching, EXACT, "starts"),
+        ]
+    else:
+        lines.append("No branching continuation recorded yet.")
+    lines += ["", "## Fine-tuning from demonstrations", ""]
+    if finetune:
+        lines += continuation_lines(finetune, EXACT, "starts")
+    elif not yielding_available():
+        lines.append('Not run: this qnav has no `init_from="yielding"` (a start from demonstrations).')
+    else:
+        lines.append("No fine-tuning continuation recorded yet.")
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    return "\n".join(lines[:3])
+
+
+# -- figures -------------------------------------------------------------------------------------------------
+
+
+def plot_success(main: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n, rows in main.items() if rows]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), squeeze=False)
+    for ax, (key, title) in zip(axes[0], (("criterion", "criterion met"), ("yields", "yields")), strict=True):
+        for i, name in enumerate(names):
+            k, n = _rate(main[name].values(), key)
+            w = statistics.wilson_interval(k, n)
+            ax.errorbar(
+                [i], [100 * w.estimate], yerr=[[100 * (w.estimate - w.low)], [100 * (w.high - w.estimate)]], fmt="o"
+            )
+            ax.annotate(f"{k}/{n}", (i, 100 * w.estimate), textcoords="offset points", xytext=(6, 0), fontsize=7)
+        ax.set_xticks(range(len(names)))
+        ax.set_xticklabels(names, rotation=30, ha="right", fontsize=7)
+        ax.set_ylim(-2, 102)
+        ax.set_ylabel("% of runs")
+        ax.set_title(f"runs that {title}: rate and Wilson 95 % interval", fontsize=9)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_speed(curves: dict, preset: YieldPreset, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for name, (ts, fraction, low, high) in curves.items():
+        (line,) = ax.step(ts, fraction, where="post", label=name, lw=1.6)
+        ax.fill_between(ts, low, high, step="post", color=line.get_color(), alpha=0.12, lw=0)
+    ax.set_xlabel("training episode t")
+    ax.set_ylabel("fraction of runs that reached the level by t")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(
+        f"Speed of learning: a {preset.level.window}-episode window passes {100 * preset.level.share:g} % of its "
+        "yield-required episodes\nline: fraction of runs; band: 95 % bootstrap over runs",
+        fontsize=9,
+    )
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_critic(out: Path, preset: YieldPreset, path: Path) -> None:
+    """Critic fidelity over training: per variant the mean over runs of each update's value RMSE,
+    hidden-state gradient cosine and explained variance, for the yield-required rows and the others,
+    smoothed over ``preset.main.window`` episodes' worth of updates."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(CRITIC), figsize=(5 * len(CRITIC), 3.8), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, variant in enumerate(VARIANTS):
+        splits = []
+        for seed in preset.main.seeds:
+            record_path = Cell("main", None, variant, seed).record(out)
+            if record_path.exists():
+                splits.append(records.read(record_path)["extra"].get("critic_split", {}))
+        splits = [s for s in splits if s.get("episode")]
+        if not splits:
+            continue
+        n = min(len(s["episode"]) for s in splits)
+        x = np.asarray(splits[0]["episode"][:n], dtype=float)
+        per_update = max(1, int(round(np.median(np.diff(x))))) if n > 1 else 1
+        window = max(1, preset.main.window // per_update)
+        for ax, (key, label, _) in zip(axes[0], CRITIC, strict=True):
+            for (group, glabel), style in zip(GROUPS, ("-", ":"), strict=True):
+                values = np.array([np.asarray(s[f"{key}_{group}"][:n], dtype=float) for s in splits])
+                with np.errstate(all="ignore"):
+                    mean = np.nanmean(values, axis=0) if np.isfinite(values).any() else None
+                if mean is None:
+                    continue
+                smooth = _nan_smooth(mean, window)
+                ax.plot(x, smooth, style, color=colors[i % len(colors)], lw=1.3, label=f"{variant.name}, {glabel}")
+            ax.set_title(label, fontsize=9)
+            ax.set_xlabel("episode")
+            ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=5)
+    fig.suptitle("Critic fidelity over training: mean over runs (solid: yield-required rows, dotted: other rows)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _nan_smooth(values: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over the last ``window`` finite values (NaN where none)."""
+    finite = np.isfinite(values)
+    v = np.where(finite, values, 0.0)
+    csum, ccount = np.r_[0.0, np.cumsum(v)], np.r_[0, np.cumsum(finite)]
+    idx = np.arange(1, len(v) + 1)
+    lo = np.maximum(idx - window, 0)
+    count = ccount[idx] - ccount[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, (csum[idx] - csum[lo]) / count, np.nan)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument(
+        "--stages", default=None, help=f"stages to train, comma-separated (default all: {', '.join(STAGES)})"
+    )
+    parser.add_argument("--no-train", action="store_true", help="only summarise the recorded runs")
+
+
+if __name__ == "__main__":
+    sys.exit(study_main("yield_noise", PRESETS, yield_noise, HERE / "results", add_arguments=add_arguments))

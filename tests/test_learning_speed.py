@@ -1,0 +1,70 @@
+"""Speed of learning (qnav.learning_speed): reach times, the reached-fraction curve and its median."""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from qnav.learning_speed import Level, LevelWatch, median_reach, reach_episode, reached_band, reached_fraction
+
+
+def test_reach_episode_by_hand():
+    # window 4, share 0.5: selected episodes marked s, goals g
+    selected = [1, 0, 1, 1, 0, 1, 1, 0]
+    goals = [0, 1, 0, 1, 1, 1, 0, 0]
+    # full windows end after 4..8 episodes: [0-3] 1 of 3, [1-4] 1 of 2 -> passes at 5 episodes
+    assert reach_episode(selected, goals, Level(4, 0.5)) == 5
+    assert reach_episode(selected, goals, Level(4, 0.6)) == 6  # [2-5]: 2 of 3
+    assert reach_episode(selected, goals, Level(4, 1.0)) is None
+    assert reach_episode(selected, goals, Level(9, 0.0)) is None  # no full window
+    # a window without selected episodes has no rate, even at share 0
+    assert reach_episode([0, 0, 1], [1, 1, 0], Level(2, 0.0)) == 3
+
+
+def test_level_watch_follows_reach_episode_one_episode_at_a_time():
+    rng = np.random.default_rng(0)
+    for trial in range(200):
+        n = int(rng.integers(1, 80))
+        selected = rng.random(n) < rng.random()
+        goals = rng.random(n) < rng.random()
+        level = Level(int(rng.integers(1, 20)), float(rng.choice([0.0, 0.25, 0.5, 0.9, 1.0])))
+        watch = LevelWatch(level)
+        fired = [watch.add(s, g) for s, g in zip(selected, goals, strict=True)]
+        want = reach_episode(selected, goals, level)
+        assert watch.reached == want, trial
+        assert sum(fired) == (want is not None) and (want is None or fired[want - 1])
+
+
+def test_reached_fraction_is_one_minus_kaplan_meier_with_censoring_at_the_run_length():
+    # 9 runs of 1000 episodes, 3 censored (never reached): scipy's Kaplan-Meier estimate on right-censored data
+    times = [120, 480, 480, 700, 90, None, 999, None, None]
+    reached = [t for t in times if t is not None]
+    km = scipy.stats.ecdf(scipy.stats.CensoredData(uncensored=reached, right=[1000] * times.count(None)))
+    ts = np.arange(0, 1001, 7)
+    np.testing.assert_allclose(reached_fraction(times, ts), 1 - km.sf.evaluate(ts), atol=1e-12)
+    # the median: the first reach time where the curve reaches 1/2 (5 of 9 runs by episode 700)
+    assert median_reach(times) == 700
+    assert math.isinf(median_reach([None, None, 5]))
+    assert median_reach([10, 20]) == 10  # half the runs by episode 10
+
+
+def test_reached_band_has_the_binomial_width_and_collapses_when_all_runs_agree():
+    rng = np.random.default_rng(3)
+    times = [int(t) if t < 600 else None for t in rng.integers(1, 1200, 400)]
+    ts = np.array([300.0, 600.0, 900.0])
+    fraction, low, high, (m_low, m_high) = reached_band(times, ts, reps=4000)
+    p = reached_fraction(times, ts)
+    np.testing.assert_allclose(fraction, p)
+    half = 1.96 * np.sqrt(p * (1 - p) / len(times))
+    np.testing.assert_allclose((high - low) / 2, half, rtol=0.1)  # percentile bootstrap of a proportion
+    assert m_low <= median_reach(times) <= m_high
+    f, lo, hi, (ml, mh) = reached_band([50] * 6, ts, reps=200)
+    assert (f == 1).all() and (lo == 1).all() and (hi == 1).all() and ml == mh == 50
+
+
+def test_level_refuses_bad_settings():
+    with pytest.raises(ValueError, match="window"):
+        Level(0, 0.5)
+    with pytest.raises(ValueError, match="share"):
+        Level(10, 1.5)

@@ -1,0 +1,147 @@
+"""The yield-noise study (studies/yield_noise.py): its smoke preset end to end, the summary rebuilt from the
+records alone, a second call that trains nothing, and its pieces by hand."""
+
+import importlib.util
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+STUDIES = Path(__file__).resolve().parent.parent / "studies"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("yield_noise", STUDIES / "yield_noise.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["yield_noise"] = module  # its dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+yn = _load()
+FILES = ["summary.md", "runs.csv", "summary.csv", "branching.csv", "success_rates.png", "learning_speed.png"]
+FILES += ["critic_fidelity.png"]
+
+
+def _main(out, *extra):
+    return yn.study_main(
+        "yield_noise",
+        yn.PRESETS,
+        yn.yield_noise,
+        STUDIES / "results",
+        ["--preset", "smoke", "--out", str(out), "--no-progress", "--workers", "1", *extra],
+        add_arguments=yn.add_arguments,
+    )
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("yield_noise")
+    assert _main(out) == 0
+    return out
+
+
+def test_smoke_preset_end_to_end(smoke):
+    for name in FILES:
+        assert (smoke / name).stat().st_size > 0, name
+    preset = yn.PRESETS["smoke"]
+    runs = (smoke / "runs.csv").read_text().splitlines()
+    assert len(runs) == 1 + len(yn.VARIANTS) * len(preset.main.seeds)
+    # one branch point, continued under Nav-Q exact and every noisy variant
+    branching = (smoke / "branching.csv").read_text().splitlines()
+    assert len(branching) == 1 + len(yn.NAVQ_VARIANTS) * len(preset.continuation_seeds)
+    assert (smoke / "branches" / "from-exact-seed0.pt").exists()
+    summary = (smoke / "summary.md").read_text()
+    assert "rests on 7 of the 7 main runs" in summary
+    for variant in yn.VARIANTS:
+        assert variant.name in summary
+
+
+def test_the_summary_rebuilds_from_the_records_and_nothing_is_trained_again(smoke, tmp_path, monkeypatch):
+    copy = tmp_path / "copy"
+    shutil.copytree(smoke, copy, ignore=shutil.ignore_patterns("runs"))  # records and branch points only
+    import qnav.trainer
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a recorded run was trained again")
+
+    monkeypatch.setattr(qnav.trainer, "train", no_training)
+    assert _main(copy) == 0
+    for name in ("summary.md", "runs.csv", "summary.csv", "branching.csv"):
+        assert (copy / name).read_text() == (smoke / name).read_text(), name
+    # the records name no machine path: the branch start is relative to the study folder
+    from qnav import records
+
+    record = records.read(next((copy / "records" / "branching").glob("*/*/seed0.json.gz")))
+    assert record["config"]["init_from"] == "branches/from-exact-seed0.pt"
+
+
+def test_bad_stages_exit_2_with_one_line(tmp_path, capsys):
+    assert _main(tmp_path / "x", "--stages", "main,everything", "--no-train") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--stages takes main, branching, finetune" in err[0]
+
+
+def test_every_variant_trains_on_the_one_recipe():
+    recipe = yn.recipe()
+    lc = yn.LC
+    for variant in yn.VARIANTS:
+        for key, value in lc.TRAINING.items():
+            assert variant.config[key] == value, (variant.name, key)
+    exact = next(v for v in yn.VARIANTS if v.name == yn.EXACT).config
+    assert exact == recipe["navq"]
+    assert yn.VARIANTS[0].config == recipe["nava2c"]
+    for variant in yn.NOISY:  # a noisy variant is the exact Nav-Q plus its noise
+        assert {k: v for k, v in variant.config.items() if k in exact and k not in dict(yn.NOISES)[variant.name]} == {
+            k: v for k, v in exact.items() if k not in dict(yn.NOISES)[variant.name]
+        }
+    assert yn.PRESETS["paper"].main.episodes == recipe["episodes"] and len(yn.PRESETS["paper"].main.seeds) >= 20
+    assert yn.PRESETS["paper"].branch_points >= 5 and len(yn.PRESETS["paper"].continuation_seeds) >= 3
+
+
+def test_critic_phases_by_hand():
+    split = {
+        "episode": [0, 16, 32, 48],
+        "value_rmse": [1.0, 2.0, 3.0, 4.0],
+        "value_rmse_selected": [0.1, float("nan"), 0.3, 0.4],
+        "value_rmse_other": [1.0, 2.0, 3.0, 4.0],
+    }
+    out = yn.critic_phases(split, reach=30)  # updates from episode 32 on are "after"
+    assert out["value_rmse_selected_before"] == pytest.approx(0.1)  # NaN updates (no such rows) left out
+    assert out["value_rmse_selected_after"] == pytest.approx(0.35)
+    assert out["value_rmse_other_before"] == pytest.approx(1.5)
+    assert out["value_rmse_run"] == pytest.approx(2.5)
+    never = yn.critic_phases(split, reach=None)
+    assert never["value_rmse_other_before"] == pytest.approx(2.5) and math.isnan(never["value_rmse_other_after"])
+
+
+def test_retention_is_paired_by_start():
+    # two starts x two seeds; the noisy continuation keeps 10 points less at start a and 30 less at start b
+    rows = []
+    for start, base in (("a", 90.0), ("b", 70.0)):
+        for seed, jitter in ((0, -1.0), (1, 1.0)):
+            rows.append(
+                {"start": start, "variant": "exact", "seed": seed, "yield_goal": base + jitter, "criterion": True}
+            )
+            loss = 10.0 if start == "a" else 30.0
+            rows.append(
+                {"start": start, "variant": "noisy", "seed": seed, "yield_goal": base - loss, "criterion": seed == 0}
+            )
+    lines = yn.continuation_lines(rows, "exact", "starts")
+    noisy = next(line for line in lines if line.startswith("| noisy"))
+    from qnav.statistics import paired_difference
+
+    d = paired_difference([80.0, 40.0], [90.0, 70.0])
+    assert f"{d.estimate:+.1f} [{d.low:+.1f}, {d.high:+.1f}] (2 starts)" in noisy
+    assert "2 of 4" in noisy
+
+
+def test_portable_makes_a_start_inside_the_study_relative(tmp_path):
+    inside = str((tmp_path / "branches" / "x.pt").resolve())
+    assert yn.portable({"init_from": inside}, tmp_path)["init_from"] == "branches/x.pt"
+    assert yn.portable({"init_from": "/elsewhere/x.pt"}, tmp_path)["init_from"] == "/elsewhere/x.pt"
+    assert yn.portable({"init_from": "none"}, tmp_path)["init_from"] == "none"
+    assert np.isfinite(yn._nan_smooth(np.array([np.nan, 1.0, 3.0]), 2)[2])
