@@ -152,7 +152,9 @@ class CriticPass:
     """What the critic saw and returned in an update, for inspection before the backward pass
     (:class:`qnav.callbacks.CriticDiagnostics`): ``h`` the critic's inputs of every row, in the graph of
     ``values``; ``targets`` the value targets of the first ``rows`` rows (the batch's own episodes; the
-    rows after them are self-imitation replays)."""
+    rows after them are self-imitation replays). ``episodes``: the batch's episodes (indices into the
+    update's episodes, in row order) those rows belong to, where they are not all of them in order (PPO
+    inspects its first minibatch)."""
 
     critic: torch.nn.Module
     h: torch.Tensor
@@ -160,6 +162,7 @@ class CriticPass:
     targets: torch.Tensor
     rows: int
     value_loss: object = VALUE_LOSS
+    episodes: list[int] | None = None
 
 
 @dataclass

@@ -342,7 +342,8 @@ class CriticSplit(Callback):
     all rows they are its values). The gradient into a hidden state comes from that state's own row of
     the loss, so a subset's gradient is its rows' part of the update's. Circuit-weight and head gradients
     are sums over all rows and are not split. NaN where a part does not apply (a classical critic has only
-    the explained variance; a group without rows).
+    the explained variance; a group without rows). With PPO the rows are those its update inspects, the
+    episodes of its first minibatch (``CriticPass.episodes``), as for the update's own diagnostics.
 
     Draws no random numbers and leaves the update's graph intact (``retain_graph``), so the run trains
     as without it. On resume, rows of updates after the checkpoint are dropped (they are replayed)."""
@@ -372,7 +373,7 @@ class CriticSplit(Callback):
 
         n = p.rows
         values, targets = p.values[:n], p.targets.detach()
-        rows = {"values": values.detach().double(), "targets": targets.double()}
+        rows = {"values": values.detach().double(), "targets": targets.double(), "episodes": p.episodes}
         if isinstance(p.critic, QuantumCritic) and values.requires_grad and p.h.requires_grad:
             (used,) = torch.autograd.grad(p.value_loss(values, targets), [p.h], retain_graph=True)
             h0 = p.h.detach().requires_grad_(True)
@@ -383,16 +384,18 @@ class CriticSplit(Callback):
         return None
 
     def on_update_end(self, state, batch, losses) -> None:
-        lengths = batch.lengths
         chosen = [_scene_key(scene) in self.selected for scene in batch.scenes]
-        row = {"episode": batch.first, "episodes": len(lengths), "selected_episodes": sum(chosen)}
+        row = {"episode": batch.first, "episodes": len(batch.lengths), "selected_episodes": sum(chosen)}
         row |= {key: losses.columns.get(key, math.nan) for key in DIAGNOSTIC_COLUMNS}
         rows = self.rows
+        # the inspected rows' episodes: all of the update's in order, or those PPO's first minibatch holds
+        seen = list(range(len(batch.lengths))) if rows is None or rows["episodes"] is None else rows["episodes"]
+        lengths = [batch.lengths[i] for i in seen]
         if rows is None or len(rows["values"]) != sum(lengths):
-            rows = None  # no inspection, or its rows are not the batch's episodes
+            rows = None  # no inspection, or its rows are not these episodes'
         for group, want in zip(SPLIT_GROUPS, (True, False), strict=True):
-            mask = torch.tensor([c == want for c, n in zip(chosen, lengths, strict=True) for _ in range(n)], dtype=bool)
-            row |= split_diagnostics(rows, mask, group)
+            flags = [chosen[i] == want for i, n in zip(seen, lengths, strict=True) for _ in range(n)]
+            row |= split_diagnostics(rows, torch.tensor(flags, dtype=torch.bool), group)
         self._write([row])
 
     def _write(self, rows: list[dict], mode: str = "append") -> None:

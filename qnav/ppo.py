@@ -183,7 +183,8 @@ def update(batch: Batch, state, inspect=None) -> Losses:
             )
             check_finite("the loss", [loss], first)
             if steps == 0 and inspect is not None:
-                report.columns.update(inspect(CriticPass(agent.critic, h, values, take["targets"], len(values))))
+                critic_pass = CriticPass(agent.critic, h, values, take["targets"], len(values), episodes=mb)
+                report.columns.update(inspect(critic_pass))
             optimizer.zero_grad()
             loss.backward()
             if config.max_grad_norm is not None:

@@ -178,3 +178,22 @@ def test_a_bad_start_is_refused_with_the_file_named(plain, tmp_path, capsys):
     assert main([*args, "--out", str(tmp_path / "c")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "garbage.pt is unreadable" in err[0]
+
+
+def test_the_critic_split_under_ppo_covers_the_inspected_minibatch(tmp_path):
+    """PPO inspects its first minibatch: the split's rows are that minibatch's episodes' steps, and on every
+    scene its columns are the update's own diagnostics (which PPO computes on the same rows)."""
+    run = tmp_path / "run"
+    config = TrainConfig(**{**NOISY, "num_envs": 4}, episodes=8, algo="ppo", ppo_minibatches=2, ppo_epochs=1)
+    from qnav.factory import make_env
+
+    env = make_env(TrainConfig(env=ENV))  # the training grid: every scene selected
+    every = [(float(a), float(b)) for a, b in env.train_scenes()]
+    env.close()
+    train(config, run, progress=False, callbacks=[CriticSplit(run, every)])
+    metrics = _rows(run)
+    for row in read_split(run / CriticSplit.FILE):
+        first = int(row["episode"])
+        steps = [int(m["steps"]) for m in metrics[first : first + 4]]
+        assert int(row["rows_selected"]) in {a + b for i, a in enumerate(steps) for b in steps[i + 1 :]}
+        assert float(row["value_rmse_selected"]) == pytest.approx(float(row["value_rmse"]), rel=1e-5)
