@@ -363,9 +363,10 @@ def job_for(cell: Cell, out: Path, preset: YieldPreset, scenes, config: dict, br
 
 
 def main_cells(preset: YieldPreset) -> list[Cell]:
-    # the exact Nav-Q runs first: the branch points come from them
+    """Seed by seed (every variant's seed 0 first), so a study cut short holds whole seeds, which the paired
+    comparisons need; within a seed the exact Nav-Q run first (the branch points come from it)."""
     order = [v for v in VARIANTS if v.name == EXACT] + [v for v in VARIANTS if v.name != EXACT]
-    return [Cell("main", None, v, s) for v in order for s in preset.main.seeds]
+    return [Cell("main", None, v, s) for s in preset.main.seeds for v in order]
 
 
 def main_config(cell: Cell, preset: YieldPreset) -> dict:
