@@ -210,8 +210,8 @@ class Checkpoints(Callback):
     def on_training_start(self, state) -> None:
         if state.episode < state.config.episodes and self.run.final_path.exists():
             self.run.final_path.unlink()  # a run being extended: the old final agent is no longer final
-        if self.fresh:
-            self.run.save_checkpoint(state.state_dict())
+        if self.fresh:  # with demonstrations also kept: the pretrained agent before RL
+            self.run.save_checkpoint(state.state_dict(), snapshot=state.config.init_from == "yielding")
 
     def on_update_end(self, state, batch, losses) -> None:
         config = state.config

@@ -32,7 +32,8 @@ from .shaping import SHAPINGS
 MODELS = ("navq", "nava2c")
 ALGOS = ("a2c", "ppo")
 # where a run's weights start, besides a checkpoint file (qnav.initialisation): at random from the seed
-INIT_FROM = ("none",)
+# (the paper), or from the scripted yielding driver's demonstrations (qnav.demonstrations)
+INIT_FROM = ("none", "yielding")
 # The agent decides every 0.2 s (4 simulation steps of 0.05 s) for at most 125 decisions, i.e. the
 # paper's 500 simulation steps (25 s). Deciding every 0.05 s, the policy gradient of one-update-per-
 # episode A2C was too noisy to learn within 2500 episodes here. The car's top speed is the 50 km/h
@@ -225,10 +226,17 @@ class TrainConfig:
     shaping_scale: float = setting(
         0.1, "the potential's largest magnitude in reward units (--shaping ttc; 0.1: the hit penalty)", above=0
     )
-    # a new run that starts from another run's weights (qnav.initialisation): a checkpoint file (*.pt); its
-    # agent and return moments are loaded, everything else starts fresh from this run's seed
+    # a new run's start (qnav.initialisation): random weights, demonstrations (qnav.demonstrations:
+    # behaviour cloning of the actor and value pretraining of the critic on the scripted yielding
+    # driver's episodes, then RL), or a checkpoint file (*.pt): its agent and return moments are
+    # loaded, everything else starts fresh from this run's seed
     init_from: str = setting(
-        "none", "start from random weights (none) or from the agent of a qnav checkpoint file (*.pt)"
+        "none",
+        "start from random weights (none), the scripted yielding driver's episodes (yielding), or the agent "
+        "of a qnav checkpoint file (*.pt)",
+    )
+    bc_epochs: int = setting(
+        20, "passes over the demonstrations for behaviour cloning and value pretraining (--init-from)", min=1
     )
     # bookkeeping
     checkpoint_every: int = setting(10, "episodes between resumable checkpoints", min=1)
@@ -305,7 +313,7 @@ class TrainConfig:
         return self
 
     def _check_algo(self) -> None:
-        """PPO's settings need ``algo="ppo"``, shaping's need a shaping."""
+        """PPO's settings need ``algo="ppo"``, shaping's need a shaping, demonstrations' an ``init_from``."""
         ppo = ("ppo_epochs", "ppo_minibatches", "clip_range", "clip_range_vf", "target_kl")
         if self.algo != "ppo":
             for name in ppo:
@@ -316,6 +324,8 @@ class TrainConfig:
                 raise ConfigError("sil_coef", "sil_coef applies to algo 'a2c' only: self-imitation is an A2C loss here")
         if self.shaping == "none" and self.shaping_scale != _default("shaping_scale"):
             raise ConfigError("shaping_scale", "shaping_scale applies only with a shaping (--shaping ttc)")
+        if self.init_from != "yielding" and self.bc_epochs != _default("bc_epochs"):
+            raise ConfigError("bc_epochs", "bc_epochs applies only with init_from 'yielding' (--init-from yielding)")
 
     def backend_options(self) -> dict:
         """The keyword arguments of ``make_backend(self.backend, ...)`` for this run: engine, shots, seed,

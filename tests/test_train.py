@@ -358,7 +358,7 @@ def test_resume_drops_a_half_written_row(tmp_path):
         (["eval", "nowhere", "--record-scene", "1.0", "20"], ["--record-scene", "--record"]),
         (["eval", "nowhere", "--seed", str(2**64)], ["--seed", "below"]),
         (["train", "--threads", "0", "--out", "X"], ["--threads", ">= 1"]),
-        # PPO and shaping (issue 31)
+        # PPO, shaping and demonstrations (issue 31)
         (["train", "--algo", "sarsa", "--out", "X"], ["--algo", "a2c", "ppo"]),
         (["train", "--ppo-epochs", "2", "--out", "X"], ["--ppo-epochs", "algo 'ppo' only"]),
         (["train", "--algo", "ppo", "--ppo-epochs", "0", "--out", "X"], ["--ppo-epochs", ">= 1"]),
@@ -367,6 +367,8 @@ def test_resume_drops_a_half_written_row(tmp_path):
         (["train", "--algo", "ppo", "--sil-coef", "1", "--out", "X"], ["--sil-coef", "algo 'a2c' only"]),
         (["train", "--shaping", "distance", "--out", "X"], ["--shaping", "none", "ttc"]),
         (["train", "--shaping-scale", "0.2", "--out", "X"], ["--shaping-scale", "--shaping ttc"]),
+        (["train", "--bc-epochs", "3", "--out", "X"], ["--bc-epochs", "--init-from yielding"]),
+        (["train", "--init-from", "cruise", "--out", "X"], ["--init-from", "yielding"]),
     ],
 )
 def test_invalid_flags_exit_2_with_one_line(tmp_path, monkeypatch, capsys, args, words):
