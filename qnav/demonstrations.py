@@ -74,12 +74,13 @@ def demonstrations(config, batch: int = DEMO_BATCH) -> list[Episode]:
     its own copy of the driver), in the order of the training grid. The highway-env scene gives the same
     episodes (:func:`driver_episode`; ``tests/test_demonstrations.py`` compares them)."""
     from .envs.batched import BatchedCrossing
+    from .envs.scenes import scene_grid
     from .envs.scripted import yielding
     from .rollout import _info_row
-    from .trainer import scene_list
 
     sim = BatchedCrossing(batch, dict(config.env))
-    driver, scenes, episodes = yielding(sim.config), scene_list(sim), []
+    grid = sim.config["train_grid"]  # the training scenes in the scene sampler's order (trainer.scene_list)
+    driver, scenes, episodes = yielding(sim.config), scene_grid(grid["ped_speed"], grid["ped_distance"]), []
     for first in range(0, len(scenes), batch):
         chunk = scenes[first : first + batch]
         drivers = [copy.deepcopy(driver) for _ in chunk]  # a driver keeps per-episode state

@@ -1,10 +1,13 @@
-"""Where a run's weights start: at random from its seed (the paper), or from another run's checkpoint.
+"""Where a run's weights start: at random from its seed (the paper), from demonstrations, or from another
+run's checkpoint.
 
 ``init_from`` (:class:`qnav.config.TrainConfig`) names the start. ``"none"``: the agent's initial weights
-are drawn from ``config.seed`` (:func:`qnav.factory.make_agent`). A path to a qnav checkpoint file
-(``*.pt``: ``checkpoint.pt``, ``final.pt``, a snapshot under ``checkpoints/``, or a slim copy of one):
-the run is a NEW run whose agent starts from that checkpoint's, for example a run trained on the exact
-simulator continued under a noisy backend (the yield-noise study's branching).
+are drawn from ``config.seed`` (:func:`qnav.factory.make_agent`). ``"yielding"``: from there, behaviour
+cloning and value pretraining on the scripted yielding driver's episodes (:mod:`qnav.demonstrations`).
+A path to a qnav checkpoint file (``*.pt``: ``checkpoint.pt``, ``final.pt``, a snapshot under
+``checkpoints/``, or a slim copy of one): the run is a NEW run whose agent starts from that checkpoint's,
+for example a run trained on the exact simulator continued under a noisy backend (the yield-noise study's
+branching).
 
 What a start from a checkpoint carries, and why:
 
@@ -45,8 +48,14 @@ def load_start(path) -> dict:
 
 
 def initialise(state) -> None:
-    """Apply ``state.config.init_from`` to a fresh :class:`qnav.trainer.TrainState` (nothing for ``"none"``)."""
+    """Apply ``state.config.init_from`` to a fresh :class:`qnav.trainer.TrainState` (nothing for ``"none"``;
+    pretraining on demonstrations for ``"yielding"``, which updates the return moments too)."""
     source = state.config.init_from
+    if source == "yielding":
+        from .demonstrations import demonstrations, pretrain
+
+        pretrain(state, demonstrations(state.config))
+        return
     if source in INIT_FROM:
         return
     checkpoint = load_start(source)

@@ -175,10 +175,6 @@ def train(config: TrainConfig, out_dir, *, resume: bool = False, progress: bool 
         initialise(state)  # a new run's start: random weights, or another run's (config.init_from)
     scenes = scene_list(lead_env(envs))
     run.write_config(config.to_dict())
-    if checkpoint is None and config.init_from == "yielding":  # before RL: pretraining on demonstrations
-        from .demonstrations import demonstrations, pretrain
-
-        pretrain(state, demonstrations(config))
 
     loop = default_callbacks(run, config, resume=resume, fresh=checkpoint is None, progress=progress, extra=callbacks)
     update = ALGORITHMS[config.algo].update

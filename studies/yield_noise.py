@@ -128,7 +128,17 @@ class YieldPreset:
 PRESETS = {
     "smoke": YieldPreset(
         Preset(
-            episodes=4, seeds=(0,), window=2, eval_limit=3, env={**RECIPE["env"], "max_steps": 6}, checkpoint_every=2
+            episodes=4,
+            seeds=(0,),
+            window=2,
+            eval_limit=3,
+            # 2 x 3 training scenes: the fine-tuning's demonstrations play every training scene
+            env={
+                **RECIPE["env"],
+                "max_steps": 6,
+                "train_grid": {"ped_speed": [1.0, 1.9, 0.9], "ped_distance": [0, 34, 17]},
+            },
+            checkpoint_every=2,
         ),
         level=Level(1, 0.0),
         level_scenes="all",

@@ -162,7 +162,7 @@ def test_a_run_started_from_a_checkpoint_has_its_agent_and_return_moments_and_a_
 
 
 def test_a_bad_start_is_refused_with_the_file_named(plain, tmp_path, capsys):
-    with pytest.raises(ConfigError, match="init_from must be one of none or a checkpoint file"):
+    with pytest.raises(ConfigError, match="init_from must be one of none, yielding or a checkpoint file"):
         TrainConfig(init_from="yesterday").validate()
     missing = tmp_path / "missing.pt"
     with pytest.raises(RunDirError, match="missing.pt does not exist"):

@@ -50,9 +50,11 @@ def test_smoke_preset_end_to_end(smoke):
     preset = yn.PRESETS["smoke"]
     runs = (smoke / "runs.csv").read_text().splitlines()
     assert len(runs) == 1 + len(yn.VARIANTS) * len(preset.main.seeds)
-    # one branch point, continued under Nav-Q exact and every noisy variant
+    # one branch point, continued under Nav-Q exact and every noisy variant; and (init_from="yielding") every
+    # variant fine-tuned from demonstrations
     branching = (smoke / "branching.csv").read_text().splitlines()
-    assert len(branching) == 1 + len(yn.NAVQ_VARIANTS) * len(preset.continuation_seeds)
+    finetune = len(yn.VARIANTS) * len(preset.finetune_seeds) if yn.yielding_available() else 0
+    assert len(branching) == 1 + len(yn.NAVQ_VARIANTS) * len(preset.continuation_seeds) + finetune
     assert (smoke / "branches" / "from-exact-seed0.pt").exists()
     summary = (smoke / "summary.md").read_text()
     assert "rests on 7 of the 7 main runs" in summary
