@@ -101,7 +101,9 @@ def aggregate_interval(
     (rliable's ``get_interval_estimates``). One score per run (one task)."""
     from rliable import library, metrics
 
-    funcs = {"iqm": metrics.aggregate_iqm, "mean": metrics.aggregate_mean, "median": metrics.aggregate_median}
+    # rliable's aggregate_median is the median across tasks of each task's mean over runs: with qnav's one
+    # task it is the mean. The median over runs is numpy's.
+    funcs = {"iqm": metrics.aggregate_iqm, "mean": metrics.aggregate_mean, "median": lambda s: np.median(s)}
     if metric not in funcs:
         raise ValueError(f"metric must be one of {', '.join(funcs)}, got {metric!r}")
     v = _scores(values, metric)

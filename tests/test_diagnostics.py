@@ -164,3 +164,22 @@ def test_input_norm_standardises_each_dimension_and_the_twin_leaves_the_running_
         torch.testing.assert_close(critic(h[:1]), expected[:1], rtol=1e-10, atol=1e-12)
     with pytest.raises(ValueError, match="input_norm 'layer'"):
         qnav.QuantumCritic(qnav.QIDEP(2, 1, 6), backend, input_norm="layer")
+
+
+def test_the_update_can_still_backpropagate_after_the_diagnostics():
+    """The diagnostics run before the update's own backward pass and must leave its graph intact: the
+    update's gradients after them equal those of the same loss without them."""
+    grads = []
+    for with_diagnostics in (True, False):
+        torch.manual_seed(0)
+        backend = qnav.make_backend("depolarizing", p1=0.01, p2=0.05)
+        critic = qnav.QuantumCritic(qnav.QIDEP(2, 1, 6), backend, diff_method="parameter-shift").double()
+        h = torch.nn.Linear(3, 6).double()(torch.randn(8, 3, dtype=torch.float64))
+        values = critic(h).squeeze(1)
+        targets = torch.randn(8, dtype=torch.float64)
+        if with_diagnostics:
+            critic_diagnostics(critic, h, values, targets, F.smooth_l1_loss)
+        F.smooth_l1_loss(values, targets).backward()
+        grads.append([p.grad.clone() for p in critic.parameters()])
+    for a, b in zip(*grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)

@@ -184,3 +184,16 @@ def test_shot_values_within_standard_error():
     est = qnav.make_backend("shots", shots=50, seed=0).expvals(c, x, w).numpy()
     se = np.sqrt((1 - exact**2) / (50 * 2000))
     assert np.all(np.abs(est.mean(0) - exact) < 4 * se)
+
+
+def test_rules_show_and_compare_by_their_settings():
+    """By hand: a rule's repr names its settings; rules with the same settings are equal (and, for the
+    rules that hash, hash alike: one key of a dict); other settings make other rules."""
+    from qnav.gradients import SPSA, FiniteDiff, ParameterShift
+
+    assert repr(ParameterShift()) == "ParameterShift()"
+    assert repr(FiniteDiff(0.01)) == "FiniteDiff(step=0.01)"
+    assert repr(SPSA(3, 0.05)) == "SPSA(directions=3, epsilon=0.05)"
+    assert SPSA(3, 0.05) == SPSA(3, 0.05) and hash(SPSA(3, 0.05)) == hash(SPSA(3, 0.05))
+    assert len({SPSA(3, 0.05): 0, SPSA(3, 0.05): 1, SPSA(2, 0.05): 2, SPSA(3, 0.1): 3}) == 3
+    assert SPSA(3, 0.05) != SPSA(3, 0.1) and FiniteDiff(0.01) != FiniteDiff(0.02) and FiniteDiff() != ParameterShift()

@@ -2,6 +2,7 @@
 extrapolation, mthree, and a textbook density-matrix simulation of the folded circuit."""
 
 import math
+import re
 import warnings
 from types import SimpleNamespace
 
@@ -14,7 +15,7 @@ import torch
 import qnav
 from qnav.backends.pennylane import PennyLaneEngine
 from qnav.backends.sampling import z_signs
-from qnav.mitigation import FoldedCircuit, ReadoutMitigation, extrapolation_weights, mitigate
+from qnav.mitigation import ZNE, FoldedCircuit, ReadoutMitigation, extrapolation_weights, mitigate
 
 
 def _problem(n=2, layers=1, p=6, batch=6, seed=0):
@@ -357,3 +358,40 @@ def test_readout_mitigation_of_the_readout_error_model(engine):
     b = mitigate(noisy, "readout")
     assert b.readout.resolve(b) == "device" and _error(b, c, x, w) < 1e-9
     assert b.mitigation_stats["calibration_circuits"] == 0
+
+
+def test_a_mitigated_backend_records_the_mitigation_it_runs():
+    """The run's recorded backend config names what was asked of ``mitigate``, and only that."""
+    base = qnav.make_backend("depolarizing", readout_error=(0.02, 0.05))
+    both = mitigate(base, "readout+zne", zne_scales=(1, 3))
+    assert both.config() == {**base.config(), "mitigation": "readout+zne", "zne_scales": [1, 3]}
+    assert both.describe() == f"{base.describe()} with readout+zne mitigation"
+    only_readout = mitigate(base, "readout").config()
+    assert only_readout["mitigation"] == "readout" and "zne_scales" not in only_readout
+    assert repr(both.zne) == "ZNE(scales=(1, 3))" and repr(ZNE((1, 3, 5), order=1)) == "ZNE(scales=(1, 3, 5), order=1)"
+    assert repr(both.readout) == "ReadoutMitigation(source='auto')"
+
+
+def test_a_certain_flip_is_refused_as_not_invertible_not_as_out_of_range():
+    """A flip probability of exactly 1 is a probability; what fails is the inverse (gain 1 - p01 - p10 = 0)."""
+    c, x, w = _problem(batch=1)
+    backend = mitigate(qnav.make_backend("exact"), "readout", readout=(1.0, 0.0))
+    with pytest.raises(ValueError, match=r"p01 \+ p10 >= 1 cannot be inverted"):
+        backend.expvals(c, x, w)
+    with pytest.raises(ValueError, match=r"readout p10 must be probabilities in \[0, 1\], got 1.5"):
+        mitigate(qnav.make_backend("exact"), "readout", readout=(0.0, 1.5)).expvals(c, x, w)
+
+
+def test_calibration_circuits_on_other_qubits_than_the_circuit_are_refused_naming_both():
+    """FakeLimaV2 (a T): the routed 3-qubit ring lands on qubits (1, 0, 2), the unentangled calibration
+    circuits on (0, 1, 2), so a calibration there would describe other qubits' readout."""
+    from qnav.mitigation.readout import PrepCircuit
+
+    backend = qnav.make_backend("device", engine="aer", device="FakeLimaV2", shots=100, seed=0)
+    c = qnav.QIDEP(3, 1, 9)
+    circuit_qubits, prep_qubits = tuple(backend.engine.layout(c)), tuple(backend.engine.layout(PrepCircuit(3)))
+    assert circuit_qubits != prep_qubits
+    x, w = torch.zeros(1, 9, dtype=torch.float64), torch.zeros(c.weight_shape, dtype=torch.float64)
+    message = f"calibration circuits land on qubits {prep_qubits}, not the circuit's {circuit_qubits}; "
+    with pytest.raises(ValueError, match=re.escape(message + "use readout source 'device'")):
+        mitigate(backend, "readout", readout="calibrate").expvals(c, x, w)

@@ -447,3 +447,33 @@ def test_mixed_option_is_checked():
     with pytest.raises(ValueError, match="unknown mixed 'fast'; valid: torch, default.mixed"):
         qnav.make_backend("depolarizing", mixed="fast")
     assert qnav.make_backend("depolarizing", mixed="default.mixed").config()["mixed"] == "default.mixed"
+
+
+def test_readout_map_keeps_float64_exact():
+    """``(1 - p01 - p10) z + (p10 - p01)`` per wire, by hand in float64: the torch path and the numpy path
+    agree to the last bits (flips stored in float32 would be off by ~1e-8)."""
+    from qnav.backends.sampling import readout_expvals
+
+    flips = [(0.013, 0.021), None, (0.1, 0.0)]
+    matrices = [None if f is None else [[1 - f[0], f[0]], [f[1], 1 - f[1]]] for f in flips]
+    z = np.array([[0.3, -0.7, 1.0], [-1.0, 0.25, 0.0]])
+    scale = np.array([1 - 0.013 - 0.021, 1.0, 0.9])
+    shift = np.array([0.021 - 0.013, 0.0, -0.1])
+    np.testing.assert_allclose(readout_expvals(z, matrices), z * scale + shift, rtol=0, atol=1e-15)
+    got = readout_expvals(torch.from_numpy(z), matrices)
+    assert got.dtype == torch.float64
+    np.testing.assert_allclose(got.numpy(), z * scale + shift, rtol=0, atol=1e-15)
+
+
+def test_noise_settings_given_as_numpy_numbers_are_recorded_as_floats():
+    """A run's config is JSON: every noise setting is a Python float, whatever number type it came as."""
+    import json
+
+    b = qnav.make_backend(
+        "exact", t1=np.float32(1e-4), t2=np.float32(1.5e-4), amplitude_damping=np.float32(0.01), phase_damping=1
+    )
+    cfg = b.config()
+    for key in ("t1", "t2", "amplitude_damping", "phase_damping"):
+        assert type(cfg[key]) is float, (key, type(cfg[key]))
+    assert cfg["t2"] == pytest.approx(1.5e-4, rel=1e-6) and cfg["phase_damping"] == 1.0
+    json.dumps(cfg)

@@ -203,3 +203,31 @@ def test_rates_refuse_impossible_counts(args):
         st.wilson_interval(*args)
     with pytest.raises(ValueError, match="method"):
         st.exact_test(1, 2, 1, 2, "chi2")
+
+
+def test_an_interval_is_written_with_its_level_and_its_seeds():
+    """By hand: the estimate, the bounds, the confidence level in percent and the number of seeds."""
+    assert st.Interval(0.5, 0.25, 0.75, 5, 0.9).format(2) == "0.50 [0.25, 0.75] (90 % CI, 5 seeds)"
+    assert st.Interval(-1.0, -2.5, 0.5, 3).format() == "-1.000 [-2.500, 0.500] (95 % CI, 3 seeds)"
+    assert st.Interval(math.nan, math.nan, math.nan, 0).format() == "n/a"
+
+
+def test_aggregate_interval_metrics_against_numpy_and_the_one_run_case():
+    """IQM is the default metric; mean and median equal numpy's; one run is its own estimate with NaN
+    bounds; a bad metric's error lists the valid ones; scores with none finite are named."""
+    v = [3.0, 1.0, 4.0, 1.0, 5.0, 9.0, 2.0, 6.0]
+    assert st.aggregate_interval(v, reps=200).estimate == pytest.approx(np.mean(sorted(v)[2:6]))  # 8 runs: IQM
+    assert st.aggregate_interval(v, "mean", reps=200).estimate == pytest.approx(np.mean(v))
+    assert st.aggregate_interval(v, "median", reps=200).estimate == pytest.approx(np.median(v))
+    one = st.aggregate_interval([2.5, math.nan], "mean")
+    assert (one.estimate, one.n, one.level) == (2.5, 1, 0.95) and math.isnan(one.low) and math.isnan(one.high)
+    with pytest.raises(ValueError, match="metric must be one of iqm, mean, median, got 'mode'"):
+        st.aggregate_interval(v, "mode")
+    with pytest.raises(ValueError, match="^broken: no finite scores$"):
+        st.performance_profile({"fine": [1.0, 2.0], "broken": [math.nan]}, [0.5])
+
+
+def test_an_interval_excludes_only_values_outside_its_closed_bounds():
+    interval = st.Interval(0.5, 0.0, 1.0, 3)
+    assert not interval.excludes(0.0) and not interval.excludes(1.0) and not interval.excludes(0.5)
+    assert interval.excludes(-1e-9) and interval.excludes(1.0 + 1e-9)
