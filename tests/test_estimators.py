@@ -184,7 +184,8 @@ def test_spsa_is_engine_independent_and_runs_under_noise():
     ],
 )
 def test_invalid_spsa_options(kwargs):
-    with pytest.raises(ValueError, match="spsa_directions|spsa_epsilon"):
+    (key,) = kwargs  # the error names the setting as the CLI spells it
+    with pytest.raises(ValueError, match=rf"^spsa_{key} must be"):
         SPSA(**kwargs)
 
 

@@ -16,6 +16,7 @@ import qnav
 from qnav.backends.pennylane import PennyLaneEngine
 from qnav.backends.sampling import z_signs
 from qnav.mitigation import ZNE, FoldedCircuit, ReadoutMitigation, extrapolation_weights, mitigate
+from qnav.mitigation.mitigated import parse_mitigation
 
 
 def _problem(n=2, layers=1, p=6, batch=6, seed=0):
@@ -370,6 +371,8 @@ def test_a_mitigated_backend_records_the_mitigation_it_runs():
     assert only_readout["mitigation"] == "readout" and "zne_scales" not in only_readout
     assert repr(both.zne) == "ZNE(scales=(1, 3))" and repr(ZNE((1, 3, 5), order=1)) == "ZNE(scales=(1, 3, 5), order=1)"
     assert repr(both.readout) == "ReadoutMitigation(source='auto')"
+    assert mitigate(base).config()["mitigation"] == "readout+zne"  # the default: both
+    assert parse_mitigation(" zne + readout ") == parse_mitigation("readout,zne") == ("readout", "zne")
 
 
 def test_a_certain_flip_is_refused_as_not_invertible_not_as_out_of_range():
@@ -378,8 +381,11 @@ def test_a_certain_flip_is_refused_as_not_invertible_not_as_out_of_range():
     backend = mitigate(qnav.make_backend("exact"), "readout", readout=(1.0, 0.0))
     with pytest.raises(ValueError, match=r"p01 \+ p10 >= 1 cannot be inverted"):
         backend.expvals(c, x, w)
-    with pytest.raises(ValueError, match=r"readout p10 must be probabilities in \[0, 1\], got 1.5"):
-        mitigate(qnav.make_backend("exact"), "readout", readout=(0.0, 1.5)).expvals(c, x, w)
+    for flips, name in (((0.0, 1.5), "p10"), ((1.5, 0.0), "p01")):
+        with pytest.raises(ValueError, match=rf"readout {name} must be probabilities in \[0, 1\], got 1.5"):
+            mitigate(qnav.make_backend("exact"), "readout", readout=flips).expvals(c, x, w)
+    with pytest.raises(ValueError, match=r"readout source must be one of \('auto', 'device', 'calibrate'\), \(p01"):
+        ReadoutMitigation((0.1, 0.2, 0.3))
 
 
 def test_calibration_circuits_on_other_qubits_than_the_circuit_are_refused_naming_both():

@@ -477,3 +477,17 @@ def test_noise_settings_given_as_numpy_numbers_are_recorded_as_floats():
         assert type(cfg[key]) is float, (key, type(cfg[key]))
     assert cfg["t2"] == pytest.approx(1.5e-4, rel=1e-6) and cfg["phase_damping"] == 1.0
     json.dumps(cfg)
+
+
+def test_shots_from_float32_probabilities_are_drawn_as_from_float64():
+    """A float32 circuit's outcome probabilities sum to 1 only in float32; numpy's multinomial checks the
+    sum in float64 and refuses these. Sampled in float64 they give the same counts as numpy's own draw
+    from the float64 probabilities."""
+    from qnav.backends.sampling import sample_expvals, z_signs
+
+    p = torch.tensor([[0.543625, 0.93507242, 0.81585354, 1e-8]], dtype=torch.float32)
+    p = p / p.sum()
+    exact = p.double().numpy() / p.double().numpy().sum()
+    counts = np.random.default_rng(5).multinomial(1000, exact)
+    got = sample_expvals(p, 2, 1000, np.random.default_rng(5))
+    np.testing.assert_array_equal(got, counts @ z_signs(2) / 1000)

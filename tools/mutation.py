@@ -107,11 +107,20 @@ def mutmut_command() -> list[str]:
 
 
 def sample_of(names, k: int | None, seed: int) -> list[str]:
-    """A seeded random ``k`` of ``names`` (all of them when ``k`` is None), in name order."""
+    """A seeded random ``k`` of ``names`` (all of them when ``k`` is None), in name order.
+
+    Positions are drawn one by one (``random.Random(seed).randrange``, repeats skipped), so the sample
+    of ``k`` is the first ``k`` of every larger one: a run stopped early leaves a smaller sample whole."""
     names = sorted(names)
     if k is None or k >= len(names):
         return names
-    return sorted(random.Random(seed).sample(names, k))
+    rng, seen, picked = random.Random(seed), set(), []
+    while len(picked) < k:
+        j = rng.randrange(len(names))
+        if j not in seen:
+            seen.add(j)
+            picked.append(names[j])
+    return sorted(picked)
 
 
 def _mutmut(max_children: int, names) -> int:
