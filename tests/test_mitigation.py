@@ -401,3 +401,18 @@ def test_calibration_circuits_on_other_qubits_than_the_circuit_are_refused_namin
     message = f"calibration circuits land on qubits {prep_qubits}, not the circuit's {circuit_qubits}; "
     with pytest.raises(ValueError, match=re.escape(message + "use readout source 'device'")):
         mitigate(backend, "readout", readout="calibrate").expvals(c, x, w)
+
+
+def test_zne_warns_only_without_gate_noise_and_readout_takes_a_noise_model():
+    """ZNE's warning is for a backend with neither noise channels nor gate error: on either it is silent.
+    A readout-error model given as the flips' source is read for its p01 and p10."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mitigate(qnav.make_backend("depolarizing"), "zne")
+        mitigate(qnav.make_backend("exact", gate_error=0.01), "zne")
+    model = qnav.noise.ReadoutError(0.02, 0.05)
+    assert ReadoutMitigation(model).source == (0.02, 0.05)
+    c, x, w = _problem(batch=2)
+    noisy = qnav.make_backend("exact", readout_error=(0.02, 0.05))
+    clean = qnav.make_backend("exact").expvals(c, x, w)
+    torch.testing.assert_close(mitigate(noisy, "readout", readout=model).expvals(c, x, w), clean, atol=1e-12, rtol=0)

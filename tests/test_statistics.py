@@ -231,3 +231,13 @@ def test_an_interval_excludes_only_values_outside_its_closed_bounds():
     interval = st.Interval(0.5, 0.0, 1.0, 3)
     assert not interval.excludes(0.0) and not interval.excludes(1.0) and not interval.excludes(0.5)
     assert interval.excludes(-1e-9) and interval.excludes(1.0 + 1e-9)
+
+
+def test_one_seed_supports_no_claim_and_empty_scores_are_named():
+    """From one seed no interval exists, whatever bounds an interval carries; scores with none finite are
+    named in the error."""
+    assert st.verdict(st.Interval(0.3, 0.1, 0.5, 1), "A", "B", "AUC").endswith("from 1 seed(s), no interval possible.")
+    with pytest.raises(ValueError, match="^x: no finite scores$"):
+        st.probability_of_improvement([math.nan], [1.0, 2.0])
+    with pytest.raises(ValueError, match="^y: no finite scores$"):
+        st.probability_of_improvement([1.0, 2.0], [math.nan])
