@@ -30,9 +30,9 @@ from __future__ import annotations
 import argparse
 import csv
 import fnmatch
+import hashlib
 import json
 import os
-import random
 import subprocess
 import sys
 from collections import Counter
@@ -109,18 +109,18 @@ def mutmut_command() -> list[str]:
 def sample_of(names, k: int | None, seed: int) -> list[str]:
     """A seeded random ``k`` of ``names`` (all of them when ``k`` is None), in name order.
 
-    Positions are drawn one by one (``random.Random(seed).randrange``, repeats skipped), so the sample
-    of ``k`` is the first ``k`` of every larger one: a run stopped early leaves a smaller sample whole."""
+    The ``k`` names whose keyed hash (BLAKE2b of the seed and the name) is smallest: a uniform random
+    sample that stays the same when mutants are added or removed elsewhere (a code change), and the
+    sample of ``k`` is the first ``k`` of every larger one (a run stopped early leaves a smaller sample
+    whole)."""
     names = sorted(names)
     if k is None or k >= len(names):
         return names
-    rng, seen, picked = random.Random(seed), set(), []
-    while len(picked) < k:
-        j = rng.randrange(len(names))
-        if j not in seen:
-            seen.add(j)
-            picked.append(names[j])
-    return sorted(picked)
+
+    def key(name: str) -> bytes:
+        return hashlib.blake2b(f"{seed}:{name}".encode(), digest_size=16).digest()
+
+    return sorted(sorted(names, key=key)[:k])
 
 
 def _mutmut(max_children: int, names) -> int:
@@ -170,7 +170,7 @@ def report(csv_path: Path | None, k: int | None, seed: int) -> int:
         with open(csv_path, "w", newline="") as f:
             writer = csv.writer(f, lineterminator="\n")
             writer.writerow(["mutant", "status"])
-            writer.writerows(sorted(found.items()))
+            writer.writerows(sorted((n, status) for n, status in found.items() if status != "not checked"))
     return 0
 
 
@@ -180,7 +180,7 @@ def main(argv=None) -> int:
     p_run = sub.add_parser("run", help="mutate the scope and run the tests (resumable)")
     p_run.add_argument("--max-children", type=int, default=1, help="parallel test runs (default 1)")
     p_report = sub.add_parser("report", help="the score and the survivors")
-    p_report.add_argument("--csv", type=Path, default=None, help="write every mutant's status to this CSV")
+    p_report.add_argument("--csv", type=Path, default=None, help="write the status of every mutant tested to this CSV")
     for p in (p_run, p_report):
         p.add_argument("--sample", type=int, default=None, metavar="K", help="a seeded random K of the mutants")
         p.add_argument("--seed", type=int, default=0, help="the sample's seed (default 0)")
