@@ -376,3 +376,23 @@ def test_invalid_actions_and_finished_slots_raise():
     with pytest.raises(RuntimeError, match="have ended"):
         sim.step(np.array([ACCELERATE]), [1])
     assert set(REWARD_TERMS) == set(sim.reset([(1.0, 0.0)], [1])[1]["reward_terms"])
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"speed_tau": 0.04},  # a gain above 1 per frame: the speed overshoots (no shortcut assumes otherwise)
+        {"max_speed_kmh": 160.0, "speed_step_kmh": 20.0, "initial_speed_kmh": 140.0},  # beyond MAX_SPEED's clip
+        {"grid_resolution": [0.5, 0.25]},  # a frame moves the car more than a grid row
+        {"simulation_frequency": 40, "ped_size": 1.0},  # other frames; a pedestrian whose rotation rounds
+        {"road_margin": 0.0, "goal_tolerance": 3.0, "goal_distance": 90.0},
+        {"goal_tolerance": 0.0, "ped_start_lateral": 4.0, "ped_end_lateral": -4.5},  # walking the other way
+    ],
+    ids=["overshooting-speed", "beyond-max-speed", "fine-grid", "40-hz-large-pedestrian", "no-margin", "reversed"],
+)
+def test_other_options_equal_highway_env(overrides):
+    config = {**TRAINING_ENV, **overrides}
+    scenes = [(1.5, 30.0), (2.0, 40.0), (1.0, 20.0), (0.8, 0.0), (1.8, 35.0), (2.5, 45.0)]
+    policies = [random_policy(30 + i, p=(0.7, 0.2, 0.1)) for i in range(len(scenes))]
+    for scene, policy, episode in zip(scenes, policies, play_batched(config, scenes, policies), strict=True):
+        assert_same_episode(play_reference(config, scene, policy), episode, f"{overrides}, scene {scene}")
