@@ -203,8 +203,11 @@ def execute_run(
     run_dir = Path(run_dir)
     if reuse:
         copy_equal_run(run_dir, config, reuse)
-    if not RunDir(run_dir).final_path.exists():
-        train(TrainConfig.from_dict(config), run_dir, resume=RunDir(run_dir).exists(), progress=False)
+    run = RunDir(run_dir)
+    # not trained yet, interrupted, or finished with fewer episodes than asked (extended: only episodes may
+    # change on resume, TrainConfig.check_resume)
+    if not run.final_path.exists() or run.read_config()["episodes"] != config["episodes"]:
+        train(TrainConfig.from_dict(config), run_dir, resume=run.exists(), progress=False)
     evaluate_on_test_grid(run_dir, eval_limit)
     if record is not None:
         write_run_record(run_dir, Path(record), eval_limit)

@@ -1,4 +1,4 @@
-"""Learning check: do NavA2C and the reduced Nav-Q learn to yield to the pedestrian?
+"""Learning check: do NavA2C and the reduced Nav-Q learn to yield to the pedestrian, and how often?
 
 Trains NavA2C, Nav-Q (2 qubits, 1 layer, latent 6, exact backend) and the paper's noisy Nav-Q
 (parameter-shift, depolarizing p1 0.001 / p2 0.01, gate error 0.01, 1000 shots) on the same seeds, both
@@ -11,28 +11,53 @@ every FINAL agent greedily (the most likely action):
 
 Criterion (per model and seed): training scenes goal >= 97 % and collisions <= 3 %, yield-required
 training scenes goal >= 60 %, test crashes <= 10 % (the cruise: 22 %). Both scripted drivers (cruise
-and yielding, ``qnav.envs.scripted``) are evaluated on the same scenes as reference rows.
+and yielding, ``qnav.envs.scripted``) are evaluated on the same scenes as reference rows. Each variant's
+criterion rate over its seeds comes with its Wilson 95 % interval.
 
-Outputs in the study folder: ``summary.md``; ``summary.csv`` (one row per model and seed: ``model, seed,
+Presets (``--preset``): ``smoke`` (tests), ``quick`` and ``paper`` (the three models on the learning
+check's recipe, :data:`VARIANTS`); ``candidates`` (NavA2C, 10 seeds, one variant per candidate recipe:
+PPO, PPO + shaping, A2C + shaping, :data:`CANDIDATES`); ``screen`` (the candidates' first 3000 episodes
+on seeds 0-1, in the same run folders, so ``candidates`` continues them); ``rate`` (the chosen recipe
+on 20 seeds, NavA2C and Nav-Q) and ``rate-noisy`` (the noisy Nav-Q on the same seeds); ``finetune``
+(``--init-from yielding``: behaviour cloning on the scripted yielding driver, then 2000 episodes of A2C
+or PPO; the pretrained agent, ``checkpoints/episode_000000.pt``, is evaluated beside the final one).
+Runs are trained seed by seed (every variant's seed 0 first), so a study cut short holds whole seeds;
+``--summary-only`` summarises the finished runs without training the others.
+
+Outputs in the study folder: ``summary.md``; ``summary.csv`` (one row per run: ``model, algo, seed,
 episodes, train_goal, train_collision, yield_goal, yield_collision, test_goal, test_crash,
 test_near_miss, ttg_s``, percentages and seconds, plus ``criterion``); ``variants.csv`` (the shared
 study table: training curves aggregated per variant); ``runs.csv``; the figures; and
 ``agents/<model>-seed<k>/`` with ``config.json`` and ``final.pt`` (the trained weights without the
-optimizer state), which ``qnav eval DIR`` evaluates.
+optimizer state; the first 3 seeds of each variant), which ``qnav eval DIR`` evaluates.
 
-    python studies/learning_check.py --preset {smoke,quick,paper} [--seeds N] [--executor ray] [--out DIR]
+    python studies/learning_check.py --preset {smoke,quick,paper,candidates,screen,rate,rate-noisy,finetune}
+        [--seeds N] [--workers N] [--summary-only] [--out DIR]
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from qnav.study import Preset, Variant, executor_options, plot_curves, run_dir_for, run_study, study_main
+from qnav.study import (
+    Preset,
+    StudyResult,
+    Variant,
+    collect,
+    execute,
+    plot_curves,
+    run_dir_for,
+    run_is_finished,
+    study_main,
+    write_csv,
+)
+from qnav.study import _study_config as study_config
 
 # The training settings under test, on top of TrainConfig's defaults (every variant alike): decisions
 # every 0.5 s with 10 km/h speed steps (the scripted yielding driver passes all 615 training scenes
@@ -56,11 +81,7 @@ TRAINING: dict = {
     "entropy_coef_final": 0.005,
     "gamma": PAPER_GAMMA_PER_DECISION,
 }
-PRESETS = {
-    "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=4, env={**ENV, "max_steps": 10}, checkpoint_every=2),
-    "quick": Preset(episodes=10000, seeds=(0, 1, 2), window=100, eval_limit=414, env=ENV),
-    "paper": Preset(episodes=10000, seeds=(0, 1, 2), window=200, eval_limit=None, env=ENV),
-}
+
 REDUCED = {"qubits": 2, "layers": 1, "latent_dim": 6}
 NOISY = {"diff_method": "parameter-shift", "backend": "depolarizing", "p1": 0.001, "p2": 0.01}
 NOISY |= {"gate_error": 0.01, "shots": 1000}
@@ -69,16 +90,75 @@ NOISY |= {"gate_error": 0.01, "shots": 1000}
 # 0.02), with it every seed's critic learnt (docs/learning-check.md, third round). NavA2C's classical
 # critic already starts with a LayerNorm.
 STANDARDISED = {"critic_input_norm": "batch"}
-VARIANTS = [
-    Variant("NavA2C", {"model": "nava2c", "latent_dim": 6, **TRAINING}),
-    Variant("Nav-Q", {"model": "navq", **REDUCED, **STANDARDISED, **TRAINING}),
-    Variant("Nav-Q noisy", {"model": "navq", **REDUCED, **NOISY, **STANDARDISED, **TRAINING}),
+NAVA2C = {"model": "nava2c", "latent_dim": 6}
+NAVQ = {"model": "navq", **REDUCED, **STANDARDISED}
+
+
+def models(recipe: dict, suffix: str = "", noisy: bool = True) -> list[Variant]:
+    """NavA2C, Nav-Q and (``noisy``) the noisy Nav-Q on ``recipe``; ``suffix`` ends their names."""
+    out = [Variant(f"NavA2C{suffix}", {**NAVA2C, **recipe}), Variant(f"Nav-Q{suffix}", {**NAVQ, **recipe})]
+    return out + ([Variant(f"Nav-Q noisy{suffix}", {**NAVQ, **NOISY, **recipe})] if noisy else [])
+
+
+VARIANTS = models(TRAINING)  # the learning check's recipe (quick, paper; the yield-noise study follows it)
+
+# The candidate recipes (issue 31), each on TRAINING's env, replay, envs per update and discount.
+# PPO: CleanRL's ppo.py defaults where they apply (4 epochs, 4 minibatches, clip 0.2, GAE lambda 0.95,
+# grad-norm clip 0.5, minibatch advantage normalisation) and lr 3e-4 (CleanRL 2.5e-4, HighwayEnv's SB3
+# script 5e-4); the entropy bonus stays TRAINING's 0.005, constant. A2C + shaping takes GAE too: with
+# Monte Carlo advantages the shaping only adds the baseline -Phi(s) (qnav.shaping), so it cannot change
+# the expected gradient; A2C with GAE alone met the criterion on 0 of 3 NavA2C seeds (seventh round).
+PPO = {"algo": "ppo", "gae_lambda": 0.95, "lr": 3e-4, "ppo_epochs": 4, "ppo_minibatches": 4, "clip_range": 0.2}
+PPO["max_grad_norm"] = 0.5
+SHAPING = {"shaping": "ttc"}
+CANDIDATES = {
+    "PPO": {**TRAINING, **PPO},
+    "PPO + shaping": {**TRAINING, **PPO, **SHAPING},
+    "A2C + shaping": {**TRAINING, "gae_lambda": 0.95, **SHAPING},
+}
+CANDIDATE_VARIANTS = [Variant(f"NavA2C {name}", {**NAVA2C, **recipe}) for name, recipe in CANDIDATES.items()]
+# the recipe the 20-seed rate runs use: the best candidate by its 10-seed rate (docs/learning-check.md)
+RATE_RECIPE = CANDIDATES["PPO + shaping"]
+RATE_VARIANTS = models(RATE_RECIPE, noisy=False)
+RATE_NOISY_VARIANTS = [Variant("Nav-Q noisy", {**NAVQ, **NOISY, **RATE_RECIPE})]
+# a start from demonstrations, then 2000 episodes of A2C (TRAINING) or PPO
+DEMONSTRATIONS = {"init_from": "yielding"}
+FINETUNE_VARIANTS = [
+    *models({**TRAINING, **DEMONSTRATIONS}, " A2C from demonstrations", noisy=False),
+    *models({**CANDIDATES["PPO"], **DEMONSTRATIONS}, " PPO from demonstrations", noisy=False),
 ]
+PRESETS = {
+    "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=4, env={**ENV, "max_steps": 10}, checkpoint_every=2),
+    "quick": Preset(episodes=10000, seeds=(0, 1, 2), window=100, eval_limit=414, env=ENV),
+    "paper": Preset(episodes=10000, seeds=(0, 1, 2), window=200, eval_limit=None, env=ENV),
+    "candidates": Preset(episodes=10000, seeds=tuple(range(10)), window=100, eval_limit=414, env=ENV),
+    "screen": Preset(episodes=3000, seeds=(0, 1), window=100, eval_limit=414, env=ENV),
+    "rate": Preset(episodes=10000, seeds=tuple(range(20)), window=100, eval_limit=414, env=ENV),
+    "rate-noisy": Preset(episodes=10000, seeds=tuple(range(20)), window=100, eval_limit=414, env=ENV),
+    "finetune": Preset(episodes=2000, seeds=(0, 1, 2), window=100, eval_limit=414, env=ENV),
+}
+PRESET_VARIANTS = {
+    "candidates": CANDIDATE_VARIANTS,
+    "screen": CANDIDATE_VARIANTS,
+    "rate": RATE_VARIANTS,
+    "rate-noisy": RATE_NOISY_VARIANTS,
+    "finetune": FINETUNE_VARIANTS,
+}
+# the screen's runs live in the candidates' folder: the candidates continue them to 10,000 episodes
+PRESET_FOLDERS = {"screen": "candidates"}
+AGENT_SEEDS = 3  # final agents copied per variant
+
+
+def variants_for(preset_name: str) -> list[Variant]:
+    return PRESET_VARIANTS.get(preset_name, VARIANTS)
+
+
 # column: (comparison, threshold) -- the issue's criterion, percentages
 CRITERION = {"train_goal": (">=", 97.0), "train_collision": ("<=", 3.0), "yield_goal": (">=", 60.0)}
 CRITERION["test_crash"] = ("<=", 10.0)
 COLUMNS = (
     "model",
+    "algo",
     "seed",
     "episodes",
     "train_goal",
@@ -109,11 +189,12 @@ def meets(row: dict) -> bool:
     return all(row[k] >= t if op == ">=" else row[k] <= t for k, (op, t) in CRITERION.items())
 
 
-def row_from(model: str, seed, episodes, train: dict, test: dict) -> dict:
+def row_from(model: str, seed, episodes, train: dict, test: dict, algo: str = "-") -> dict:
     """One summary.csv row from the train-grid and test-grid metrics (``driving_metrics`` + ``split``)."""
     required = train["split"]["yield_required"]
     return {
         "model": model,
+        "algo": algo,
         "seed": seed,
         "episodes": episodes,
         "train_goal": round(train["goal_rate_pct"], 2),
@@ -316,8 +397,13 @@ def plot_final(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def settings_text(config: dict) -> str:
+    """A variant's settings as inline code, floats to 6 significant digits."""
+    return ", ".join(f"`{k}={v:.6g}`" if isinstance(v, float) else f"`{k}={v}`" for k, v in config.items())
+
+
 def markdown(rows: list[dict]) -> list[str]:
-    head = ["model", "seed", "episodes", "train goal %", "train collision %", "yield-required goal %"]
+    head = ["model", "algo", "seed", "episodes", "train goal %", "train collision %", "yield-required goal %"]
     head += ["yield-required collision %", "test goal %", "test crash %", "test near miss %", "TTG s", "criterion"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -326,11 +412,84 @@ def markdown(rows: list[dict]) -> list[str]:
     return lines
 
 
+def rate_lines(rows: list[dict], planned: dict) -> list[str]:
+    """Per variant: the runs evaluated (of those planned), how many meet the criterion, the rate and its
+    Wilson 95 % interval (:func:`qnav.statistics.wilson_interval`)."""
+    from qnav.statistics import wilson_interval
+
+    lines = ["| variant | runs | criterion met | rate | Wilson 95 % interval |", "|---|---|---|---|---|"]
+    for name, n_planned in planned.items():
+        mine = [r for r in rows if r["model"] == name]
+        if not mine:
+            lines.append(f"| {name} | 0 of {n_planned} | - | - | - |")
+            continue
+        k = sum(meets(r) for r in mine)
+        ci = wilson_interval(k, len(mine))
+        lines.append(f"| {name} | {len(mine)} of {n_planned} | {k} | {ci.estimate:.2f} | {ci.low:.2f}-{ci.high:.2f} |")
+    return lines
+
+
+def run_finished(out: Path, variant: Variant, preset: Preset, seed: int) -> bool:
+    """The run trained to the preset's episodes (its ``final.pt`` written; a run with another length is not)."""
+    from qnav.rundir import RunDir
+
+    run = RunDir(run_dir_for(out, variant, seed))
+    return run.final_path.exists() and run.read_config()["episodes"] == preset.episodes
+
+
+def train_runs(variants: list[Variant], preset: Preset, out: Path, args) -> None:
+    """Train (or resume, or extend) every run not finished, seed by seed: every variant's seed 0 first."""
+    jobs = []
+    for seed in preset.seeds:
+        for variant in variants:
+            config = study_config(variant, preset, seed)
+            run_dir = run_dir_for(out, variant, seed)
+            if not run_is_finished(run_dir, config, preset.eval_limit):
+                jobs.append((str(run_dir), config, preset.eval_limit, tuple(args.reuse or ())))
+    execute(jobs, executor=args.executor, workers=args.workers, address=args.address, progress=not args.no_progress)
+
+
+def finished_result(variants: list[Variant], preset: Preset, out: Path) -> tuple[StudyResult, dict]:
+    """The study's curves and run tables (``runs.csv``, ``variants.csv``) over the finished runs only, and
+    each variant's finished seeds."""
+    curves, runs, table, kept, seeds = {}, [], [], [], {}
+    for variant in variants:
+        done = tuple(s for s in preset.seeds if run_finished(out, variant, preset, s))
+        seeds[variant.name] = done
+        if not done:
+            continue
+        part = collect([variant], dataclasses.replace(preset, seeds=done), out, records=False)
+        curves.update(part.curves)
+        runs += part.runs
+        table += part.table
+        kept.append(variant)
+    write_csv(out / "runs.csv", runs)
+    write_csv(out / "variants.csv", table)  # the shared per-variant table; summary.csv is per run
+    return StudyResult(out, kept, curves, runs, table), seeds
+
+
+def copy_snapshot_agent(run_dir: Path, episode: int, target: Path) -> None:
+    """A kept snapshot (``checkpoints/episode_NNNNNN.pt``) as an evaluable agent folder, like :func:`copy_agent`."""
+    import torch
+
+    from qnav.rundir import RunDir
+
+    run = RunDir(run_dir)
+    state = run.read_checkpoint(run.snapshot_path(episode))
+    target.mkdir(parents=True, exist_ok=True)
+    (target / RunDir.CONFIG).write_text(run.config_path.read_text())
+    torch.save({**state, "optimizer": None}, target / RunDir.FINAL)
+
+
 def learning_check(preset: Preset, out: Path, args) -> str:
-    """Train NavA2C, Nav-Q and the noisy Nav-Q; evaluate the final agents greedily against the criterion."""
+    """Train the preset's variants; evaluate the final agents greedily against the criterion."""
+    variants = variants_for(args.preset)
     # greedy evaluations and agent copies read each run's directory: no summaries from records
-    result = run_study(VARIANTS, preset, out, records=False, **executor_options(args))
-    (out / "summary.csv").replace(out / "variants.csv")  # the shared per-variant table; summary.csv is per run
+    if not getattr(args, "summary_only", False):
+        train_runs(variants, preset, out, args)
+    result, finished = finished_result(variants, preset, out)
+    if not result.variants:
+        raise ValueError(f"no run of preset {args.preset!r} has finished in {out}; train some first")
     for key, label in (("return", "return"), ("goal", "goal rate"), ("collision", "collision rate")):
         plot_curves(
             result,
@@ -340,32 +499,42 @@ def learning_check(preset: Preset, out: Path, args) -> str:
             f"{label} (smoothed)",
             f"Learning check: {label} of the training episodes, window {preset.window}",
         )
-    rows = []
-    for variant in VARIANTS:
-        for seed in preset.seeds:
+    rows, pretrained_rows = [], []
+    for variant in result.variants:
+        algo = study_config(variant, preset, 0)["algo"]
+        for seed in finished[variant.name]:
             run_dir = run_dir_for(out, variant, seed)
             train = greedy_evaluation(run_dir, "train", train_limit(preset))
             test = greedy_evaluation(run_dir, "test", preset.eval_limit)
-            rows.append(row_from(variant.name, seed, preset.episodes, train, test))
-            copy_agent(run_dir, out / "agents" / f"{slug(variant.name)}-seed{seed}")
+            rows.append(row_from(variant.name, seed, preset.episodes, train, test, algo))
+            if seed in preset.seeds[:AGENT_SEEDS]:
+                copy_agent(run_dir, out / "agents" / f"{slug(variant.name)}-seed{seed}")
+            if variant.config.get("init_from") == "yielding":  # the pretrained agent, before RL
+                folder = out / "agents" / f"{slug(variant.name)}-seed{seed}-pretrained"
+                copy_snapshot_agent(run_dir, 0, folder)
+                before = [
+                    greedy_evaluation(folder, g, lim)
+                    for g, lim in (("train", train_limit(preset)), ("test", preset.eval_limit))
+                ]
+                pretrained_rows.append(row_from(f"{variant.name} (pretrained)", seed, 0, *before, algo))
     references = reference_rows(preset)
+    rows = rows + pretrained_rows
     with open(out / "summary.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=[*COLUMNS, "criterion"])
         writer.writeheader()
         for r in rows + references:
             writer.writerow({**r, "criterion": "reference" if r["seed"] == "-" else meets(r)})
     plot_final(rows + references, out / "final_agents.png")
-    met = {v.name: sum(meets(r) for r in rows if r["model"] == v.name) for v in VARIANTS}
+    planned = {v.name: len(preset.seeds) for v in variants}
+    planned |= {f"{v.name} (pretrained)": len(preset.seeds) for v in variants if v.config.get("init_from")}
     n_train = "all" if train_limit(preset) is None else f"an even spread of {train_limit(preset)}"
     n_test = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
-    settings = ", ".join(f"`{k}={v:.6g}`" if isinstance(v, float) else f"`{k}={v}`" for k, v in TRAINING.items())
-    settings = settings or "none"
     env = ", ".join(f"`{k}={v}`" for k, v in preset.env.items()) or "none"
     table = markdown(rows + references)
     probe_lines, late_lines = [], []
     required = yield_required_set(preset)
-    for v in VARIANTS:
-        for seed in preset.seeds:
+    for v in result.variants:
+        for seed in finished[v.name]:
             run_dir = run_dir_for(out, v, seed)
             with open(run_dir / "metrics.csv") as f:
                 history = list(csv.DictReader(f))
@@ -384,17 +553,19 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     lines = [
         "# Learning check: learning to yield",
         "",
-        f"Scenario 1, {preset.episodes} episodes, seeds {list(preset.seeds)}, `qnav train` defaults plus "
-        f"{settings} (Nav-Q and Nav-Q noisy also "
-        + ", ".join(f"`{k}={v}`" for k, v in STANDARDISED.items())
-        + f"); env settings {env}. Every final agent is evaluated greedily on {n_train} training scenes "
-        f"and on {n_test} test scenes. Criterion: "
+        f"Scenario 1, {preset.episodes} episodes, seeds {list(preset.seeds)}; env settings {env}. Every final "
+        f"agent is evaluated greedily on {n_train} training scenes and on {n_test} test scenes. Criterion: "
         + ", ".join(f"{k} {op} {t:g} %" for k, (op, t) in CRITERION.items())
-        + ". Yield-required: the training scenes where a cruise at 50 km/h collides.",
+        + ". Yield-required: the training scenes where a cruise at 50 km/h collides. The variants' settings "
+        "beyond `qnav train`'s defaults:",
+        "",
+        *[f"- {v.name}: " + settings_text(v.config) for v in variants],
+        "",
+        "Criterion rate per variant (Wilson 95 % interval; runs not finished yet are not counted):",
+        "",
+        *rate_lines(rows, planned),
         "",
         *table,
-        "",
-        "Criterion met: " + "; ".join(f"{name} {n} of {len(preset.seeds)} seeds" for name, n in met.items()) + ".",
         "",
         "What the critics learnt. Late EV: the critic's explained variance of its value targets "
         "(`value_explained_variance` in metrics.csv), mean over the last 1000 training episodes (0: the values "
@@ -433,9 +604,36 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     return "\n".join(table)
 
 
-if __name__ == "__main__":
-    sys.exit(
-        study_main(
-            "learning_check", PRESETS, learning_check, Path(__file__).resolve().parent / "results", variants=VARIANTS
-        )
+def add_arguments(parser) -> None:
+    parser.add_argument(
+        "--summary-only", action="store_true", help="summarise the finished runs; train nothing (for progress)"
     )
+
+
+def main(argv=None) -> int:
+    """The study's command line; the preset picks the variants (``--status`` lists the preset's runs)."""
+    import argparse
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--preset", default="quick")
+    pre.add_argument("--out", default=None)
+    known, _ = pre.parse_known_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    folder = PRESET_FOLDERS.get(known.preset)
+    if known.out is None and folder is not None:  # the screen's runs are the candidates' first episodes
+        argv += ["--out", str(RESULTS / f"learning_check-{folder}")]
+    return study_main(
+        "learning_check",
+        PRESETS,
+        learning_check,
+        RESULTS,
+        argv,
+        add_arguments=add_arguments,
+        variants=variants_for(known.preset),
+    )
+
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+if __name__ == "__main__":
+    sys.exit(main())

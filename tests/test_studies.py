@@ -468,8 +468,9 @@ def test_learning_check_rows_and_criterion():
             "split": split,
         }
 
-    row = module.row_from("Nav-Q", 1, 500, metrics(97.0, 3.0, 1.0, 12.0, 60.0, 40.0), metrics(80, 10.0, 2, 12.3, 0, 0))
-    assert [row[c] for c in module.COLUMNS] == ["Nav-Q", 1, 500, 97.0, 3.0, 60.0, 40.0, 80, 10.0, 2, 12.3]
+    train, test = metrics(97.0, 3.0, 1.0, 12.0, 60.0, 40.0), metrics(80, 10.0, 2, 12.3, 0, 0)
+    row = module.row_from("Nav-Q", 1, 500, train, test, "ppo")
+    assert [row[c] for c in module.COLUMNS] == ["Nav-Q", "ppo", 1, 500, 97.0, 3.0, 60.0, 40.0, 80, 10.0, 2, 12.3]
     assert module.meets(row)  # every threshold is inclusive
     for key, worse in (("train_goal", 96.9), ("train_collision", 3.1), ("yield_goal", 59.9), ("test_crash", 10.1)):
         assert not module.meets({**row, key: worse}), key
@@ -669,3 +670,25 @@ def test_pareto_front_by_hand():
     points = [(1.0, 1.0, "a"), (2.0, 2.0, "b"), (3.0, 1.5, "c"), (0.5, 0.0, "d"), (2.0, 2.0, "e"), (1.0, 0.5, "f")]
     # c is dominated by b (cheaper and better), f by a (as cheap, worse); b and e tie and both stay
     assert module.pareto_front(points) == ["d", "a", "b", "e"]
+
+
+def test_learning_check_rates_come_with_wilson_intervals():
+    module = _load("learning_check")
+    met = {"train_goal": 98.0, "train_collision": 2.0, "yield_goal": 90.0, "test_crash": 5.0}
+    rows = [{"model": "A", **met}] * 18 + [{"model": "A", **met, "yield_goal": 0.0}] * 2
+    lines = module.rate_lines(rows, {"A": 20, "B": 10})
+    # 18 of 20: Wilson 95 % (z = 1.96): centre (18 + 1.92) / 23.84, half 1.96 / 23.84 sqrt(18 * 2 / 20 + 0.96)
+    assert lines[2] == "| A | 20 of 20 | 18 | 0.90 | 0.70-0.97 |"
+    assert lines[3] == "| B | 0 of 10 | - | - | - |"
+
+
+def test_learning_check_presets_name_their_variants():
+    module = _load("learning_check")
+    assert [v.name for v in module.variants_for("quick")] == ["NavA2C", "Nav-Q", "Nav-Q noisy"]
+    names = [v.name for v in module.variants_for("candidates")]
+    assert names == ["NavA2C PPO", "NavA2C PPO + shaping", "NavA2C A2C + shaping"]
+    assert module.variants_for("screen") == module.variants_for("candidates")
+    assert module.PRESETS["candidates"].seeds == tuple(range(10)) and module.PRESETS["rate"].seeds == tuple(range(20))
+    for name in module.PRESETS:  # every variant of every preset is a valid configuration
+        for variant in module.variants_for(name):
+            module.study_config(variant, module.PRESETS[name], 0)
