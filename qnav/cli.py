@@ -73,9 +73,12 @@ def _env_item(text: str) -> tuple[str, object]:
         return key, raw  # a bare string
 
 
-def _add_config_flags(parser: argparse.ArgumentParser, only: tuple[str, ...] | None = None) -> None:
+def _add_config_flags(
+    parser: argparse.ArgumentParser, only: tuple[str, ...] | None = None, changes: dict | None = None
+) -> None:
     """One flag per :class:`TrainConfig` field (or per field named in ``only``): name, type, choices,
-    default and help from its declaration.
+    default and help from its declaration; ``changes``: per field, argparse keywords that differ there
+    (``qnav budget``'s required ``--device``, its hardware-only ``--diff-method`` choices).
 
     Every flag defaults to "not given" (``SUPPRESS``), so that ``--resume`` can tell which ones were given."""
     hints = typing.get_type_hints(TrainConfig)
@@ -97,14 +100,17 @@ def _add_config_flags(parser: argparse.ArgumentParser, only: tuple[str, ...] | N
             )
             continue
         default = getattr(defaults, f.name)
-        parser.add_argument(
-            flag,
+        options = dict(
             type=_scalar(kind, optional),
             choices=f.metadata.get("choices"),
             default=argparse.SUPPRESS,
             metavar=None if "choices" in f.metadata else f.name.upper(),
             help=f"{text} (default {'none' if default is None else default})",
         )
+        options.update((changes or {}).get(f.name, {}))
+        if options["choices"] is not None:
+            options["metavar"] = None
+        parser.add_argument(flag, **options)
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -170,13 +176,28 @@ def _build_parser() -> argparse.ArgumentParser:
 
 
 # TrainConfig fields qnav budget takes as qnav train does
-BUDGET_SETTINGS = ("mitigation", "zne_scales", "num_envs", "algo", "ppo_epochs", "ppo_minibatches")
+BUDGET_SETTINGS = (
+    "device",
+    "shots",
+    "diff_method",
+    "episodes",
+    "qubits",
+    "layers",
+    "latent_dim",
+    "mitigation",
+    "zne_scales",
+    "num_envs",
+    "algo",
+    "ppo_epochs",
+    "ppo_minibatches",
+)
+# what the budget passes on to qnav.hardware.budget as TrainConfig holds them
+BUDGET_PASSED = BUDGET_SETTINGS[3:]
 
 
 def _add_budget_parser(sub) -> None:
-    from .hardware import DEFAULT_STEPS
+    from .hardware import DEFAULT_STEPS, hardware_diff_methods
 
-    d = TrainConfig()
     g = sub.add_parser(
         "budget",
         help="QPU time a training run would take on an IBM device",
@@ -184,22 +205,21 @@ def _add_budget_parser(sub) -> None:
         "estimated QPU seconds per episode and per run, for every gradient method hardware can run. "
         "Circuits come from the trainer's own update on a STEPS-decision episode.",
     )
-    g.add_argument("--device", required=True, metavar="NAME", help="device snapshot, e.g. FakeManilaV2, FakeTorino")
-    g.add_argument("--shots", type=_positive_int, required=True, help="shots per circuit")
-    g.add_argument("--episodes", type=_positive_int, default=d.episodes, help=f"default {d.episodes}")
-    g.add_argument(
-        "--diff-method", default="parameter-shift", help="the method to mark in the table (default parameter-shift)"
-    )
+    changes = {
+        "device": dict(required=True, metavar="NAME", help="device snapshot, e.g. FakeManilaV2, FakeTorino"),
+        "shots": dict(required=True, help="shots per circuit"),
+        # a QPU runs the methods of a shot-based backend without autodiff; every one is costed, this one marked
+        "diff_method": dict(
+            choices=hardware_diff_methods(), help="the method to mark in the table (default parameter-shift)"
+        ),
+    }
+    _add_config_flags(g, only=BUDGET_SETTINGS, changes=changes)  # qnav train's flags, choices and rules
     g.add_argument(
         "--steps",
         type=_positive_int,
         default=DEFAULT_STEPS,
         help=f"decisions per episode (default {DEFAULT_STEPS}, the episode cap; 60 for a policy at the limiter)",
     )
-    g.add_argument("--qubits", type=_positive_int, default=d.qubits, help=f"default {d.qubits}")
-    g.add_argument("--layers", type=_positive_int, default=d.layers, help=f"default {d.layers}")
-    g.add_argument("--latent-dim", type=_positive_int, default=d.latent_dim, help=f"default {d.latent_dim}")
-    _add_config_flags(g, only=BUDGET_SETTINGS)  # the same flags, choices and rules as qnav train's
     g.add_argument("--json", action="store_true", help="print the budget as JSON")
 
 
@@ -322,29 +342,23 @@ def _cmd_backends(args) -> int:
 
 
 def _cmd_budget(args) -> int:
-    from .hardware import budget, format_budget, hardware_diff_methods
+    from .hardware import budget, format_budget
 
-    usable = hardware_diff_methods(args.shots)
-    if args.diff_method not in usable:
-        raise UsageError(
-            f"qnav budget: --diff-method {args.diff_method!r} cannot run on hardware; usable: {', '.join(usable)}"
-        )
     try:
+        # qnav train's rules for every setting given, on the device's backend
+        settings = {"diff_method": "parameter-shift", **_given_settings(args)}
+        config = TrainConfig(model="navq", backend="device", **settings).validate()
         result = budget(
-            args.device,
-            shots=args.shots,
-            episodes=args.episodes,
+            config.device,
+            shots=config.shots,
             steps=args.steps,
-            qubits=args.qubits,
-            layers=args.layers,
-            latent_dim=args.latent_dim,
-            **{k: v for k, v in vars(args).items() if k in BUDGET_SETTINGS},
+            **{k: getattr(config, k) for k in BUDGET_PASSED},
         )
     except ConfigError as err:
         raise UsageError(f"qnav budget: --{err.field.replace('_', '-')}: {err}") from None
     except (ValueError, TypeError) as err:
         raise UsageError(f"qnav budget: {err}") from None
-    print(json.dumps(result, indent=2) if args.json else format_budget(result, args.diff_method))
+    print(json.dumps(result, indent=2) if args.json else format_budget(result, config.diff_method))
     return 0
 
 

@@ -144,7 +144,9 @@ def run_episodes(
             chunk = scenes[first : first + batch]
             seeds = [seed + first + k for k in range(len(chunk))]
             generators = [torch.Generator().manual_seed(s) for s in seeds]
-            episodes = collect_episodes(envs, agent, chunk, generators, seeds, deterministic, keep_observations=False)
+            episodes = collect_episodes(
+                envs, agent, chunk, seeds, generators=generators, deterministic=deterministic, keep_observations=False
+            )
             for scene, ep in zip(chunk, episodes, strict=True):
                 outcomes.append(_outcome(scene, len(ep.actions), float(ep.rewards.sum()), ep.info, ep.near_miss))
             bar.update(len(chunk))

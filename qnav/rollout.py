@@ -74,16 +74,28 @@ def lead_env(envs):
 
 
 def collect_episodes(
-    envs, agent: Agent, scenes, generator, seeds, deterministic: bool = False, keep_observations: bool = True
+    envs,
+    agent: Agent,
+    scenes,
+    seeds,
+    *,
+    generator: torch.Generator | None = None,
+    generators=None,
+    deterministic: bool = False,
+    keep_observations: bool = True,
 ) -> list[Episode]:
     """Play one episode per scene, ``scenes[i]`` in ``envs[i]`` reset with ``seeds[i]``, all in lockstep.
 
     Every step runs the actor once on the batch of the envs still playing (an env whose episode
-    ended drops out of the batch). ``generator``, one ``torch.Generator``: the playing envs' actions
-    are drawn in one ``torch.multinomial`` call, one draw per playing env in the order of ``scenes``
-    (training's stream; with one env this is the draw sequence of playing the episodes one after the
-    other). A list of generators, one per scene: each scene's actions come from its own generator, so
-    its episode does not depend on which scenes play beside it (evaluation). ``deterministic``: greedy.
+    ended drops out of the batch). Actions are drawn from one of two kinds of stream:
+
+    - ``generator``, one ``torch.Generator`` (training): the playing envs' actions in one
+      ``torch.multinomial`` call, one draw per playing env in the order of ``scenes`` (with one env this
+      is the draw sequence of playing the episodes one after the other);
+    - ``generators``, one per scene (evaluation): each scene's actions from its own generator, so its
+      episode does not depend on which scenes play beside it.
+
+    ``deterministic``: greedy actions (no stream needed; one given is left untouched).
 
     ``envs``: a :class:`BatchedCrossing` (scene ``i`` in its slot ``i``; a scene's episode does not depend on
     the seed, which draws nothing once the scene is given) or a list of highway-env envs.
@@ -92,9 +104,17 @@ def collect_episodes(
     n = len(scenes)
     if n == 0 or len(seeds) != n or len(envs) < n:
         raise ValueError(f"need one seed and one env per scene: {n} scenes, {len(seeds)} seeds, {len(envs)} envs")
-    per_scene = not isinstance(generator, torch.Generator)
-    if per_scene and len(generator) != n:
-        raise ValueError(f"need one generator per scene (or one torch.Generator): {n} scenes, {len(generator)}")
+    if generator is not None and generators is not None:
+        raise ValueError("give generator= (one stream, drawn in scene order) or generators= (one per scene), not both")
+    if generator is not None and not isinstance(generator, torch.Generator):
+        raise TypeError(f"generator must be one torch.Generator (generators= takes one per scene), got {generator!r}")
+    if generators is not None:
+        generators = list(generators)
+        if len(generators) != n:
+            raise ValueError(f"need one generator per scene: {n} scenes, {len(generators)} generators")
+        generator = generators  # _actions draws per scene from a list
+    elif generator is None and not deterministic:
+        raise ValueError("sampled actions need generator= (one stream) or generators= (one per scene)")
     if isinstance(envs, BatchedCrossing):
         return _collect_batched(envs, agent, scenes, generator, deterministic, keep_observations)
     resets = [
@@ -144,7 +164,8 @@ def collect_episodes(
 
 
 def _actions(agent: Agent, grid, scalar, state, generator, playing, deterministic: bool):
-    """One actor step on the playing envs' observations: ``(actions, new LSTM state)``."""
+    """One actor step on the playing envs' observations: ``(actions, new LSTM state)``. ``generator``: one
+    ``torch.Generator`` for the batch, or a list of them, one per scene (:func:`collect_episodes`)."""
     # inference mode: no autograd bookkeeping per op (the replay recomputes with gradients)
     with torch.inference_mode():
         logits, _, state = agent.step(torch.from_numpy(grid), torch.from_numpy(scalar), state)
@@ -230,7 +251,7 @@ def collect_episode(
     env, agent: Agent, scene, generator: torch.Generator, seed: int, deterministic: bool = False
 ) -> Episode:
     """Run one episode with the actor, step by step (actions sampled with ``generator``, or greedy)."""
-    return collect_episodes([env], agent, [scene], generator, [seed], deterministic)[0]
+    return collect_episodes([env], agent, [scene], [seed], generator=generator, deterministic=deterministic)[0]
 
 
 def replay_actions(env, scene, seed: int, actions) -> Episode:

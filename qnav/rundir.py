@@ -99,7 +99,8 @@ def atomic_torch_save(obj, path: Path) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists (one this process may not signal counts as existing)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -109,8 +110,8 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _normalised(config: dict) -> dict:
-    # JSON round trip: config.json has lists where a checkpoint may have tuples.
+def normalised(config: dict) -> dict:
+    """``config`` as JSON reads it back (config.json has lists where a checkpoint may have tuples), for comparisons."""
     return json.loads(json.dumps(config, sort_keys=True, default=str))
 
 
@@ -181,7 +182,7 @@ class RunDir:
             for tmp in folder.glob("*.tmp") if folder.is_dir() else ():
                 parts = tmp.name.split(".")
                 pid = int(parts[-3]) if len(parts) >= 4 and parts[-3].isdigit() else None
-                if pid is None or pid == os.getpid() or not _pid_alive(pid):
+                if pid is None or pid == os.getpid() or not pid_alive(pid):
                     tmp.unlink(missing_ok=True)
 
     # -- config ------------------------------------------------------------------------------
@@ -271,7 +272,7 @@ class RunDir:
         ):
             raise RunDirError(f"{path} is not a qnav checkpoint (it lacks {', '.join(CHECKPOINT_KEYS)})")
         if self.exists():
-            ours, theirs = _normalised(self.read_config()), _normalised(state["config"])
+            ours, theirs = normalised(self.read_config()), normalised(state["config"])
             # Settings both know (a field added by a newer qnav is not a different run), episodes aside.
             common = sorted((set(ours) & set(theirs)) - {"episodes"})
             key = next((k for k in common if ours[k] != theirs[k]), None)

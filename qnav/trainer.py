@@ -208,7 +208,7 @@ def collect(envs, scenes: list, state: TrainState) -> Batch:
     indices = [state.scenes.draw() for _ in numbers]
     picks = [scenes[index] for index in indices]
     seeds = [config.seed * 1_000_003 + episode for episode in numbers]
-    rollouts = collect_episodes(envs, state.agent, picks, state.actions_rng, seeds)
+    rollouts = collect_episodes(envs, state.agent, picks, seeds, generator=state.actions_rng)
     for index, rollout in zip(indices, rollouts, strict=True):
         state.scenes.record(index, bool(rollout.info["goal_reached"]))
     batch = Batch(first, rollouts, indices, picks, seeds)

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from qnav.study import (
+    REDUCED,
     Preset,
     Variant,
     compare,
@@ -39,16 +40,14 @@ PRESETS = {
 }
 VARIANCE_REPEATS = {"smoke": 8, "quick": 200, "paper": 500}
 
-REDUCED = {"model": "navq", "qubits": 2, "layers": 1, "latent_dim": 6}
+NAVQ = {"model": "navq", **REDUCED}
 SHOTS = (100, 1000, 10000)
 VARIANTS = [
-    Variant("backprop", {**REDUCED, "diff_method": "backprop"}),
-    Variant("adjoint", {**REDUCED, "diff_method": "adjoint"}),
-    Variant("parameter-shift", {**REDUCED, "diff_method": "parameter-shift"}),
+    Variant("backprop", {**NAVQ, "diff_method": "backprop"}),
+    Variant("adjoint", {**NAVQ, "diff_method": "adjoint"}),
+    Variant("parameter-shift", {**NAVQ, "diff_method": "parameter-shift"}),
 ] + [
-    Variant(
-        f"parameter-shift, {s} shots", {**REDUCED, "diff_method": "parameter-shift", "backend": "shots", "shots": s}
-    )
+    Variant(f"parameter-shift, {s} shots", {**NAVQ, "diff_method": "parameter-shift", "backend": "shots", "shots": s})
     for s in SHOTS
 ]
 
@@ -65,7 +64,7 @@ def gradient_variance(repeats: int, seed: int = 0, env: dict | None = None) -> l
     from qnav.rollout import collect_episode
 
     torch.set_num_threads(1)
-    config = TrainConfig(**{**REDUCED, "diff_method": "parameter-shift", "seed": seed, "env": env or {}})
+    config = TrainConfig(**{**NAVQ, "diff_method": "parameter-shift", "seed": seed, "env": env or {}})
     env_ = make_env(config)
     agent = make_agent(config, env_)
     episode = collect_episode(env_, agent, (1.2, 20.0), torch.Generator().manual_seed(seed), seed=seed)

@@ -30,7 +30,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
-from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +37,7 @@ import numpy as np
 from qnav import statistics
 from qnav.rundir import RunDir
 from qnav.study import (
+    REDUCED,
     Preset,
     Variant,
     auc,
@@ -62,9 +62,7 @@ DEVICE = "FakeManilaV2"
 SHOTS = 1000
 BASE = {
     "model": "navq",
-    "qubits": 2,
-    "layers": 1,
-    "latent_dim": 6,
+    **REDUCED,
     "backend": "device",
     "engine": "pennylane",
     "device": DEVICE,
@@ -86,47 +84,31 @@ VARIANTS = [
 # -- the cost model ---------------------------------------------------------------------------------
 
 
-@cache
-def _execution_seconds(qubits: int, layers: int, latent_dim: int, device: str) -> tuple[float, float, float]:
-    """``(rep_delay, t_gates, t_measure)`` of one execution of the unfolded circuit on ``device``."""
-    from qnav import QIDEP
-    from qnav.backends.qpu_time import circuit_report
-
-    report = circuit_report(QIDEP(qubits, layers, latent_dim), device)
-    return report.rep_delay_seconds, report.gate_seconds, report.measure_seconds
-
-
 def qpu_seconds_per_episode(config: dict, shots_per_episode) -> np.ndarray:
-    """Estimated QPU seconds of each episode of a run, from the shots it used (``metrics.csv``'s
-    ``shots``: circuits x shots per circuit, i.e. executions), by ``qnav.backends.qpu_time``'s model: every
-    engine call is its own Sampler job(s) (``qpu_seconds``: the assumed per-job overhead plus
-    executions x seconds per execution). One call per critic update without ZNE; with ZNE one call
-    per scale factor, each holding the same number of circuits. A circuit folded to scale ``s`` runs
-    every gate ``s`` times, so its execution takes ``rep_delay + s t_gates + t_measure`` (the
-    barriers between the copies take no time). Readout mitigation from the device's readout model
-    adds no circuits; any calibration circuits are in the shots already.
+    """Estimated QPU seconds of each episode of a run, from the executions it recorded (``metrics.csv``'s
+    ``shots``: circuits x shots per circuit), by the trainer's own QPU-time model
+    (:class:`qnav.backends.qpu_time.QPUMeter`, the one behind ``metrics.csv``'s ``est_qpu_seconds``): an
+    episode's critic update is one engine call, packed into Sampler jobs; with ZNE that call holds every
+    scale's folded copy of the batch (equal numbers of circuits, each folded circuit costed with its own
+    duration). Readout mitigation from the device's readout model adds no circuits; any calibration
+    circuits are in the shots already, costed as critic circuits.
 
-    The one place this study turns shots into QPU time. Runs now also record the trainer's own estimate
-    (``metrics.csv``'s ``est_qpu_seconds``, from ``qnav.backends.qpu_time.QPUMeter``), which packs ZNE's scales
-    into one call (4 s less per episode, 0.2 %); swap this function for that column once every run of
-    the study has it (the quick runs started before it existed)."""
-    from qnav.backends.qpu_time import qpu_seconds
-    from qnav.mitigation import parse_scales
+    From the shots rather than the ``est_qpu_seconds`` column: the quick study's runs started before the
+    trainer logged it, and every run has its shots."""
+    from qnav import QIDEP
+    from qnav.backends.qpu_time import QPUMeter
+    from qnav.mitigation import FoldedCircuit, parse_scales
 
-    rep_delay, t_gates, t_measure = _execution_seconds(
-        config["qubits"], config["layers"], config["latent_dim"], config["device"]
-    )
+    circuit = QIDEP(config["qubits"], config["layers"], config["latent_dim"])
     scales = parse_scales(config["zne_scales"]) if "zne" in config["mitigation"] else (1,)
-    shots = int(config["shots"])
+    folded = [circuit if s == 1 else FoldedCircuit(circuit, s) for s in scales]
+    meter, shots = QPUMeter(config["device"]), int(config["shots"])
     out = []
     for executions in np.asarray(shots_per_episode, dtype=np.int64):
         circuits, rest = divmod(int(executions), shots * len(scales))
         if rest:
-            raise ValueError(f"{executions} executions are not {len(scales)} equal calls of {shots}-shot circuits")
-        seconds = 0.0
-        for s in scales:
-            seconds += qpu_seconds([circuits], shots, rep_delay + s * t_gates + t_measure)[1] if circuits else 0.0
-        out.append(seconds)
+            raise ValueError(f"{executions} executions are not {len(scales)} equal batches of {shots}-shot circuits")
+        out.append(meter.call_cost([(c, circuits) for c in folded], shots)[1] if circuits else 0.0)
     return np.array(out)
 
 
@@ -398,8 +380,9 @@ def hardware_budget(preset: Preset, out: Path, args) -> str:
         f"Reduced Nav-Q (2 qubits, 1 layer, latent 6) under {DEVICE} device noise (gate, readout, thermal), "
         f"{SHOTS} shots per circuit, PennyLane engine; scenario 1, {preset.episodes} episodes, seeds "
         f"{list(preset.seeds)} (seed k of every variant: the same initial weights and scenes), smoothing "
-        f"window {preset.window}. QPU hours: `qnav.hardware`'s cost model (250 us repetition delay per shot, "
-        "2 s assumed per job, one job per engine call), from each run's recorded shots.",
+        f"window {preset.window}. QPU hours: the trainer's QPU-time model (`qnav.backends.qpu_time.QPUMeter`: 250 us "
+        "repetition delay per shot, 2 s assumed per job, each critic update one engine call packed into jobs), "
+        "from each run's recorded shots.",
         "",
         *findings(table, runs, budget),
         "",

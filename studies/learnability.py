@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from qnav.study import study_main, write_csv
+from qnav.study import REDUCED, study_main, write_csv
 
 # The paper's table "ED": (qubits, layers) -> (d, ED, normalised ED); (0, 0) is NavA2C.
 PAPER = {
@@ -46,7 +46,7 @@ INPUT_DIM = 32
 # The agents section 5 trains when --agents names none: the reduced Nav-Q critic (2 qubits, 1 layer,
 # latent 6, the training default) and a 4-qubit critic on the paper's p = 32 latent (the table's 4q 1L).
 AGENTS = (
-    ("Nav-Q 2q 1L latent 6", {"model": "navq", "qubits": 2, "layers": 1, "latent_dim": 6}),
+    ("Nav-Q 2q 1L latent 6", {"model": "navq", **REDUCED}),
     ("Nav-Q 4q 1L latent 32", {"model": "navq", "qubits": 4, "layers": 1, "latent_dim": 32}),
 )
 

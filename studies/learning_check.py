@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from qnav.study import (
+    REDUCED,
     Preset,
     StudyResult,
     Variant,
@@ -54,10 +55,10 @@ from qnav.study import (
     plot_curves,
     run_dir_for,
     run_is_finished,
+    study_config,
     study_main,
     write_csv,
 )
-from qnav.study import _study_config as study_config
 
 # The training settings under test, on top of TrainConfig's defaults (every variant alike): decisions
 # every 0.5 s with 10 km/h speed steps (the scripted yielding driver passes all 615 training scenes
@@ -81,8 +82,6 @@ TRAINING: dict = {
     "entropy_coef_final": 0.005,
     "gamma": PAPER_GAMMA_PER_DECISION,
 }
-
-REDUCED = {"qubits": 2, "layers": 1, "latent_dim": 6}
 NOISY = {"diff_method": "parameter-shift", "backend": "depolarizing", "p1": 0.001, "p2": 0.01}
 NOISY |= {"gate_error": 0.01, "shots": 1000}
 # The quantum critic reads its input standardised per dimension (BatchNorm statistics): without it every

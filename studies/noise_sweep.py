@@ -16,6 +16,7 @@ import numpy as np
 
 from qnav.statistics import paired_difference
 from qnav.study import (
+    REDUCED,
     Preset,
     Variant,
     collect,
@@ -36,7 +37,7 @@ PRESETS = {
     "paper": Preset(episodes=1000, seeds=(0, 1, 2, 3, 4), window=50, eval_limit=None),
 }
 
-BASE = {"model": "navq", "qubits": 2, "layers": 1, "latent_dim": 6, "diff_method": "parameter-shift"}
+BASE = {"model": "navq", **REDUCED, "diff_method": "parameter-shift"}
 # (axis, label, strength, overrides); strength 0 is the noiseless reference on every axis
 DEPOLARIZING = (0.01, 0.05, 0.2)  # p2, with p1 = p2 / 10 (the authors' ratio)
 GATE_ERROR = (0.01, 0.05, 0.2)

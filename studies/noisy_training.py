@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from qnav.study import (
+    REDUCED,
     Preset,
     Variant,
     compare,
@@ -34,7 +35,6 @@ PRESETS = {
     "paper": Preset(episodes=2500, seeds=tuple(range(10)), window=100, eval_limit=None),
 }
 
-REDUCED = {"qubits": 2, "layers": 1, "latent_dim": 6}
 VARIANTS = [
     Variant("NavA2C", {"model": "nava2c", "latent_dim": 6}),
     Variant("Nav-Q backprop", {"model": "navq", "diff_method": "backprop", **REDUCED}),

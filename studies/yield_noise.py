@@ -48,9 +48,9 @@ from pathlib import Path
 
 import numpy as np
 
-from qnav import records, statistics
+from qnav import statistics
 from qnav.learning_speed import Level, median_reach, reach_episode, reached_band
-from qnav.study import Preset, Variant, study_main
+from qnav.study import Preset, Variant, records, study_main
 
 HERE = Path(__file__).resolve().parent
 
@@ -179,13 +179,13 @@ def portable(config: dict, root: Path) -> dict:
 
 def load_run_record(path: Path, config: dict, root: Path, train_limit, test_limit) -> dict | None:
     """The record at ``path`` if it holds the run of ``config`` evaluated as the preset asks, else None;
-    a record of another run raises :class:`qnav.records.RecordError` (as a run directory would)."""
-    from qnav.study import _same_config
+    a record of another run raises :class:`qnav.study.records.RecordError` (as a run directory would)."""
+    from qnav.study import same_config
 
     if not Path(path).exists():
         return None
     record = records.read(path)
-    if not _same_config(record["config"], portable(config, root)):
+    if not same_config(record["config"], portable(config, root)):
         raise records.RecordError(
             f"{path} records a run with other settings than this study's (seed {config['seed']}, "
             f"{config['episodes']} episodes); move it away, or use another --out"
@@ -255,7 +255,7 @@ def execute_jobs(jobs: list[dict], workers: int | None, progress: bool) -> None:
 
     from tqdm import tqdm
 
-    from qnav.study import _exit_with_parent
+    from qnav.study import exit_with_parent
 
     if not jobs:
         return
@@ -273,7 +273,7 @@ def execute_jobs(jobs: list[dict], workers: int | None, progress: bool) -> None:
         with ProcessPoolExecutor(
             max_workers=min(workers, len(jobs)),
             mp_context=mp.get_context("spawn"),
-            initializer=_exit_with_parent,
+            initializer=exit_with_parent,
             initargs=(os.getpid(),),
         ) as pool:
             for future in as_completed([pool.submit(run_job, job) for job in jobs]):

@@ -1,4 +1,4 @@
-"""Run records (qnav.records): a study summarised from its records alone equals the study summarised
+"""Run records (qnav.study.records): a study summarised from its records alone equals the study summarised
 from its run directories, byte for byte; records of other settings are refused; stale ones are redone."""
 
 import gzip
@@ -8,12 +8,12 @@ import shutil
 import numpy as np
 import pytest
 
-from qnav import records
 from qnav.rundir import RunDir
 from qnav.study import (
     Preset,
     Variant,
     record_path_for,
+    records,
     run_dir_for,
     run_study,
     study_status,

@@ -271,15 +271,15 @@ def test_a_finished_run_with_the_same_settings_is_copied_from_another_study(tmp_
 
 def test_a_run_trained_under_older_env_defaults_is_not_copied(tmp_path):
     from qnav.config import TrainConfig
-    from qnav.study import _same_config
+    from qnav.study import same_config
 
     config = TrainConfig(model="nava2c", episodes=2).validate().to_dict()
-    assert _same_config(json.loads(json.dumps(config)), config)
+    assert same_config(json.loads(json.dumps(config)), config)
     # before the training env defaults existed, a run saved env {} and drove with the env's own defaults;
     # TrainConfig would merge today's defaults into it, so only the env as written tells the two apart
-    assert not _same_config({**config, "env": {}}, config)
-    assert not _same_config({**config, "lr": 1e-3}, config)
-    assert not _same_config({**config, "no_such_setting": 1}, config)
+    assert not same_config({**config, "env": {}}, config)
+    assert not same_config({**config, "lr": 1e-3}, config)
+    assert not same_config({**config, "no_such_setting": 1}, config)
 
 
 def test_a_failed_or_lost_copy_leaves_no_half_copy(tmp_path, monkeypatch, capsys):
@@ -619,8 +619,9 @@ def _variant(module, row):
 
 def test_hardware_budget_qpu_hours_match_the_cost_model(budget_smoke):
     """A run's QPU hours from its recorded shots equal qnav.hardware.budget's estimate for episodes of
-    the same lengths (circuits counted there by a counting engine on the trainer's update); ZNE's
-    three folded calls by hand from the circuit report."""
+    the same lengths (circuits counted there by a counting engine on the trainer's update) and the
+    trainer's own est_qpu_seconds; ZNE's three folded batches in one job per update by hand from the
+    circuit report."""
     from qnav import QIDEP
     from qnav.backends.qpu_time import JOB_OVERHEAD_SECONDS, circuit_report
     from qnav.hardware import budget
@@ -640,15 +641,18 @@ def test_hardware_budget_qpu_hours_match_the_cost_model(budget_smoke):
     metrics = RunDir(run_dir_for(out, _variant(module, runs["parameter-shift, zne"]), 0)).read_metrics()
     expected = 0.0
     for m in metrics:
-        circuits = 21 * int(m["steps"])  # 1 + 2 S per input, S = 10 angles; one call per scale factor
+        circuits = 21 * int(m["steps"])  # 1 + 2 S per input, S = 10 angles; one batch per scale factor
         assert int(m["circuits"]) == 3 * circuits
+        expected += JOB_OVERHEAD_SECONDS  # the three batches are one engine call, one job
         for scale in (1, 3, 5):
             t_exec = report.rep_delay_seconds + scale * report.gate_seconds + report.measure_seconds
-            expected += JOB_OVERHEAD_SECONDS + circuits * 1000 * t_exec
+            expected += circuits * 1000 * t_exec
     assert float(runs["parameter-shift, zne"]["qpu_hours"]) == pytest.approx(expected / 3600, rel=1e-12)
+    trainer = sum(float(m["est_qpu_seconds"]) for m in metrics)  # what the run itself logged
+    assert float(runs["parameter-shift, zne"]["qpu_hours"]) == pytest.approx(trainer / 3600, rel=1e-12)
     # readout mitigation from the snapshot's model costs nothing extra
     assert runs["parameter-shift, readout"]["qpu_hours"] == runs["parameter-shift, none"]["qpu_hours"]
-    with pytest.raises(ValueError, match="equal calls"):
+    with pytest.raises(ValueError, match="equal batches"):
         module.qpu_seconds_per_episode(RunDir(run_dir_for(out, module.VARIANTS[2], 0)).read_config(), [1000])
 
 

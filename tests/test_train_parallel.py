@@ -49,7 +49,7 @@ def test_lockstep_rollout_equals_playing_each_env_on_its_own():
     def envs():
         return [make_env(TrainConfig(model="nava2c", env={"max_steps": n})) for n in limits]
 
-    episodes = collect_episodes(envs(), agent, scenes, torch.Generator().manual_seed(3), seeds)
+    episodes = collect_episodes(envs(), agent, scenes, seeds, generator=torch.Generator().manual_seed(3))
     reference = _reference_rollout(envs(), agent, scenes, torch.Generator().manual_seed(3), seeds)
     assert [len(e.actions) for e in episodes] == limits
     for episode, ref in zip(episodes, reference, strict=True):
@@ -58,7 +58,7 @@ def test_lockstep_rollout_equals_playing_each_env_on_its_own():
         assert torch.equal(episode.grids, torch.cat(ref["grids"]))
     assert len({tuple(e.actions.tolist()) for e in episodes}) == 3  # the draws are not all alike
     with pytest.raises(ValueError, match="one seed and one env per scene"):
-        collect_episodes(envs()[:2], agent, scenes, torch.Generator(), seeds)
+        collect_episodes(envs()[:2], agent, scenes, seeds, generator=torch.Generator())
 
 
 def test_lockstep_rollout_with_a_generator_per_scene_equals_each_scene_played_alone():
@@ -72,14 +72,21 @@ def test_lockstep_rollout_with_a_generator_per_scene_equals_each_scene_played_al
         return make_env(TrainConfig(model="nava2c", env={"max_steps": n}))
 
     generators = [torch.Generator().manual_seed(s) for s in seeds]
-    episodes = collect_episodes([env(n) for n in limits], agent, scenes, generators, seeds)
+    episodes = collect_episodes([env(n) for n in limits], agent, scenes, seeds, generators=generators)
     for episode, scene, seed, n in zip(episodes, scenes, seeds, limits, strict=True):
         (alone,) = _reference_rollout([env(n)], agent, [scene], torch.Generator().manual_seed(seed), [seed])
         assert episode.actions.tolist() == alone["actions"]
         assert torch.equal(episode.rewards, torch.tensor(alone["rewards"], dtype=torch.float32))
     assert episodes[0].actions.tolist()[:9] != episodes[3].actions.tolist()[:9]  # same scene, other generator
     with pytest.raises(ValueError, match="one generator per scene"):
-        collect_episodes([env(n) for n in limits], agent, scenes, generators[:3], seeds)
+        collect_episodes([env(n) for n in limits], agent, scenes, seeds, generators=generators[:3])
+    # which stream is meant is said by the keyword, never guessed from the argument's type
+    with pytest.raises(ValueError, match="not both"):
+        collect_episodes([env(n) for n in limits], agent, scenes, seeds, generator=generators[0], generators=generators)
+    with pytest.raises(TypeError, match="generators= takes one per scene"):
+        collect_episodes([env(n) for n in limits], agent, scenes, seeds, generator=generators)
+    with pytest.raises(ValueError, match="sampled actions need"):
+        collect_episodes([env(n) for n in limits], agent, scenes, seeds)
 
 
 class _ScriptedActions:
@@ -131,7 +138,7 @@ def test_an_episode_near_misses_if_any_step_did_in_lockstep_as_in_replay():
     assert not any(flags_n)
     scripts = [d[0] for d in drives]
     episodes = collect_episodes(
-        [make_env(config) for _ in scenes], _ScriptedActions(scripts), scenes, torch.Generator(), [0, 0, 0], True
+        [make_env(config) for _ in scenes], _ScriptedActions(scripts), scenes, [0, 0, 0], deterministic=True
     )
     assert [e.actions.tolist() for e in episodes] == scripts  # the scripted drives, played again
     assert [e.near_miss for e in episodes] == [True, True, False]
@@ -209,8 +216,8 @@ def test_one_update_on_n_episodes_is_the_mean_of_their_a2c_losses(tmp_path):
         [make_env(config) for _ in range(3)],
         state.agent,
         picks,
-        state.actions_rng,
         [config.seed * 1_000_003 + k for k in range(3)],
+        generator=state.actions_rng,
     )
     seen, losses = [], []
     for row, episode, scene in zip(rows, episodes, picks, strict=True):

@@ -75,7 +75,7 @@ def test_the_summary_rebuilds_from_the_records_and_nothing_is_trained_again(smok
     for name in ("summary.md", "runs.csv", "summary.csv", "branching.csv"):
         assert (copy / name).read_text() == (smoke / name).read_text(), name
     # the records name no machine path: the branch start is relative to the study folder
-    from qnav import records
+    from qnav.study import records
 
     record = records.read(next((copy / "records" / "branching").glob("*/*/seed0.json.gz")))
     assert record["config"]["init_from"] == "branches/from-exact-seed0.pt"

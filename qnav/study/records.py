@@ -10,7 +10,8 @@ its evaluation, as one gzipped JSON file (``records/<variant>/seed<k>.json.gz`` 
 Why: a study of 100 paper-length runs outlasts a sitting, and a run directory does not always outlast
 the machine it was made on. Committing the records of the runs finished so far keeps them: a study
 started on another machine, in a folder that holds the records, summarises those runs from their
-records and trains only the rest (:func:`qnav.study.run_study`).
+records and trains only the rest (:func:`qnav.study.run_study`). :func:`write_run_record` and
+:func:`load_record` are the study's side: a finished run's record written, and read back for a summary.
 
 The per-episode values are the ``metrics.csv`` values themselves (JSON writes a float's shortest exact
 form), so a summary made from records equals the one made from the run directories, digit for digit.
@@ -33,7 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .rundir import atomic_write_bytes
+from ..rundir import RunDir, atomic_write_bytes
+from .curves import read_run, run_totals
+from .design import Preset, Variant, record_path_for, run_dir_for, study_config, study_evaluation
+from .reuse import same_config
 
 FORMAT = 1
 CURVES = ("return", "entropy", "goal", "collision")  # the per-episode columns a study summary reads
@@ -111,3 +115,65 @@ def read(path: Path) -> dict:
         }
     except (KeyError, TypeError, ValueError) as err:
         raise RecordError(f"{path} is not a complete qnav record (missing or bad {err})") from None
+
+
+# -- a study's records ----------------------------------------------------------------------
+
+
+def write_run_record(run_dir: Path, path: Path, eval_limit: int | None) -> Path:
+    """Write the record of a finished, evaluated run (:mod:`qnav.records`)."""
+    run = RunDir(run_dir)
+    data = read_run(run.path, eval_limit)
+    saved = json.loads(run.eval_path("test", limit=eval_limit).read_text())
+    evaluation = {key: saved.get(key) for key in ("limit", "seed", "deterministic", "draws")}
+    evaluation["metrics"] = saved["metrics"]
+    if not study_evaluation(evaluation, eval_limit):
+        raise ValueError(f"{run.path}: its test-grid evaluation was not made with the study's settings")
+    curves = {key: data[key] for key in CURVES}
+    return write(path, run.read_config(), curves, run_totals(data), evaluation)
+
+
+def load_record(path: Path, config: dict, eval_limit: int | None) -> dict | None:
+    """A record's data (as :func:`read_run` returns it, with the run's ``totals``) if ``path`` holds the
+    run of ``config`` evaluated as the study asks; None if there is no record, or one whose evaluation
+    had other settings (the run is then made again, and its record rewritten). A record of a run with
+    other settings raises ``ValueError`` naming the file, as a run directory does
+    (:func:`run_is_finished`)."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    record = read(path)
+    if not same_config(record["config"], config):
+        raise RecordError(
+            f"{path} records a run with other settings than this study's run (seed {config['seed']}, "
+            f"{config['episodes']} episodes); move it away, or use another --out"
+        )
+    evaluation = record["evaluation"]
+    if not study_evaluation(evaluation, eval_limit):
+        return None
+    return {**record["curves"], "totals": record["totals"], "eval": evaluation["metrics"]}
+
+
+def run_data(out_dir: Path, variant: Variant, preset: Preset, seed: int, records: bool) -> dict:
+    """One run's data for the summary: from its record where there is one, else from its run directory."""
+    if records:
+        data = load_record(
+            record_path_for(out_dir, variant, seed), study_config(variant, preset, seed), preset.eval_limit
+        )
+        if data is not None:
+            return data
+    return read_run(run_dir_for(out_dir, variant, seed), preset.eval_limit)
+
+
+__all__ = [
+    "CURVES",
+    "FORMAT",
+    "INTEGER_CURVES",
+    "RecordError",
+    "encode",
+    "load_record",
+    "read",
+    "run_data",
+    "write",
+    "write_run_record",
+]
