@@ -529,24 +529,11 @@ def check_agents(dirs) -> None:
             raise ValueError(f"--agents {d}: not a qnav run directory with a checkpoint")
 
 
-def learnability(preset: LearnPreset, out: Path, args) -> str:
-    """Effective dimension (the paper's table, exact and noisy), Fisher spectra, gradient variance."""
-    torch.set_num_threads(1)
-    out.mkdir(parents=True, exist_ok=True)
-    check_agents(getattr(args, "agents", None))
-    start, cpu_start = time.perf_counter(), time.process_time()
-    x = draw_inputs(preset.inputs, "normal")
-
-    # 1. exact table, n and gamma fitted to the paper
-    exact, times = {}, {}
-    for key in preset.critics:
-        exact[key], times[key] = fisher_for(key, x, preset.weight_samples)
-    exact_seconds, exact_cpu = time.perf_counter() - start, time.process_time() - cpu_start
-    n, gamma, rms = fit_n_gamma(exact)
-    main_rows = table_rows(exact, times, "exact", n, gamma, preset.inputs, "normal", preset.weight_samples)
-
-    # sensitivity: n and gamma around the fit, other N, uniform inputs
-    sens = []
+def sensitivity(exact: dict, preset: LearnPreset, n: float, gamma: float) -> tuple[list[dict], list[dict]]:
+    """The exact ED around the fit: per critic at n / 10, 10 n and the other gammas of ``GAMMAS`` (same
+    Fisher samples), and on new inputs (uniform, and the preset's other N). Returns the table (one row
+    per critic) and every new input set's own rows (``ed_sensitivity_rows.csv``)."""
+    table = []
     for key, fs in exact.items():
         row = {
             "critic": critic_name(key),
@@ -554,53 +541,76 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
             "paper_ed": PAPER[key][1],
             "fitted": round(fs.effective_dimension(n, gamma), 2),
         }
-        for nn in (n / 10, n * 10):
-            row[f"n={nn:g}"] = (
-                round(fs.effective_dimension(nn, gamma), 2) if gamma * nn / (2 * math.pi * math.log(nn)) > 1 else ""
-            )
-        for g in GAMMAS:
-            if g != gamma:
-                row[f"gamma={g}"] = round(fs.effective_dimension(n, g), 2)
-        sens.append(row)
-    variants = [("uniform(-1,1)", preset.inputs, "uniform")] + [
-        (f"N={k}", k, "normal") for k in preset.sensitivity_inputs
-    ]
-    sens_rows = []
-    for label, k, dist in variants:
-        xv = draw_inputs(k, dist, seed=1)
-        fsv = {key: fisher_for(key, xv, preset.weight_samples)[0] for key in preset.critics}
-        for row, key in zip(sens, preset.critics, strict=True):
-            row[label] = round(fsv[key].effective_dimension(n, gamma), 2)
-        sens_rows += table_rows(fsv, dict.fromkeys(fsv, 0.0), "exact", n, gamma, k, dist, preset.weight_samples)
-        sens_rows[-len(fsv) :] = [dict(r, variant=label) for r in sens_rows[-len(fsv) :]]
+        for other_n in (n / 10, n * 10):
+            valid = gamma * other_n / (2 * math.pi * math.log(other_n)) > 1
+            row[f"n={other_n:g}"] = round(fs.effective_dimension(other_n, gamma), 2) if valid else ""
+        for other_gamma in GAMMAS:
+            if other_gamma != gamma:
+                row[f"gamma={other_gamma}"] = round(fs.effective_dimension(n, other_gamma), 2)
+        table.append(row)
+    input_sets = [("uniform(-1,1)", preset.inputs, "uniform")]
+    input_sets += [(f"N={k}", k, "normal") for k in preset.sensitivity_inputs]
+    rows = []
+    for label, count, dist in input_sets:
+        inputs = draw_inputs(count, dist, seed=1)
+        fishers = {key: fisher_for(key, inputs, preset.weight_samples)[0] for key in preset.critics}
+        for row, key in zip(table, preset.critics, strict=True):
+            row[label] = round(fishers[key].effective_dimension(n, gamma), 2)
+        new = table_rows(fishers, dict.fromkeys(fishers, 0.0), "exact", n, gamma, count, dist, preset.weight_samples)
+        rows += [dict(r, variant=label) for r in new]
+    return table, rows
 
-    # 2. noisy tables at the fitted n, gamma (quantum critics; NavA2C has no noise)
+
+def noisy_tables(exact: dict, x, preset: LearnPreset, n: float, gamma: float) -> tuple[list[dict], dict]:
+    """The quantum critics' ED under each noise setting at the fitted n, gamma (NavA2C has no noise), each
+    row with ``exact_same_m``: the exact ED over the same first M weight samples, for a paired comparison.
+    Returns the rows and the Fisher spectra (exact, and under depolarizing noise)."""
+    from qnav.analysis import FisherSamples
+
     spectra = {key: {"exact": fs.spectrum()} for key, fs in exact.items()}
-    noisy_rows = []
-    noisy_start, noisy_cpu_start = time.perf_counter(), time.process_time()
+    rows = []
     quantum = [k for k in preset.critics if k != (0, 0)]
     for label, noise in noise_settings(preset):
         device = noise["name"] == "device"
         keys = [k for k in quantum if k in preset.device] if device else quantum
         m = preset.device_weight_samples if device else preset.noisy_weight_samples
-        fsn, tn = {}, {}
+        fishers, seconds = {}, {}
         for key in keys:
-            fsn[key], tn[key] = fisher_for(key, x, m, noise)
+            fishers[key], seconds[key] = fisher_for(key, x, m, noise)
             if noise["name"] == "depolarizing":
-                spectra[key][label] = fsn[key].spectrum()
-        noisy_rows += table_rows(fsn, tn, label, n, gamma, preset.inputs, "normal", m)
-    noisy_seconds, noisy_cpu = time.perf_counter() - noisy_start, time.process_time() - noisy_cpu_start
-    # the exact values on the noisy rows' M (the first M of the same weight samples), for a paired comparison
-    paired = {}
+                spectra[key][label] = fishers[key].spectrum()
+        rows += table_rows(fishers, seconds, label, n, gamma, preset.inputs, "normal", m)
+    same_m = {}
     for key in quantum:
-        from qnav.analysis import FisherSamples
-
         fs = exact[key]
         for m in {preset.noisy_weight_samples, preset.device_weight_samples}:
-            sub = FisherSamples(fs.kind, fs.d, fs.num_inputs, fs.eigenvalues[:m], fs.rows)
-            paired[key, m] = sub.effective_dimension(n, gamma)
-    noisy_rows = [dict(r, exact_same_m=round(paired[(r["qubits"], r["layers"]), r["M"]], 3)) for r in noisy_rows]
+            first = FisherSamples(fs.kind, fs.d, fs.num_inputs, fs.eigenvalues[:m], fs.rows)
+            same_m[key, m] = first.effective_dimension(n, gamma)
+    rows = [dict(r, exact_same_m=round(same_m[(r["qubits"], r["layers"]), r["M"]], 3)) for r in rows]
+    return rows, spectra
 
+
+def learnability(preset: LearnPreset, out: Path, args) -> str:
+    """Effective dimension (the paper's table, exact and noisy), Fisher spectra, gradient variance."""
+    torch.set_num_threads(1)
+    out.mkdir(parents=True, exist_ok=True)
+    check_agents(getattr(args, "agents", None))
+    clock = Clock()
+    x = draw_inputs(preset.inputs, "normal")
+
+    # 1. exact table, n and gamma fitted to the paper; the sensitivity around the fit
+    exact, times = {}, {}
+    for key in preset.critics:
+        exact[key], times[key] = fisher_for(key, x, preset.weight_samples)
+    clock.lap("exact")
+    n, gamma, rms = fit_n_gamma(exact)
+    main_rows = table_rows(exact, times, "exact", n, gamma, preset.inputs, "normal", preset.weight_samples)
+    sens, sens_rows = sensitivity(exact, preset, n, gamma)
+    clock.lap("sensitivity")
+
+    # 2. noisy tables at the fitted n, gamma
+    noisy_rows, spectra = noisy_tables(exact, x, preset, n, gamma)
+    clock.lap("noisy")
     write_csv(out / "ed_table.csv", [dict(r, exact_same_m=r["ed"]) for r in main_rows] + noisy_rows)
     write_csv(out / "ed_sensitivity.csv", sens)
     write_csv(out / "ed_sensitivity_rows.csv", sens_rows)
@@ -612,33 +622,61 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
     ]
     write_csv(out / "fisher_spectra.csv", spec_rows)
     plot_spectra(spectra, list(preset.critics), out / "fisher_spectra.png")
-    ed_seconds = time.perf_counter() - start
+    clock.lap("spectra")
 
     # 3. trained critics over their agents' hidden states (agents trained here unless --agents names them)
-    agents_start = time.perf_counter()
     run_dirs = [Path(d) for d in args.agents] if getattr(args, "agents", None) else train_agents(preset, out)
-    agents_seconds = time.perf_counter() - agents_start
-    trained_start = time.perf_counter()
+    clock.lap("agents")
     trained_rows, _ = trained_study(run_dirs, preset, n, gamma) if run_dirs and preset.trained_episodes else ([], {})
     write_csv(out / "trained_critics.csv", trained_rows)
-    trained_seconds = time.perf_counter() - trained_start
+    clock.lap("trained")
 
-    # 3. gradient statistics
+    # 4. gradient statistics
     grad_rows, fits = gradient_study(preset)
     write_csv(out / "gradient_variance.csv", grad_rows)
     write_csv(out / "gradient_decay_fits.csv", fits)
     plot_gradients(grad_rows, out / "gradient_variance.png")
-    total = time.perf_counter() - start
+    clock.lap("gradients")
 
-    order = ordering(main_rows)
-    fmt = lambda v, d=2: f"{v:.{d}f}"  # noqa: E731
+    fit = {"n": n, "gamma": gamma, "rms": rms}
+    lines = summary_lines(preset, args, fit, main_rows, sens, noisy_rows, trained_rows, fits, clock)
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    return "\n".join(lines[:8] + lines[8 : 8 + len(main_rows) + 4])
+
+
+class Clock:
+    """Wall and CPU seconds of each stage of the study (``lap(name)`` ends a stage)."""
+
+    def __init__(self):
+        self.start_wall, self.start_cpu = time.perf_counter(), time.process_time()
+        self.wall, self.cpu = {}, {}
+        self._wall, self._cpu = self.start_wall, self.start_cpu
+
+    def lap(self, name: str) -> None:
+        wall, cpu = time.perf_counter(), time.process_time()
+        self.wall[name], self.cpu[name] = wall - self._wall, cpu - self._cpu
+        self._wall, self._cpu = wall, cpu
+
+    @property
+    def total(self) -> float:
+        return time.perf_counter() - self.start_wall
+
+
+def summary_lines(preset, args, fit, main_rows, sens, noisy_rows, trained_rows, fits, clock: Clock) -> list[str]:
+    """``summary.md``: the paper's table, the sensitivity, the noisy tables, the trained critics, the
+    gradient variance, and where the time went."""
+    n, gamma = fit["n"], fit["gamma"]
+
+    def fmt(v, d=2):
+        return f"{v:.{d}f}"
+
     lines = [
         "# Learnability: effective dimension, Fisher spectra, gradient scaling",
         "",
         f"Regression Fisher over all critic parameters (unit Gaussian output noise), critic input size "
         f"{INPUT_DIM}, N = {preset.inputs} standard-normal input samples, M = {preset.weight_samples} parameter "
         f"samples (circuit weights uniform in [0, 2 pi), linear layers PyTorch's default initialisation), "
-        f"n = {n:g} and gamma = {gamma} fitted to the paper's seven ED values (rms log error {rms:.3f}). "
+        f"n = {n:g} and gamma = {gamma} fitted to the paper's seven ED values (rms log error {fit['rms']:.3f}). "
         f"ED standard error: bootstrap over the weight samples (inputs fixed).",
         "",
         "## The paper's table, exact",
@@ -655,7 +693,7 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
             ("paper normalised", lambda r: fmt(r["paper_normalised"])),
         ],
     )
-    verdicts = "; ".join(f"{k}: {'reproduced' if v else 'NOT reproduced'}" for k, v in order.items())
+    verdicts = "; ".join(f"{k}: {'reproduced' if v else 'NOT reproduced'}" for k, v in ordering(main_rows).items())
     lines += ["", f"Ordering (normalised ED): {verdicts or 'needs NavA2C or two layer counts'}", ""]
     lines += ["## Sensitivity (exact ED)", ""]
     sens_cols = [c for c in sens[0] if c not in ("critic",)]
@@ -695,6 +733,9 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
             ("reduced chi2", lambda r: fmt(r["reduced_chi2"], 1)),
         ],
     )
+    wall, cpu = clock.wall, clock.cpu
+    table_seconds = wall["exact"] + wall["noisy"]
+    with_spectra = sum(wall[k] for k in ("exact", "sensitivity", "noisy", "spectra"))
     lines += [
         "",
         f"Var[dV/dw] averaged over the circuit weights of QIDEP(n, L, 3n), {preset.grad_samples} random "
@@ -705,14 +746,13 @@ def learnability(preset: LearnPreset, out: Path, args) -> str:
         "",
         f"Wall time: the ED table ({len(preset.critics)} critics, exact and {len(noise_settings(preset))} noise "
         "settings) "
-        f"{exact_seconds + noisy_seconds:.0f} s (exact {exact_seconds:.0f} s, noisy {noisy_seconds:.0f} s; "
-        f"CPU time of this process {exact_cpu + noisy_cpu:.0f} s, the measure a shared machine distorts least), "
-        f"{ed_seconds:.0f} s with sensitivity and spectra; training the agents {agents_seconds:.0f} s (0 when "
-        f"reused), trained critics {trained_seconds:.0f} s; {total:.0f} s in all. Load average at the end: "
+        f"{table_seconds:.0f} s (exact {wall['exact']:.0f} s, noisy {wall['noisy']:.0f} s; "
+        f"CPU time of this process {cpu['exact'] + cpu['noisy']:.0f} s, the measure a shared machine distorts least), "
+        f"{with_spectra:.0f} s with sensitivity and spectra; training the agents {wall['agents']:.0f} s (0 when "
+        f"reused), trained critics {wall['trained']:.0f} s; {clock.total:.0f} s in all. Load average at the end: "
         f"{load_average()}.",
     ]
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
-    return "\n".join(lines[:8] + lines[8 : 8 + len(main_rows) + 4])
+    return lines
 
 
 RESULTS = Path(__file__).resolve().parent / "results"
