@@ -299,19 +299,18 @@ def test_learnability_study_smoke(tmp_path, monkeypatch):
     assert main(argv) == 2
 
 
-def test_agent_inputs_are_the_trained_agents_hidden_states(tmp_path):
+def test_agent_inputs_are_the_trained_agents_hidden_states(tmp_path, short_config):
     """A tiny trained run: the collected inputs are the LSTM states of the played episodes (replayed here
     step by step with agent.step, not unroll), the critic carries the checkpoint's weights, and the
     trained-input Fisher is J^T J / N of finite differences of the critic over those inputs."""
     import copy
 
     from qnav.analysis.trained import agent_inputs, trained_parameters
-    from qnav.config import TrainConfig
     from qnav.factory import load_agent
     from qnav.rundir import RunDir
     from qnav.trainer import train
 
-    run = train(TrainConfig(episodes=2, checkpoint_every=1, env={"max_steps": 6}), tmp_path / "run", progress=False)
+    run = train(short_config(6, episodes=2, checkpoint_every=1), tmp_path / "run", progress=False)
     collected = agent_inputs(run, 2, seed=1)
     lengths = [len(e.actions) for e in collected.episodes]
     assert collected.inputs.shape == (sum(lengths), 6) and collected.inputs.dtype == torch.float64

@@ -109,14 +109,13 @@ def test_training_logs_the_diagnostics_every_episode(tmp_path):
     assert all(not math.isnan(float(r["value_explained_variance"])) for r in rows["exact"])
 
 
-def test_a_run_written_without_the_diagnostic_columns_resumes(tmp_path):
+def test_a_run_written_without_the_diagnostic_columns_resumes(tmp_path, short_config):
     import csv
 
-    from qnav.config import TrainConfig
     from qnav.rundir import BASE_METRICS, RunDir
     from qnav.trainer import train
 
-    config = TrainConfig(model="nava2c", episodes=2, checkpoint_every=1, env={"max_steps": 8})
+    config = short_config(8, model="nava2c", episodes=2, checkpoint_every=1)
     run = RunDir(train(config, tmp_path / "run", progress=False))
     old = [{k: r[k] for k in BASE_METRICS} for r in run.read_metrics()]
     with open(run.metrics_path, "w", newline="") as f:  # the file as qnav wrote it before the diagnostics
@@ -124,7 +123,7 @@ def test_a_run_written_without_the_diagnostic_columns_resumes(tmp_path):
         writer.writeheader()
         writer.writerows(old)
     train(
-        TrainConfig(model="nava2c", episodes=3, checkpoint_every=1, env={"max_steps": 8}),
+        short_config(8, model="nava2c", episodes=3, checkpoint_every=1),
         run.path,
         resume=True,
         progress=False,

@@ -4,7 +4,6 @@ the budget's mitigation cost, and readout calibrations across a resume."""
 import csv
 import math
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,12 +21,9 @@ from qnav.study import markdown_table, qpu_hours, read_run, summarise_run
 DEVICE = ["--backend", "device", "--device", "FakeManilaV2", "--shots", "50", "--diff-method", "parameter-shift"]
 
 
-def _train(out, *flags, episodes=2, resume=False):
-    args = ["train", "--episodes", str(episodes), "--seed", "3", "--out", str(out), "--no-progress"]
-    args += ["--env", "max_steps=4", "--critic-diagnostics", "off", *flags]
-    assert main(args + (["--resume"] if resume else [])) == 0
-    with open(Path(out) / "metrics.csv") as f:
-        return list(csv.DictReader(f))
+# the runs here: 4-decision episodes, seed 3, no diagnostics (their noiseless twin is not what is costed)
+QUICK = ("--critic-diagnostics", "off")
+SHORT = {"seed": 3, "max_steps": 4}
 
 
 @pytest.fixture(scope="module")
@@ -36,27 +32,27 @@ def t_exec():
     return circuit_report(qnav.QIDEP(2, 1, 6), "FakeManilaV2").seconds_per_execution
 
 
-def test_device_run_logs_est_qpu_seconds_by_hand(tmp_path, t_exec):
-    rows = _train(tmp_path / "device", *DEVICE)
+def test_device_run_logs_est_qpu_seconds_by_hand(tmp_path, t_exec, train_cli, read_metrics):
+    rows = read_metrics(train_cli(tmp_path / "device", *QUICK, *DEVICE, episodes=2, **SHORT))
     for row in rows:
         # one engine call (forward + shifted circuits) per episode: one job
         by_hand = JOB_OVERHEAD_SECONDS + int(row["circuits"]) * 50 * t_exec
         assert float(row["est_qpu_seconds"]) == pytest.approx(by_hand, rel=1e-12)
         assert int(row["circuits"]) == int(row["steps"]) * 21
-    exact = _train(tmp_path / "exact", "--diff-method", "parameter-shift", episodes=1)
+    exact = read_metrics(train_cli(tmp_path / "exact", *QUICK, "--diff-method", "parameter-shift", episodes=1, **SHORT))
     assert math.isnan(float(exact[0]["est_qpu_seconds"]))  # not a device backend: no estimate
 
 
-def test_old_run_dir_without_the_column_resumes(tmp_path, t_exec):
+def test_old_run_dir_without_the_column_resumes(tmp_path, t_exec, train_cli, read_metrics):
     out = tmp_path / "old"
-    rows = _train(out, *DEVICE)
+    rows = read_metrics(train_cli(out, *QUICK, *DEVICE, episodes=2, **SHORT))
     # as a run written before the column existed: header and rows without est_qpu_seconds
     old_columns = [c for c in METRICS if c != "est_qpu_seconds"]
     with open(out / "metrics.csv", "w") as f:
         writer = csv.DictWriter(f, fieldnames=old_columns, extrasaction="ignore", lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
-    resumed = _train(out, *DEVICE, episodes=3, resume=True)
+    resumed = read_metrics(train_cli(out, *QUICK, *DEVICE, episodes=3, resume=True, **SHORT))
     assert [r["est_qpu_seconds"] for r in resumed[:2]] == ["", ""]  # left empty, the rest kept
     assert [r["return"] for r in resumed[:2]] == [r["return"] for r in rows]
     by_hand = JOB_OVERHEAD_SECONDS + int(resumed[2]["circuits"]) * 50 * t_exec
@@ -66,10 +62,10 @@ def test_old_run_dir_without_the_column_resumes(tmp_path, t_exec):
     assert np.isnan(data["est_qpu_seconds"][:2]).all() and math.isnan(summarise_run(data, 2)["est_qpu_hours"])
 
 
-def test_study_table_shows_qpu_hours(tmp_path):
+def test_study_table_shows_qpu_hours(tmp_path, train_cli):
     device, exact = tmp_path / "device", tmp_path / "exact"
-    _train(device, *DEVICE)
-    _train(exact, "--diff-method", "parameter-shift")
+    train_cli(device, *QUICK, *DEVICE, episodes=2, **SHORT)
+    train_cli(exact, *QUICK, "--diff-method", "parameter-shift", episodes=2, **SHORT)
     summaries = {name: summarise_run(read_run(path), 2) for name, path in (("device", device), ("exact", exact))}
     seconds = sum(float(r["est_qpu_seconds"]) for r in csv.DictReader(open(device / "metrics.csv")))
     assert summaries["device"]["est_qpu_hours"] == pytest.approx(seconds / 3600)
@@ -122,15 +118,15 @@ def test_runtime_mode_without_engine_runtime_is_one_line_exit_2(tmp_path, capsys
 # -- the budget's mitigation cost ---------------------------------------------------------------
 
 
-def _rows(**kwargs):
+def _budget_rows(**kwargs):
     result = budget("FakeManilaV2", shots=100, episodes=5, steps=3, qubits=1, layers=1, latent_dim=3, **kwargs)
     return {r["diff_method"]: r for r in result["rows"]}, result
 
 
 def test_budget_counts_zne_and_readout_calibration():
-    plain, _ = _rows()
-    zne, _ = _rows(mitigation="zne", zne_scales="1,3,5")
-    readout, _ = _rows(mitigation="readout")
+    plain, _ = _budget_rows()
+    zne, _ = _budget_rows(mitigation="zne", zne_scales="1,3,5")
+    readout, _ = _budget_rows(mitigation="readout")
     c = qnav.QIDEP(1, 1, 3)
     for method in plain:
         p, z, r = plain[method], zne[method], readout[method]
@@ -170,7 +166,7 @@ def test_budget_mitigation_flags(capsys):
 # -- readout calibration across a resume --------------------------------------------------------
 
 
-def test_readout_calibration_is_checkpointed_and_resume_is_exact(tmp_path):
+def test_readout_calibration_is_checkpointed_and_resume_is_exact(tmp_path, train_cli, read_metrics):
     """'calibrate' (no readout model to read: here a 30-shot exact backend) draws its calibration
     shots from the backend's generator in the first episode; a resumed run must use that
     calibration, not draw a new one from a later point of the stream."""
@@ -178,9 +174,9 @@ def test_readout_calibration_is_checkpointed_and_resume_is_exact(tmp_path):
     flags += ["--checkpoint-every", "1"]
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*no readout error.*", category=UserWarning)
-        unbroken = _train(tmp_path / "unbroken", *flags, episodes=3)
-        _train(tmp_path / "broken", *flags, episodes=1)
-        broken = _train(tmp_path / "broken", *flags, episodes=3, resume=True)
+        unbroken = read_metrics(train_cli(tmp_path / "unbroken", *QUICK, *flags, episodes=3, **SHORT))
+        read_metrics(train_cli(tmp_path / "broken", *QUICK, *flags, episodes=1, **SHORT))
+        broken = read_metrics(train_cli(tmp_path / "broken", *QUICK, *flags, episodes=3, resume=True, **SHORT))
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rows]  # noqa: E731
     assert strip(broken) == strip(unbroken)
     from qnav.rundir import RunDir

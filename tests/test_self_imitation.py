@@ -4,8 +4,6 @@ the trainer: the buffer acts from the second update on, checkpoints and refuses 
 
 from __future__ import annotations
 
-import csv
-
 import numpy as np
 import pytest
 import torch
@@ -108,11 +106,11 @@ def test_draws_follow_priority_to_the_power_alpha():
     assert abs(priorities[0] / sum(priorities) - expected[0]) > 30 * se[0]
 
 
-def test_a_kept_episode_plays_again_exactly_from_its_seed_and_actions():
+def test_a_kept_episode_plays_again_exactly_from_its_seed_and_actions(short_config):
     from qnav.factory import make_agent, make_env
     from qnav.rollout import collect_episode, replay_actions
 
-    config = TrainConfig(model="nava2c", env={"max_steps": 30})
+    config = short_config(30, model="nava2c")
     env = make_env(config)
     agent = make_agent(config, env)
     scene = (1.5, 20.0)
@@ -123,11 +121,6 @@ def test_a_kept_episode_plays_again_exactly_from_its_seed_and_actions():
     assert torch.equal(again.rewards, played.rewards) and again.info["goal_reached"] == played.info["goal_reached"]
     with pytest.raises(ValueError, match="ended at step"):
         replay_actions(env, scene, 11, played.actions.tolist()[:-1])
-
-
-def _rows(run):
-    with open(run / "metrics.csv") as f:
-        return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in csv.DictReader(f)]
 
 
 # What the rollout decides: equal bit for bit when two runs play with the same weights.
@@ -148,7 +141,7 @@ def _assert_same_episodes(rows, expected):
             assert float(row[key]) == pytest.approx(float(want[key]), rel=1e-5, nan_ok=True), key
 
 
-def test_self_imitation_acts_through_the_buffer_from_the_second_update(tmp_path):
+def test_self_imitation_acts_through_the_buffer_from_the_second_update(tmp_path, read_metrics, short_config):
     """The first update has an empty buffer, so it equals plain A2C; the second replays the first
     update's episodes, so it changes the weights and the third update's episodes differ. The buffer is
     in the checkpoint, with each kept episode's stored returns."""
@@ -156,7 +149,10 @@ def test_self_imitation_acts_through_the_buffer_from_the_second_update(tmp_path)
     flags += ["--env", "max_steps=20", "--checkpoint-every", "3"]
     assert main([*flags, "--out", str(tmp_path / "a2c")]) == 0
     assert main([*flags, "--sil-coef", "1", "--sil-batch", "3", "--out", str(tmp_path / "sil")]) == 0
-    a2c, sil = _rows(tmp_path / "a2c"), _rows(tmp_path / "sil")
+    a2c, sil = (
+        read_metrics(tmp_path / "a2c", drop=["wall_seconds"]),
+        read_metrics(tmp_path / "sil", drop=["wall_seconds"]),
+    )
     assert sil[:3] == a2c[:3]  # the first update: the same computation, bit for bit
     _assert_same_episodes(sil[3:6], a2c[3:6])  # the second update's episodes, played with the same weights
     assert sil[6:] != a2c[6:]
@@ -170,7 +166,7 @@ def test_self_imitation_acts_through_the_buffer_from_the_second_update(tmp_path)
     state = torch.load(tmp_path / "sil" / "checkpoint.pt", weights_only=True)
     kept = state["self_imitation"]["episodes"]
     assert 0 < len(kept) <= 9 and state["self_imitation"]["capacity"] == 512
-    config = TrainConfig(model="nava2c", seed=1, env={"max_steps": 20})
+    config = short_config(20, model="nava2c", seed=1)
     env = make_env(config)
     scenes = scene_list(env)
     for scene, seed, actions, returns, priority in kept:
@@ -189,7 +185,7 @@ def test_self_imitation_acts_through_the_buffer_from_the_second_update(tmp_path)
         )
         == 0
     )
-    unclipped_rows = _rows(tmp_path / "u")
+    unclipped_rows = read_metrics(tmp_path / "u", drop=["wall_seconds"])
     assert unclipped_rows[:3] == a2c[:3]
     _assert_same_episodes(unclipped_rows[3:6], a2c[3:6])
     unclipped = torch.load(tmp_path / "u" / "checkpoint.pt", weights_only=True)["self_imitation"]["episodes"]
@@ -211,7 +207,7 @@ def test_bad_self_imitation_settings_are_refused(tmp_path, capsys):
         assert not (tmp_path / "x").exists()
 
 
-def test_the_critic_diagnostics_describe_the_updates_own_episodes(tmp_path):
+def test_the_critic_diagnostics_describe_the_updates_own_episodes(tmp_path, read_metrics):
     """With replays in the same critic call, the diagnostic columns still describe the update's own
     episodes: on the exact backend the values equal the noiseless twin's and the gradients agree
     (cosine 1) in the updates that replay, and the explained variance is the plain A2C run's in the
@@ -219,7 +215,10 @@ def test_the_critic_diagnostics_describe_the_updates_own_episodes(tmp_path):
     flags = ["train", "--seed", "3", "--episodes", "6", "--num-envs", "2", "--no-progress", "--env", "max_steps=12"]
     assert main([*flags, "--out", str(tmp_path / "a2c")]) == 0
     assert main([*flags, "--sil-coef", "1", "--sil-batch", "2", "--out", str(tmp_path / "sil")]) == 0
-    a2c, sil = _rows(tmp_path / "a2c"), _rows(tmp_path / "sil")
+    a2c, sil = (
+        read_metrics(tmp_path / "a2c", drop=["wall_seconds"]),
+        read_metrics(tmp_path / "sil", drop=["wall_seconds"]),
+    )
     assert [r["value_explained_variance"] for r in sil[:2]] == [r["value_explained_variance"] for r in a2c[:2]]
     _assert_same_episodes(sil[2:4], a2c[2:4])  # the second update replays: its own values to float32 rounding
     for row in sil[2:]:

@@ -422,13 +422,12 @@ def test_study_out_that_is_no_folder_exits_2_with_one_line(tmp_path, capsys, out
     assert (tmp_path / "file").read_text() == "not a folder" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
 
 
-def test_test_grid_evaluation_is_reused_only_with_the_same_settings(tmp_path):
-    from qnav.config import TrainConfig
+def test_test_grid_evaluation_is_reused_only_with_the_same_settings(tmp_path, short_config):
     from qnav.study import evaluate_on_test_grid
     from qnav.trainer import train
 
     run = train(
-        TrainConfig(model="nava2c", episodes=1, env={"max_steps": 10}),
+        short_config(10, model="nava2c", episodes=1),
         tmp_path / "run",
         progress=False,
     )

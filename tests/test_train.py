@@ -1,13 +1,11 @@
 """Training loop, run directory, resume, evaluation and the command line."""
 
-import csv
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 import torch
@@ -21,22 +19,8 @@ from qnav.factory import make_agent, make_env
 from qnav.rollout import collect_episode
 from qnav.rundir import METRICS, RunDir
 
-# Short episodes keep the suite fast; the loop is the same at 500 steps.
+# Short episodes keep the suite fast (conftest.py); the loop is the same at 125 decisions.
 SMALL_ENV = ["--env", "max_steps=40"]
-
-
-def _train(tmp_path, name, *flags, episodes=3):
-    out = tmp_path / name
-    rc = main(
-        ["train", "--episodes", str(episodes), "--seed", "1", "--out", str(out), "--no-progress", *SMALL_ENV, *flags]
-    )
-    assert rc == 0
-    return out
-
-
-def _rows(run):
-    with open(Path(run) / "metrics.csv") as f:
-        return list(csv.DictReader(f))
 
 
 @pytest.mark.parametrize(
@@ -63,11 +47,11 @@ def _rows(run):
         ),
     ],
 )
-def test_train_writes_every_artefact(tmp_path, name, flags, per_step):
-    run = _train(tmp_path, name, *flags)
+def test_train_writes_every_artefact(tmp_path, name, flags, per_step, train_cli, read_metrics):
+    run = train_cli(tmp_path / name, *flags)
     config = json.loads((run / "config.json").read_text())
     assert set(config) == set(TrainConfig().to_dict()) and config["episodes"] == 3
-    rows = _rows(run)
+    rows = read_metrics(run)
     assert [int(r["episode"]) for r in rows] == [0, 1, 2] and list(rows[0]) == list(METRICS)
     for r in rows:
         # the critic sees one batch per episode: T inputs, and 2 x 10 shifted circuits each for parameter-shift
@@ -109,9 +93,9 @@ def test_backprop_and_parameter_shift_give_the_same_first_update():
     assert grads_b["critic.weights"].abs().max() > 0
 
 
-def test_critic_gradient_reaches_encoder_and_lstm():
+def test_critic_gradient_reaches_encoder_and_lstm(short_config):
     # The LSTM also gets gradient through the actor, so compare with the critic's share cut off.
-    config = TrainConfig(model="navq", diff_method="parameter-shift", seed=3, env={"max_steps": 30})
+    config = short_config(30, model="navq", diff_method="parameter-shift", seed=3)
     env = make_env(config)
     agent = make_agent(config, env)
     episode = collect_episode(env, agent, (1.5, 20.0), torch.Generator().manual_seed(0), seed=0)
@@ -138,10 +122,10 @@ def test_eval_metrics_from_known_outcomes():
         driving_metrics([], dt=0.05)
 
 
-def test_eval_on_a_run_with_known_outcomes(tmp_path, monkeypatch):
+def test_eval_on_a_run_with_known_outcomes(tmp_path, monkeypatch, train_cli):
     # Force the trained actor to always accelerate, then compare qnav eval with a scripted
     # always-accelerate drive through the same scenes.
-    run = _train(tmp_path, "forced", "--model", "navq", episodes=1)
+    run = train_cli(tmp_path / "forced", "--model", "navq", episodes=1)
     checkpoint = torch.load(run / "final.pt", weights_only=False)
     last = "actor.net.3"
     checkpoint["agent"][f"{last}.weight"].zero_()
@@ -178,11 +162,11 @@ def test_eval_on_a_run_with_known_outcomes(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("deterministic", [False, True])
-def test_evaluation_outcomes_do_not_depend_on_how_many_scenes_play_in_lockstep(deterministic):
+def test_evaluation_outcomes_do_not_depend_on_how_many_scenes_play_in_lockstep(deterministic, short_config):
     from qnav.envs import paper_test_scenes
     from qnav.evaluation import run_episodes
 
-    config = TrainConfig(model="nava2c", seed=3, env={"max_steps": 30})
+    config = short_config(30, model="nava2c", seed=3)
     env = make_env(config)
     agent = make_agent(config, env)
     scenes = paper_test_scenes()[::97][:7]
@@ -209,10 +193,6 @@ def _cli(*args, **kwargs):
         env=env,
         **kwargs,
     )
-
-
-def _strip_wall(rows):
-    return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rows]
 
 
 @pytest.mark.parametrize(
@@ -253,7 +233,7 @@ def _strip_wall(rows):
     ],
     ids=["exact", "gate-error-shots", "3-envs-gate-error-shots", "input-norm", "2-envs-self-imitation", "ppo-shaping"],
 )
-def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path, backend, kill_points):
+def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path, backend, kill_points, read_metrics):
     flags = [
         "--model",
         "navq",
@@ -283,7 +263,7 @@ def test_kill_and_resume_loses_and_duplicates_nothing(tmp_path, backend, kill_po
         proc.wait()
         proc = _cli("train", *flags, "--out", str(broken), "--resume")
     assert proc.wait(timeout=300) == 0
-    assert _strip_wall(_rows(broken)) == _strip_wall(_rows(unbroken))
+    assert read_metrics(broken, drop=["wall_seconds"]) == read_metrics(unbroken, drop=["wall_seconds"])
     assert _tensorboard_steps(broken) == _tensorboard_steps(unbroken) == list(range(14))
 
 
@@ -295,11 +275,11 @@ def _tensorboard_steps(run):
     return sorted(e.step for e in acc.Scalars("train/return"))
 
 
-def test_resume_drops_a_half_written_row(tmp_path):
+def test_resume_drops_a_half_written_row(tmp_path, train_cli, read_metrics):
     # a constant entropy bonus, so that a 2-episode twin has the same schedule as the 4-episode run
     constant = ["--entropy-coef-final", "0.001"]
-    run = _train(tmp_path, "partial", "--model", "nava2c", "--checkpoint-every", "2", *constant, episodes=4)
-    rows = _rows(run)
+    run = train_cli(tmp_path / "partial", "--model", "nava2c", "--checkpoint-every", "2", *constant, episodes=4)
+    rows = read_metrics(run, drop=["wall_seconds"])
     # Pretend the process died while appending episode 3, with the last checkpoint at episode 2:
     # roll the checkpoint back and cut the last CSV row in half.
     rundir = RunDir(run)
@@ -309,13 +289,13 @@ def test_resume_drops_a_half_written_row(tmp_path):
     (run / "metrics.csv").write_text("".join(text[:-1]) + text[-1][: len(text[-1]) // 2])
     assert [int(r["episode"]) for r in rundir.read_metrics()] == [0, 1, 2]  # the cut row is not a row
     # a fresh run to episode 2 gives the checkpoint the killed run would have had
-    twin = _train(tmp_path, "twin", "--model", "nava2c", "--checkpoint-every", "2", *constant, episodes=2)
+    twin = train_cli(tmp_path / "twin", "--model", "nava2c", "--checkpoint-every", "2", *constant, episodes=2)
     (run / "checkpoint.pt").write_bytes((twin / "checkpoint.pt").read_bytes())
     (run / "final.pt").unlink()
     assert main(["train", "--out", str(run), "--resume", "--no-progress"]) == 0
-    after = _rows(run)
+    after = read_metrics(run, drop=["wall_seconds"])
     assert [int(r["episode"]) for r in after] == [0, 1, 2, 3]
-    assert _strip_wall(after) == _strip_wall(rows)
+    assert after == rows
     assert torch.load(run / "final.pt", weights_only=False)["episode"] == 4
 
 
@@ -392,8 +372,8 @@ def test_entry_point_survives_a_closed_pipe():
     assert proc.wait(timeout=120) == 141 and err == "", err
 
 
-def test_existing_run_needs_resume(tmp_path, capsys):
-    run = _train(tmp_path, "twice", "--model", "nava2c", episodes=2)
+def test_existing_run_needs_resume(tmp_path, capsys, train_cli):
+    run = train_cli(tmp_path / "twice", "--model", "nava2c", episodes=2)
     assert main(["train", "--model", "nava2c", "--out", str(run)]) == 2
     assert main(["train", "--model", "navq", "--out", str(run), "--resume"]) == 2  # differs from the saved run
     assert "--model" in capsys.readouterr().err
@@ -466,8 +446,8 @@ def test_backends_table(capsys):
     assert "parameter-shift" in out and "depolarizing" in out
 
 
-def test_eval_records_an_episode(tmp_path):
-    run = _train(tmp_path, "record", "--model", "nava2c", episodes=1)
+def test_eval_records_an_episode(tmp_path, train_cli):
+    run = train_cli(tmp_path / "record", "--model", "nava2c", episodes=1)
     gif = tmp_path / "episode.gif"
     assert main(["eval", str(run), "--limit", "1", "--no-progress", "--record", str(gif)]) == 0
     import imageio.v3 as iio
@@ -502,7 +482,7 @@ def test_gae_matches_its_definition(lam):
 
 
 @pytest.mark.parametrize("gae_lambda", [None, 0.9], ids=["monte-carlo", "gae"])
-def test_first_update_of_train_matches_the_a2c_definition(tmp_path, gae_lambda):
+def test_first_update_of_train_matches_the_a2c_definition(tmp_path, gae_lambda, read_metrics, short_config):
     # One episode of train() against the loss written out by hand from the same rollout: running
     # normalisation over the first episode's returns (its own mean and std), or GAE on rewards
     # divided by that std; policy loss -mean(log pi(a) A), smooth-L1 value loss, entropy bonus.
@@ -511,9 +491,9 @@ def test_first_update_of_train_matches_the_a2c_definition(tmp_path, gae_lambda):
     from qnav.envs.scenes import scene_grid
     from qnav.trainer import TrainState, train
 
-    config = TrainConfig(model="nava2c", episodes=1, seed=5, gae_lambda=gae_lambda, env={"max_steps": 20})
+    config = short_config(20, model="nava2c", episodes=1, seed=5, gae_lambda=gae_lambda)
     train(config, tmp_path / "run", progress=False)
-    [row] = _rows(tmp_path / "run")
+    [row] = read_metrics(tmp_path / "run")
 
     env = make_env(config)
     state = TrainState.start(config, env)
@@ -619,7 +599,7 @@ def test_entropy_schedule_is_linear_from_first_to_last_episode():
     assert main(["train", "--entropy-decay-start", "-0.1", "--out", "x"]) == 2
 
 
-def test_learning_rate_schedule_is_linear_and_is_the_rate_each_update_steps_with(tmp_path):
+def test_learning_rate_schedule_is_linear_and_is_the_rate_each_update_steps_with(tmp_path, short_config):
     config = TrainConfig(episodes=11, lr=0.002, lr_final=0.0)
     assert [config.lr_at(e) for e in (0, 5, 10)] == pytest.approx([0.002, 0.001, 0.0])
     assert TrainConfig(episodes=11, lr=0.002).lr_at(10) == 0.002  # lr_final None: constant (the default)
@@ -634,7 +614,7 @@ def test_learning_rate_schedule_is_linear_and_is_the_rate_each_update_steps_with
     from qnav.trainer import train
 
     run = dict(model="nava2c", episodes=3, lr=0.01, lr_final=0.0, snapshot_every=1, checkpoint_every=1)
-    train(TrainConfig(**run, env={"max_steps": 20}), tmp_path / "run", progress=False)
+    train(short_config(20, **run), tmp_path / "run", progress=False)
     snaps = [torch.load(RunDir(tmp_path / "run").snapshot_path(e), weights_only=False) for e in (1, 2, 3)]
     assert [s["optimizer"]["param_groups"][0]["lr"] for s in snaps] == pytest.approx([0.01, 0.005, 0.0])
     w1, w2, w3 = (s["agent"] for s in snaps)
@@ -642,7 +622,7 @@ def test_learning_rate_schedule_is_linear_and_is_the_rate_each_update_steps_with
     assert all(torch.equal(w2[k], w3[k]) for k in w2)
 
 
-def test_callbacks_see_every_update_in_order_with_the_losses_the_csv_records(tmp_path):
+def test_callbacks_see_every_update_in_order_with_the_losses_the_csv_records(tmp_path, read_metrics, short_config):
     """The loop hands each update's batch and losses to the callbacks: batches tile the episodes in
     order (4 envs over 6 episodes: 0-3, then 4-5), the inspection hook runs once per update before
     the backward pass, and the losses it reports are the ones metrics.csv holds."""
@@ -665,12 +645,12 @@ def test_callbacks_see_every_update_in_order_with_the_losses_the_csv_records(tmp
             self.events.append(("update", batch.first, batch.stop, state.episode, losses))
 
     recorder = Recorder()
-    config = TrainConfig(model="nava2c", episodes=6, num_envs=4, env={"max_steps": 5})
+    config = short_config(5, model="nava2c", episodes=6, num_envs=4)
     train(config, tmp_path / "run", progress=False, callbacks=[recorder])
     updates = [e for e in recorder.events if e[0] == "update"]
     assert recorder.events[0] == ("start", 0)
     assert [(first, stop, done) for _, first, stop, done, _ in updates] == [(0, 4, 4), (4, 6, 6)]
-    rows = _rows(tmp_path / "run")
+    rows = read_metrics(tmp_path / "run")
     steps = [int(r["steps"]) for r in rows]
     critic = [e for e in recorder.events if e[0] == "critic"]
     # one inspection per update, on every step of its episodes (no self-imitation replays here)

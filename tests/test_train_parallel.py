@@ -193,7 +193,7 @@ def test_batched_replay_equals_replaying_each_episode_alone(actor_input):
     assert agent.actor.net[0].in_features == width
 
 
-def test_one_update_on_n_episodes_is_the_mean_of_their_a2c_losses(tmp_path):
+def test_one_update_on_n_episodes_is_the_mean_of_their_a2c_losses(tmp_path, short_config):
     # One train() update on 3 episodes against the losses written out by hand from the same rollouts:
     # running normalisation over the returns seen so far (episode by episode), policy loss
     # -mean(log pi(a) A), smooth-L1 value loss, entropy bonus; the update's gradient is the mean of the
@@ -202,7 +202,7 @@ def test_one_update_on_n_episodes_is_the_mean_of_their_a2c_losses(tmp_path):
 
     from qnav.trainer import TrainState, scene_list, train
 
-    config = TrainConfig(model="nava2c", episodes=3, num_envs=3, seed=5, entropy_coef_final=None, env={"max_steps": 20})
+    config = short_config(20, model="nava2c", episodes=3, num_envs=3, seed=5, entropy_coef_final=None)
     train(config, tmp_path / "run", progress=False)
     with open(tmp_path / "run" / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
