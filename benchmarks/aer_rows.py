@@ -73,7 +73,8 @@ def authors_step_seconds(circuit, n_measured=4, shots=1000) -> float:
     from qiskit_aer.noise import NoiseModel, depolarizing_error
 
     noise = NoiseModel()
-    # As in their code: one-qubit error on u1/u2/u3 (never applied to rx/ry/rz, docs/conventions.md section 2).
+    # As in their code: one-qubit error on u1/u2/u3 (never applied to rx/ry/rz,
+    # docs/conventions.md#2-noise-and-hardware-realism).
     noise.add_all_qubit_quantum_error(depolarizing_error(0.001, 1), ["u1", "u2", "u3"])
     noise.add_all_qubit_quantum_error(depolarizing_error(0.01, 2), ["cx"])
     dev = qml.device("qiskit.aer", wires=circuit.n_qubits, noise_model=noise, shots=shots)

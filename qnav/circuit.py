@@ -61,7 +61,8 @@ def _check_int(name: str, value, minimum: int) -> int:
 
 
 class QIDEP:
-    """The QIDEP circuit (the Nav-Q paper's Definition "QIDEP"; layout in docs/conventions.md section 1),
+    """The QIDEP circuit (the Nav-Q paper's Definition "QIDEP"; layout in
+    docs/conventions.md#1-the-qidep-circuit-the-critics-quantum-part),
     independent of any simulator.
 
     >>> c = QIDEP(n_qubits=2, n_layers=1, input_dim=6)

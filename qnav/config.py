@@ -39,8 +39,8 @@ INIT_FROM = ("none", "yielding")
 # episode A2C was too noisy to learn within 2500 episodes here. The car's top speed is the 50 km/h
 # limit (a speed limiter): with targets up to 60 km/h a sampled policy cannot hold exactly 50, so it
 # either pays the over-speeding penalty or hovers at 30-45 km/h, where it meets more pedestrians in
-# its lane (README, "Learning check"). ``TrainConfig.env`` always starts from these: the merge is
-# done in ``TrainConfig.__post_init__`` and nowhere else.
+# its lane (docs/learning-check.md#why-the-defaults-differ-from-the-paper). ``TrainConfig.env`` always
+# starts from these: the merge is done in ``TrainConfig.__post_init__`` and nowhere else.
 TRAINING_ENV = {"policy_frequency": 5, "max_steps": 125, "max_speed_kmh": 50.0}
 RETURN_NORMALIZATIONS = ("running", "episode", "none")
 # torch.manual_seed accepts seeds in [0, 2**64)
@@ -126,7 +126,7 @@ class TrainConfig:
     # training (paper and authors' code)
     episodes: int = setting(2500, "training episodes (the only setting --resume may change)", min=1)
     seed: int = setting(0, "seed of every random stream", min=0, max=SEED_LIMIT - 1)
-    lr: float = setting(3e-3, "Adam learning rate (paper: 5e-4; see README, 'Learning check')", above=0)
+    lr: float = setting(3e-3, "Adam learning rate (paper: 5e-4; see docs/learning-check.md)", above=0)
     # an annealed rate (CleanRL's --anneal-lr decays it linearly to 0) keeps a policy found late from
     # being overwritten by the last updates
     lr_final: float | None = setting(
@@ -141,11 +141,12 @@ class TrainConfig:
     gamma: float = setting(0.99, "discount", above=0, max=1)
     value_coef: float = setting(1.0, "value-loss weight", min=0)
     entropy_coef: float = setting(0.001, "entropy bonus at the first episode", min=0)
-    # Decaying to 0 lets the sampled policy sharpen late in the run (README, "Learning check").
+    # Decaying to 0 lets the sampled policy sharpen late in the run
+    # (docs/learning-check.md#why-the-defaults-differ-from-the-paper).
     entropy_coef_final: float | None = setting(
         0.0, "entropy bonus at the last episode, linear schedule (none or = --entropy-coef: constant)", min=0
     )
-    # a late decay keeps the early exploration and still sharpens the final policy (docs/learning-check.md)
+    # a late decay keeps the early exploration and still sharpens the final policy (docs/learning-check.md#round-4)
     entropy_decay_start: float = setting(
         0.0,
         "fraction of the run before the entropy bonus starts its linear decay (0: from the first episode)",
@@ -156,7 +157,7 @@ class TrainConfig:
     # "running": with the mean and variance of all returns seen so far, which keeps "this episode
     # went better than the last ones" in the advantage; "episode": zero mean / unit variance within
     # each episode (authors' code), which makes a timeout at standstill look like a reached goal
-    # (README, "Learning check")
+    # (docs/learning-check.md#why-the-defaults-differ-from-the-paper)
     return_normalization: str = setting("running", "how returns are normalised", choices=RETURN_NORMALIZATIONS)
     # None: advantages from Monte Carlo returns (paper). A number in [0, 1]: generalised advantage
     # estimation with this lambda; the critic's values bootstrap the returns, and rewards are only

@@ -29,7 +29,7 @@ class QuantumCritic(nn.Module):
     ``input_norm="batch"`` (not the paper's) standardises each input dimension before the encoding, as
     ``torch.nn.BatchNorm1d(affine=False)`` does: with the batch's mean and variance in training mode
     (an update's states), with running estimates in eval mode. It lets an LSTM state whose dimensions
-    move by a few hundredths span the encoding's angles (docs/learning-check.md, third round). The
+    move by a few hundredths span the encoding's angles (docs/learning-check.md#round-3). The
     learnability analyses (``qnav.analysis``) study the circuit on inputs they sample themselves and do
     not apply it.
     """

@@ -38,7 +38,8 @@ from .backends.qpu_time import (
 from .circuit import QIDEP
 
 # The trainer's episode cap (TRAINING_ENV: 125 decisions of 0.2 s = 25 s); every timeout is this long.
-# A policy driving at the limiter reaches the goal in 60 decisions (README, "Learning check").
+# A policy driving at the limiter reaches the goal in 60 decisions
+# (docs/learning-check.md#why-the-defaults-differ-from-the-paper).
 DEFAULT_STEPS = 125
 
 

@@ -25,7 +25,7 @@ lowest-priority episode leaves for a newcomer whose priority is strictly higher 
 the clip, the kept episode stays).
 Episodes whose priority is zero (no step beat the critic) are not kept. Returns here are in units of
 their running standard deviation, and in the learning check's runs 90-100 % of the 512 kept episodes
-sat at the clip of 1, so the draws were about uniform over them (docs/learning-check.md, eighth round);
+sat at the clip of 1, so the draws were about uniform over them (docs/learning-check.md#round-8);
 unclipped, the largest surprises are drawn most and the smallest leave first.
 """
 

@@ -18,7 +18,8 @@ and before the critic has learnt what a yield is worth. With Monte Carlo advanta
 shaping only adds the state-dependent baseline ``-Phi(s_t)``: an unbiased change of the variance, not of the
 expected gradient.
 
-The potential (the formula, with its symbols, is in docs/conventions.md, "Reward shaping"): with the car and
+The potential (the formula, with its symbols, is in
+docs/conventions.md#5-reward-shaping-qnavs-option-not-the-papers): with the car and
 the pedestrian keeping their present speeds, the car's footprint covers the pedestrian's crossing line during
 ``[c_in, c_out]`` (seconds from now) and the pedestrian's footprint overlaps the car's lateral extent during
 ``[p_in, p_out]``. Then
@@ -55,7 +56,8 @@ SHAPINGS = ("none", "ttc")
 CAR_LENGTH, CAR_WIDTH = 5.0, 2.0
 KMH = 1 / 3.6  # [m/s] per km/h
 # Measured on the scripted drivers' episodes of the learning check's env (0.5 s decisions, all 615 training
-# scenes; docs/conventions.md "Reward shaping"): in the 35 yield-required scenes the cruise's danger is
+# scenes; docs/conventions.md#5-reward-shaping-qnavs-option-not-the-papers): in the 35 yield-required
+# scenes the cruise's danger is
 # 0.39-0.60 when the pedestrian starts and 0.97-1.0 at the collision, the yielding driver's peaks at
 # 0.39-0.55 and falls to 0 as it lets the pedestrian cross; of the other 580 scenes, the cruise passes 101
 # within the margin below (danger up to 0.99 before it clears the crossing) and 479 with none at any step.

@@ -53,7 +53,7 @@ from qnav.study import (
 
 PRESETS = {
     "smoke": Preset(episodes=2, seeds=(0,), window=1, eval_limit=1, env={"max_steps": 8}, checkpoint_every=1),
-    # sized to about 50 minutes of one core (README, "Learning per QPU hour")
+    # sized to about 50 minutes of one core (docs/studies.md#studies)
     "quick": Preset(episodes=150, seeds=(0, 1, 2), window=15, eval_limit=40),
     "paper": Preset(episodes=2500, seeds=(0, 1, 2, 3, 4, 5), window=100, eval_limit=None),
 }
@@ -426,7 +426,7 @@ def hardware_budget(preset: Preset, out: Path, args) -> str:
         f"Yield-required scenes among the evaluated ones: {', '.join(map(str, n_yield))}.",
         "",
         "Critic fidelity: the values and gradients each update used against the noiseless twin's on the same "
-        "states (README, critic diagnostics); what mitigation and the gradient estimator change in them.",
+        "states (docs/run-directory.md#critic-diagnostics); what mitigation and the gradient estimator change in them.",
         "",
         fidelity_table(result),
         "",

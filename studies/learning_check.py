@@ -63,7 +63,7 @@ from qnav.study import (
 # The training settings under test, on top of TrainConfig's defaults (every variant alike): decisions
 # every 0.5 s with 10 km/h speed steps (the scripted yielding driver passes all 615 training scenes
 # there, against 95.6 % at 0.2 s / 5 km/h), the pedestrian-speed channel, failure replay, 16 envs per
-# update and a constant entropy bonus (docs/learning-check.md, "Learning to yield"). The third round's
+# update and a constant entropy bonus (docs/learning-check.md). The third round's
 # prioritized level replay and feature-reading actor (`scene_sampling="plr"`, `actor_input=
 # "hidden+features"`) did no better there (1 of 3 NavA2C seeds, Nav-Q seed 0 not), so these stay.
 #
@@ -71,8 +71,7 @@ from qnav.study import (
 ENV = {"policy_frequency": 2, "max_steps": 50, "speed_step_kmh": 10.0, "ped_speed_channel": True}
 # The discount per decision that keeps the paper's discount per second: 0.99 per 0.05 s step (the paper's
 # and authors' gamma, TrainConfig's default) is 0.99 ** 10 = 0.904 per 0.5 s decision. With 0.99 per
-# decision, waiting at the start cost so little that greedy agents stood still (docs/learning-check.md,
-# sixth round).
+# decision, waiting at the start cost so little that greedy agents stood still (docs/learning-check.md#round-6).
 PAPER_GAMMA_PER_DECISION = 0.99 ** (20 / ENV["policy_frequency"])
 TRAINING: dict = {
     "num_envs": 16,
@@ -86,7 +85,7 @@ NOISY = {"diff_method": "parameter-shift", "backend": "depolarizing", "p1": 0.00
 NOISY |= {"gate_error": 0.01, "shots": 1000}
 # The quantum critic reads its input standardised per dimension (BatchNorm statistics): without it every
 # Nav-Q critic stayed a constant (explained variance <= 0.08; the atan-encoded LSTM state moved <Z> by about
-# 0.02), with it every seed's critic learnt (docs/learning-check.md, third round). NavA2C's classical
+# 0.02), with it every seed's critic learnt (docs/learning-check.md#round-3). NavA2C's classical
 # critic already starts with a LayerNorm.
 STANDARDISED = {"critic_input_norm": "batch"}
 NAVA2C = {"model": "nava2c", "latent_dim": 6}

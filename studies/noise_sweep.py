@@ -92,7 +92,7 @@ STAGES = [
     + [f"readout error p={p:g}" for p in READOUT_ERROR[:-1]],
 ]
 METRICS = (("final_return", "final return"), ("auc", "AUC (smoothed return)"), ("late_entropy", "late entropy"))
-# The critic diagnostics (README, "Critic diagnostics"): where the noise acts before it reaches learning.
+# The critic diagnostics (docs/run-directory.md#critic-diagnostics): where the noise acts before it reaches learning.
 FIDELITY_METRICS = (
     ("value_rmse", "value RMSE vs noiseless"),
     ("grad_cos_weights", "grad cosine: circuit weights"),
@@ -248,7 +248,7 @@ def summarise(result, preset: Preset, out: Path) -> str:
         "## Which noise hurts the critic's values and gradients most?",
         "",
         "Per update, the values and gradients the noisy critic used against the same critic's noiseless "
-        'values and analytic gradients on the same hidden states (README, "Critic diagnostics").',
+        "values and analytic gradients on the same hidden states (docs/run-directory.md#critic-diagnostics).",
         "",
         fidelity_table(result),
         "",

@@ -71,8 +71,9 @@ def _depolarize(rho: np.ndarray, lam: float, wires: tuple[int, ...], n: int) -> 
 
 
 def gate_sequence(n: int, layers: int, sublayers: int):
-    """``(name, wires, angle column)`` in order, built from docs/conventions.md section 1 alone (not from
-    ``QIDEP.gates``), so a wrong gate order or entangler in qnav shows up as a mismatch."""
+    """``(name, wires, angle column)`` in order, built from
+    docs/conventions.md#1-the-qidep-circuit-the-critics-quantum-part alone (not from ``QIDEP.gates``), so a
+    wrong gate order or entangler in qnav shows up as a mismatch."""
     seq, col = [], 0
     for _ in range(layers):
         for _ in range(sublayers):
@@ -213,7 +214,8 @@ def run_instructions(instructions, values, measured, channels, flips=None) -> np
 
 
 def angles(circuit, x: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Gate angles for one input, straight from docs/conventions.md section 1 (not from QIDEP.angles)."""
+    """Gate angles for one input, straight from docs/conventions.md#1-the-qidep-circuit-the-critics-quantum-part
+    (not from QIDEP.angles)."""
     n, k = circuit.n_qubits, circuit.num_sublayers
     xs = np.arctan(x) if circuit.input_scaling == "atan" else np.asarray(x, dtype=float)
     xs = np.concatenate([xs, np.zeros(3 * n * k - len(xs))])

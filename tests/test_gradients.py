@@ -77,7 +77,7 @@ def test_parameter_shift_runs_one_batch():
     c, x, w, readout = _problem(2, 1, 6, batch=500)
     backend = qnav.make_backend("exact")
     _grads(c, x, w, readout, "parameter-shift", backend)
-    # 500 forward circuits + 500 * 2 * 10 shifted ones, all in one engine call (docs/conventions.md section 3)
+    # 500 forward circuits + 500 * 2 * 10 shifted ones, all in one engine call (docs/conventions.md#3-gradients)
     assert backend.stats.as_dict() == {"calls": 1, "circuits": 10_500, "shots": 0}
 
 

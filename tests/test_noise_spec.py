@@ -153,11 +153,3 @@ def test_every_noise_setting_is_a_field_a_flag_and_a_config_key():
     config = qnav.make_backend("exact", **options).config()
     assert {o.name for o in Noise.options() if not o.name.startswith("device")} <= set(config)
     assert {o.name for o in Noise.options()} == set(Noise.of("device", device="FakeManilaV2").settings())
-
-
-def test_readme_noise_table_is_generated():
-    import runpy
-
-    tables = runpy.run_path(str(REPO / "tools/readme_tables.py"))
-    text = (REPO / "README.md").read_text()
-    assert tables["render"](text) == text, "README.md's generated tables are out of date: run tools/readme_tables.py"

@@ -14,8 +14,8 @@ from qnav.envs import yield_required as yr
 from qnav.envs.scripted import _centre_error
 from qnav.evaluation import cruise_policy, run_policy_episodes, split_metrics
 
-# Measured on the full training grid under TRAINING_ENV (README): cruise at 50 km/h collides at
-# 1.5 m/s only from 39 m, at 2.0 m/s from 29 m.
+# Measured on the full training grid under TRAINING_ENV (docs/env.md#the-driving-environment): cruise at
+# 50 km/h collides at 1.5 m/s only from 39 m, at 2.0 m/s from 29 m.
 SMALL_GRID = [(s, d) for s in (1.5, 2.0) for d in (0.0, 20.0, 30.0, 39.0)]
 SMALL_GRID_COLLIDES = [(1.5, 39.0), (2.0, 30.0), (2.0, 39.0)]
 

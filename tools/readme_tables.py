@@ -1,7 +1,9 @@
 """The README's generated tables, from the one place each fact is declared.
 
 - ``noise``: every noise setting, from the noise models' own declarations (:attr:`qnav.noise.Noise.PARTS`
-  and :mod:`qnav.noise.device`).
+  and :mod:`qnav.noise.device`);
+- ``flags``: every ``qnav train`` flag, from :class:`qnav.config.TrainConfig`'s fields (default, accepted
+  values, help), as ``qnav train --help`` generates them.
 
 Each table sits in README.md between ``<!-- table:NAME -->`` and ``<!-- /table:NAME -->``.
 ``python tools/readme_tables.py`` rewrites them; ``--check`` exits 1 if any differs (tests/test_docs.py
@@ -38,7 +40,27 @@ def noise_table() -> str:
     return "\n".join(lines)
 
 
-TABLES = {"noise": noise_table}
+def flags_table() -> str:
+    import dataclasses
+
+    from qnav.config import TrainConfig
+
+    defaults = TrainConfig()
+    lines = ["| flag | default | meaning |", "|---|---|---|"]
+    for f in dataclasses.fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        choices = f.metadata.get("choices")
+        if choices:
+            flag += " {" + ",".join(str(c) for c in choices) + "}"
+        default = getattr(defaults, f.name)
+        if f.name == "env":
+            default, flag = "training env", flag + " KEY=JSON"
+        shown = "none" if default is None else default
+        lines.append(f"| `{flag}` | {_cell(str(shown))} | {_cell(f.metadata['help'])} |")
+    return "\n".join(lines)
+
+
+TABLES = {"noise": noise_table, "flags": flags_table}
 
 
 def render(text: str) -> str:

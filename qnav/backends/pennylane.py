@@ -172,7 +172,7 @@ class PennyLaneEngine(Engine):
                     qml.QubitUnitary(pending[wire], wires=wire)
                     pending[wire] = None
                 if survival[wire] < 1.0:
-                    # PennyLane's p is 3/4 of Qiskit's lam (docs/conventions.md section 2).
+                    # PennyLane's p is 3/4 of Qiskit's lam (docs/conventions.md#2-noise-and-hardware-realism).
                     qml.DepolarizingChannel(3 * (1 - survival[wire]) / 4, wires=wire)
                     survival[wire] = 1.0
 

@@ -2,7 +2,7 @@
 
 Registered as ``qnav/PedestrianCrossing-v0`` when :mod:`qnav.envs` is imported.
 The scenario's sources (the authors' CARLA-CTS code, the Nav-Q paper) are listed in
-docs/conventions.md section 4; this docstring is the implementation's full definition.
+docs/conventions.md#4-the-driving-scenario-carla-cts-scenario-1; this docstring is the implementation's full definition.
 
 Scene (world frame: x along the road, y to the car's right, road centre at y = 0)
 ---------------------------------------------------------------------------------

@@ -228,7 +228,7 @@ class Yielding(Driver):
     """Drive at the top speed; slow down or stop for a pedestrian walking towards the car's path.
 
     See the module docstring for the method. Parameters (defaults measured on the training and
-    test grids, README "The driving environment"):
+    test grids, docs/env.md#the-driving-environment):
 
     :param assumed_ped_speeds: walking speeds [m/s] a standing pedestrian is assumed to start at
     :param max_ped_speed: upper bound [m/s] on a walking pedestrian's speed before it is measured

@@ -7,7 +7,7 @@
 - :class:`Noise`: the noise one backend carries, composed; what engines read; :attr:`Noise.PARTS` lists
   the parts, each declaring its settings once (:class:`Part`, :class:`Option`).
 
-Conventions and sources: ``docs/conventions.md`` section 2.
+Conventions and sources: ``docs/conventions.md#2-noise-and-hardware-realism``.
 """
 
 from .depolarizing import PAULIS, Depolarizing

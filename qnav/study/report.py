@@ -274,7 +274,7 @@ FIDELITY = (
 def fidelity_table(result: StudyResult) -> str:
     """The critic diagnostics per variant (each run's mean over its updates, then mean over seeds with
     the 95 % interval): how far the values and gradients the noisy critic used were from its noiseless
-    twin's on the same states (README, "Critic diagnostics")."""
+    twin's on the same states (docs/run-directory.md#critic-diagnostics)."""
     head = "| variant | seeds | " + " | ".join(name for _, name, _ in FIDELITY) + " |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in result.table:

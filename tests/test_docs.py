@@ -1,0 +1,119 @@
+"""The README and docs/ as references: generated tables in sync, every cited file and heading there.
+
+- README.md's generated tables (the noise settings, the command line) equal what ``tools/readme_tables.py``
+  makes from the declarations today.
+- Every ``docs/<file>.md#<anchor>`` cited in the code (qnav/, studies/, benchmarks/, tools/, tests/) and
+  every relative Markdown link in README.md and docs/ names a file that exists, and an anchor that is one
+  of its headings (GitHub's slug: lower case, punctuation dropped, spaces as hyphens; a repeated heading
+  gets ``-1``, ``-2``) or an explicit ``<a id="...">``.
+- Code cites docs, not README paragraphs (a README heading may move; a docs heading is checked here).
+- The README stays a reference: at most 420 lines.
+"""
+
+from __future__ import annotations
+
+import re
+import runpy
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+CODE = [p for d in ("qnav", "studies", "benchmarks", "tools", "tests") for p in sorted((REPO / d).rglob("*.py"))]
+MARKDOWN = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+
+
+def slug(heading: str) -> str:
+    """GitHub's anchor of a Markdown heading."""
+    text = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return text.replace(" ", "-")
+
+
+def anchors(path: Path) -> set[str]:
+    found, seen, fenced = set(), {}, False
+    for line in path.read_text().splitlines():
+        if line.startswith("```"):
+            fenced = not fenced
+        if fenced:
+            continue
+        if line.startswith("#"):
+            base = slug(line.lstrip("#"))
+            n = seen.get(base, 0)
+            found.add(base if n == 0 else f"{base}-{n}")
+            seen[base] = n + 1
+        found.update(re.findall(r'<a (?:id|name)="([^"]+)"', line))
+    return found
+
+
+def _check(target: Path, anchor: str | None, where: str) -> str | None:
+    name = target.relative_to(REPO) if target.is_relative_to(REPO) else target
+    if not target.is_file():
+        return f"{where}: {name} does not exist"
+    if anchor and anchor not in anchors(target):
+        return f"{where}: {name} has no heading #{anchor}"
+    return None
+
+
+def test_slug_is_githubs():
+    assert slug("5. Reward shaping (qnav's option, not the paper's)") == "5-reward-shaping-qnavs-option-not-the-papers"
+    assert slug("Learnability (`studies/learnability.py --preset quick`)") == (
+        "learnability-studieslearnabilitypy---preset-quick"
+    )
+    assert slug("3a. Error mitigation") == "3a-error-mitigation"
+
+
+def test_every_docs_citation_in_the_code_resolves():
+    bad = []
+    for path in CODE:
+        for number, line in enumerate(path.read_text().splitlines(), 1):
+            for name, anchor in re.findall(r"docs/([\w.-]+\.md)(?:#([\w-]+))?", line):
+                problem = _check(REPO / "docs" / name, anchor or None, f"{path.relative_to(REPO)}:{number}")
+                if problem:
+                    bad.append(problem)
+    assert not bad, "\n".join(bad)
+
+
+def test_every_relative_markdown_link_resolves():
+    bad = []
+    for path in MARKDOWN:
+        for number, line in enumerate(path.read_text().splitlines(), 1):
+            for target in re.findall(r"\]\(([^)\s]+)\)", line):
+                if re.match(r"[a-z]+:", target):
+                    continue  # http(s), mailto
+                file, _, anchor = target.partition("#")
+                resolved = (path.parent / file).resolve() if file else path
+                if resolved.suffix != ".md" and not anchor:
+                    problem = None if resolved.exists() else f"{path.relative_to(REPO)}:{number}: {file} does not exist"
+                else:
+                    problem = _check(resolved, anchor or None, f"{path.relative_to(REPO)}:{number}")
+                if problem:
+                    bad.append(problem)
+    assert not bad, "\n".join(bad)
+
+
+def test_the_checks_find_a_missing_heading_and_file(tmp_path):
+    page = tmp_path / "page.md"
+    page.write_text("# Title\n\n## A section (with: punctuation)\n\n## A section (with: punctuation)\n")
+    assert anchors(page) == {"title", "a-section-with-punctuation", "a-section-with-punctuation-1"}
+    assert _check(page, "a-section-with-punctuation-1", "x") is None
+    assert "has no heading #no-such-heading" in _check(page, "no-such-heading", "x")
+    assert "does not exist" in _check(REPO / "docs" / "no-such-file.md", None, "x")
+    assert "has no heading" in _check(REPO / "docs" / "conventions.md", "no-such-heading", "x")
+
+
+def test_code_cites_docs_not_readme_paragraphs():
+    cited = []
+    for path in CODE:
+        for number, line in enumerate(path.read_text().splitlines(), 1):
+            if re.search(r"README(,\s*|\s+)[\"']", line) or re.search(r"\(README\)", line):
+                cited.append(f"{path.relative_to(REPO)}:{number}: {line.strip()}")
+    assert not cited, "cite docs/<file>.md#<heading> instead:\n" + "\n".join(cited)
+
+
+def test_readme_tables_are_generated_and_in_sync():
+    tables = runpy.run_path(str(REPO / "tools" / "readme_tables.py"))
+    text = (REPO / "README.md").read_text()
+    assert set(tables["TABLES"]) == {"noise", "flags"}
+    assert tables["render"](text) == text, "README.md's generated tables are out of date: run tools/readme_tables.py"
+
+
+def test_readme_is_a_reference_of_about_400_lines():
+    assert len((REPO / "README.md").read_text().splitlines()) <= 420
