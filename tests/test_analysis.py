@@ -270,6 +270,7 @@ def test_fit_decay_recovers_a_known_rate():
         fit_decay([1, 2], [1.0, 0.5], [0.1, 0.1])
 
 
+@pytest.mark.slow
 def test_learnability_study_smoke(tmp_path, monkeypatch):
     import importlib.util
     from pathlib import Path

@@ -335,6 +335,7 @@ def _gone(pid: int) -> bool:
         return True
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads process states from /proc")
 def test_study_pool_workers_end_when_the_study_is_killed():
     """A study killed with SIGKILL leaves no worker training on (and holding its run's lock)."""

@@ -104,6 +104,7 @@ def test_bad_input_is_refused():
         st.iqm([math.nan])
 
 
+@pytest.mark.slow
 def test_study_compare_pairs_runs_by_seed():
     from qnav.study import StudyResult, compare
 

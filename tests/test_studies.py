@@ -33,6 +33,7 @@ def test_smoothing_and_auc_by_hand():
         smooth(returns, 0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "study, figures",
     [
@@ -157,6 +158,7 @@ def test_plot_has_every_series(tmp_path):
     assert np.allclose(mean_line.get_ydata(), expected)
 
 
+@pytest.mark.slow
 def test_iqm_table_and_performance_profiles_by_hand(tmp_path):
     from qnav import statistics
     from qnav.study import StudyResult, iqm_table, plot_profiles
@@ -389,6 +391,7 @@ def test_status_reads_where_a_study_stands_without_running_it(tmp_path, capsys):
     assert line.endswith("1 finished; another run in the folder: seed 1 (500 episodes)"), line
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (pip install 'qnav[ray]')")
 def test_ray_executor_runs_a_smoke_study(tmp_path):
     preset = Preset(episodes=2, seeds=(0, 1), window=1, eval_limit=1, env={"max_steps": 15}, checkpoint_every=1)
@@ -592,6 +595,7 @@ def _csv(path):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_hardware_budget_smoke_writes_every_variant(budget_smoke):
     module, out = budget_smoke
     for f in ["runs.csv", "summary.csv", "summary.md", "budget_runs.csv", "budget_summary.csv"]:
@@ -616,6 +620,7 @@ def _variant(module, row):
     return next(v for v in module.VARIANTS if v.name == row["variant"])
 
 
+@pytest.mark.slow
 def test_hardware_budget_qpu_hours_match_the_cost_model(budget_smoke):
     """A run's QPU hours from its recorded shots equal qnav.hardware.budget's estimate for episodes of
     the same lengths (circuits counted there by a counting engine on the trainer's update) and the
@@ -655,6 +660,7 @@ def test_hardware_budget_qpu_hours_match_the_cost_model(budget_smoke):
         module.qpu_seconds_per_episode(RunDir(run_dir_for(out, module.VARIANTS[2], 0)).read_config(), [1000])
 
 
+@pytest.mark.slow
 def test_hardware_budget_return_at_equal_qpu_time(budget_smoke):
     module, out = budget_smoke
     runs = {r["variant"]: r for r in _csv(out / "budget_runs.csv")}

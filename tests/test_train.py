@@ -195,6 +195,7 @@ def _cli(*args, **kwargs):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "backend, kill_points",
     [

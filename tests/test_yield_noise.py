@@ -44,6 +44,7 @@ def smoke(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_smoke_preset_end_to_end(smoke):
     for name in FILES:
         assert (smoke / name).stat().st_size > 0, name
