@@ -32,7 +32,7 @@ study table: training curves aggregated per variant); ``runs.csv``; the figures;
 optimizer state; the first 3 seeds of each variant), which ``qnav eval DIR`` evaluates.
 
     python studies/learning_check.py --preset {smoke,quick,paper,candidates,screen,rate,rate-noisy,finetune}
-        [--seeds N] [--workers N] [--summary-only] [--out DIR]
+        [--seeds N] [--workers N] [--summary-only] [--variant NAME ...] [--out DIR]
 """
 
 from __future__ import annotations
@@ -483,9 +483,14 @@ def copy_snapshot_agent(run_dir: Path, episode: int, target: Path) -> None:
 def learning_check(preset: Preset, out: Path, args) -> str:
     """Train the preset's variants; evaluate the final agents greedily against the criterion."""
     variants = variants_for(args.preset)
+    names = [v.name for v in variants]
+    chosen = getattr(args, "variant", None) or names
+    unknown = [n for n in chosen if n not in names]
+    if unknown:
+        raise ValueError(f"--variant {unknown[0]!r} is not a variant of preset {args.preset!r}; it has {names}")
     # greedy evaluations and agent copies read each run's directory: no summaries from records
     if not getattr(args, "summary_only", False):
-        train_runs(variants, preset, out, args)
+        train_runs([v for v in variants if v.name in chosen], preset, out, args)
     result, finished = finished_result(variants, preset, out)
     if not result.variants:
         raise ValueError(f"no run of preset {args.preset!r} has finished in {out}; train some first")
@@ -606,6 +611,13 @@ def learning_check(preset: Preset, out: Path, args) -> str:
 def add_arguments(parser) -> None:
     parser.add_argument(
         "--summary-only", action="store_true", help="summarise the finished runs; train nothing (for progress)"
+    )
+    parser.add_argument(
+        "--variant",
+        action="append",
+        metavar="NAME",
+        default=None,
+        help="train only this variant of the preset (repeatable; default all); the summary covers every finished run",
     )
 
 

@@ -701,3 +701,18 @@ def test_learning_check_presets_name_their_variants():
     for name in module.PRESETS:  # every variant of every preset is a valid configuration
         for variant in module.variants_for(name):
             module.study_config(variant, module.PRESETS[name], 0)
+
+
+def test_learning_check_variant_trains_only_the_named_variants(tmp_path, monkeypatch, capsys):
+    module = _load("learning_check")
+    trained = []
+    monkeypatch.setattr(module, "train_runs", lambda variants, *args: trained.append([v.name for v in variants]))
+    argv = ["--preset", "candidates", "--out", str(tmp_path), "--no-progress"]
+    # nothing trained (train_runs is a stand-in), so the summary step answers that no run has finished
+    assert module.main([*argv, "--variant", "NavA2C PPO", "--variant", "NavA2C A2C + shaping"]) == 2
+    assert trained == [["NavA2C PPO", "NavA2C A2C + shaping"]]
+    capsys.readouterr()
+    assert module.main([*argv, "--variant", "NavA2C"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "'NavA2C'" in err and "NavA2C PPO + shaping" in err, err
+    assert trained == [["NavA2C PPO", "NavA2C A2C + shaping"]]
