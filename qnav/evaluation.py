@@ -287,6 +287,7 @@ def evaluate_run(
     if limit is not None and (isinstance(limit, bool) or not isinstance(limit, numbers.Integral) or limit < 1):
         raise ValueError(f"limit must be a positive integer, got {limit!r}")
     seed = check_seed(seed)
+    agent_sha256 = RunDir(run_dir).agent_sha256()  # the saved result names the agent it evaluated
     agent, config, env = load_agent(run_dir, critic=False)  # driving needs the actor only
     grid = env.train_scenes() if scenes == "train" else paper_test_scenes()
     chosen = spread(grid, limit)  # an even spread over the grid, not just its first rows
@@ -304,6 +305,7 @@ def evaluate_run(
         "limit": limit,
         "seed": seed,
         "draws": DRAWS,
+        "agent_sha256": agent_sha256,
         "metrics": metrics,
         "episodes": outcomes,
     }

@@ -233,6 +233,26 @@ class RunDir:
             name += f"_limit{limit}"  # a partial evaluation never replaces the full one
         return self.path / f"{name}.json"
 
+    def agent_sha256(self) -> str | None:
+        """SHA-256 of the file an evaluation loads the agent from (``final.pt``, else ``checkpoint.pt``, else
+        the newest snapshot, as :meth:`load_checkpoint` with ``final_first`` tries them), or None if there is
+        none. A saved evaluation carries it (``agent_sha256``), so that one made of another agent (a run
+        extended since: a new ``final.pt``) is never reused as this agent's."""
+        paths = [p for p in (self.final_path, self.checkpoint_path) if p.exists()]
+        if not paths and self.snapshots.is_dir():
+            paths = sorted(self.snapshots.glob("episode_*.pt"), reverse=True)
+        return hashlib.sha256(paths[0].read_bytes()).hexdigest() if paths else None
+
+    def saved_eval(self, scenes: str = "test", *, deterministic: bool = False, limit: int | None = None) -> dict | None:
+        """The saved evaluation with these settings (:func:`read_eval`) if it evaluated the run's current agent
+        (:meth:`agent_sha256`), else None: none saved, or one saved of another agent (the run was extended or
+        its checkpoint replaced since) or before evaluations named their agent."""
+        path = self.eval_path(scenes, deterministic=deterministic, limit=limit)
+        if not path.exists():
+            return None
+        saved = read_eval(path)  # RunDirError naming the file if it is garbled
+        return saved if saved.get("agent_sha256") == self.agent_sha256() else None
+
     # -- the trainer's lock ----------------------------------------------------------------
     def acquire_lock(self) -> None:
         """Take the directory for one trainer (creating it), or raise :class:`RunDirError` naming

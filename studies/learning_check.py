@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
@@ -304,9 +303,9 @@ def greedy_evaluation(run_dir: Path, grid: str, limit: int | None) -> dict:
     from qnav.evaluation import evaluate_run
     from qnav.rundir import RunDir
 
-    path = RunDir(run_dir).eval_path(grid, deterministic=True, limit=limit)
-    if path.exists():
-        return json.loads(path.read_text())["metrics"]
+    saved = RunDir(run_dir).saved_eval(grid, deterministic=True, limit=limit)  # None if of another agent
+    if saved is not None:
+        return saved["metrics"]
     return evaluate_run(run_dir, scenes=grid, deterministic=True, limit=limit, seed=0)["metrics"]
 
 

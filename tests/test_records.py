@@ -134,7 +134,9 @@ def test_a_record_refuses_curves_of_different_lengths(short):
         records.encode({}, curves, {}, {})
 
 
-@pytest.mark.parametrize("content", [b"not gzip", gzip.compress(b"{}", mtime=0), gzip.compress(b'{"qnav_record": 1}')])
+@pytest.mark.parametrize(
+    "content", [b"not gzip", gzip.compress(b"{}", mtime=0), gzip.compress(b'{"qnav_record": 1}', mtime=0)]
+)
 def test_a_file_that_is_no_record_is_refused_naming_it(tmp_path, content):
     path = tmp_path / "seed0.json.gz"
     path.write_bytes(content)

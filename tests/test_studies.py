@@ -457,6 +457,40 @@ def test_test_grid_evaluation_is_reused_only_with_the_same_settings(tmp_path, sh
     assert RunDir(run).eval_path("test", deterministic=True, limit=2).stat().st_mtime_ns == greedy_stamp
 
 
+def test_a_saved_evaluation_is_not_reused_once_the_run_is_extended(tmp_path, short_config):
+    # an extended run's test and greedy evaluations were reused from its shorter agent (the learning check's
+    # 3000 -> 10000 episode candidates reported the 3000-episode metrics)
+    from qnav.study import evaluate_on_test_grid, execute_run
+    from qnav.trainer import train
+
+    module = _load("learning_check")
+    config = short_config(10, model="nava2c", episodes=1, entropy_coef=0.01, entropy_coef_final=0.01)
+    run = train(config, tmp_path / "run", progress=False)
+    evaluate_on_test_grid(run, 2)
+    module.greedy_evaluation(run, "test", 2)
+    short = RunDir(run).agent_sha256()
+    for deterministic in (False, True):
+        assert json.loads(RunDir(run).eval_path("test", deterministic=deterministic, limit=2).read_text())[
+            "agent_sha256"
+        ] == short
+    execute_run(str(run), {**config.to_dict(), "episodes": 3}, 2)  # the study's extension
+    longer = RunDir(run).agent_sha256()
+    assert longer != short and RunDir(run).read_checkpoint(RunDir(run).final_path)["episode"] == 3
+    # the sampled evaluation was made again by execute_run, the greedy one when next asked for
+    assert RunDir(run).saved_eval("test", limit=2)["agent_sha256"] == longer
+    assert RunDir(run).saved_eval("test", deterministic=True, limit=2) is None
+    module.greedy_evaluation(run, "test", 2)
+    assert RunDir(run).saved_eval("test", deterministic=True, limit=2)["agent_sha256"] == longer
+    # an evaluation saved before evaluations named their agent is made again too
+    path = RunDir(run).eval_path("test", limit=2)
+    data = json.loads(path.read_text())
+    del data["agent_sha256"]
+    path.write_text(json.dumps(data))
+    assert RunDir(run).saved_eval("test", limit=2) is None
+    evaluate_on_test_grid(run, 2)
+    assert json.loads(path.read_text())["agent_sha256"] == longer
+
+
 def test_learning_check_rows_and_criterion():
     module = _load("learning_check")
 

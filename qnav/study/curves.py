@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..diagnostics import COLUMNS as DIAGNOSTIC_COLUMNS
-from ..rundir import RunDir, read_eval
+from ..rundir import RunDir
 
 
 def smooth(values, window: int) -> np.ndarray:
@@ -43,8 +43,8 @@ def read_run(run_dir: Path, eval_limit: int | None = None) -> dict:
         data[key] = np.array([number(r.get(key)) for r in rows])
     # NaN for episodes without an estimate: not a device backend, or written before the column existed
     data["est_qpu_seconds"] = np.array([number(r.get("est_qpu_seconds")) for r in rows])
-    eval_path = RunDir(run_dir).eval_path("test", limit=eval_limit)
-    data["eval"] = read_eval(eval_path)["metrics"] if eval_path.exists() else {}
+    saved = RunDir(run_dir).saved_eval("test", limit=eval_limit)  # None if it evaluated another agent
+    data["eval"] = saved["metrics"] if saved is not None else {}
     return data
 
 

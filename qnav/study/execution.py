@@ -8,7 +8,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from ..config import TrainConfig
-from ..rundir import RunDir, read_eval
+from ..rundir import RunDir
 from .design import Preset, Variant, record_path_for, run_dir_for, study_config, study_evaluation
 from .records import load_record, write_run_record
 from .report import StudyResult, collect
@@ -36,10 +36,9 @@ def run_is_finished(run_dir: Path, config: dict | None = None, eval_limit: int |
 def saved_evaluation(run_dir: Path, eval_limit: int | None, deterministic: bool = False) -> dict | None:
     """The metrics of a saved test-grid evaluation made as a study makes them (:func:`study_evaluation`),
     else None."""
-    path = RunDir(run_dir).eval_path("test", deterministic=deterministic, limit=eval_limit)
-    if not path.exists():
+    saved = RunDir(run_dir).saved_eval("test", deterministic=deterministic, limit=eval_limit)
+    if saved is None:  # none saved, or saved of another agent (a run extended since)
         return None
-    saved = read_eval(path)  # RunDirError naming the file if it is garbled
     return saved["metrics"] if study_evaluation(saved, eval_limit, deterministic) else None
 
 

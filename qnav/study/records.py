@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..rundir import RunDir, atomic_write_bytes, read_eval
+from ..rundir import RunDir, atomic_write_bytes
 from .curves import read_run, run_totals
 from .design import Preset, Variant, record_path_for, run_dir_for, study_config, study_evaluation
 from .reuse import same_config
@@ -166,7 +166,9 @@ def write_run_record(run_dir: Path, path: Path, eval_limit: int | None) -> Path:
     """Write the record of a finished, evaluated run (:mod:`qnav.records`)."""
     run = RunDir(run_dir)
     data = read_run(run.path, eval_limit)
-    saved = read_eval(run.eval_path("test", limit=eval_limit))
+    saved = run.saved_eval("test", limit=eval_limit)
+    if saved is None:
+        raise ValueError(f"{run.path}: no test-grid evaluation of its final agent with the study's settings")
     evaluation = {key: saved.get(key) for key in ("limit", "seed", "deterministic", "draws")}
     evaluation["metrics"] = saved["metrics"]
     if not study_evaluation(evaluation, eval_limit):
