@@ -85,21 +85,22 @@ def test_reduced_critic_count():
 
 
 @pytest.mark.parametrize(
-    "kwargs, word",
+    "kwargs, message",
     [
-        (dict(n_qubits=0, n_layers=1, input_dim=6), "n_qubits"),
-        (dict(n_qubits=2, n_layers=0, input_dim=6), "n_layers"),
-        (dict(n_qubits=2, n_layers=1, input_dim=0), "input_dim"),
-        (dict(n_qubits=2, n_layers=1, input_dim=6, input_scaling="tanh"), "input_scaling"),
+        (dict(n_qubits=0, n_layers=1, input_dim=6), "^n_qubits must be >= 1, got 0$"),
+        (dict(n_qubits=2, n_layers=0, input_dim=6), "^n_layers must be >= 1, got 0$"),
+        (dict(n_qubits=2, n_layers=1, input_dim=0), "^input_dim must be >= 1, got 0$"),
+        (dict(n_qubits=2, n_layers=1, input_dim=6, input_scaling="tanh"), "^input_scaling must be one of .*'tanh'$"),
     ],
 )
-def test_invalid_sizes(kwargs, word):
-    with pytest.raises(ValueError, match=word):
+def test_invalid_sizes(kwargs, message):
+    """The error names the setting exactly as the caller spelled it, and what is accepted."""
+    with pytest.raises(ValueError, match=message):
         qnav.QIDEP(**kwargs)
 
 
 def test_non_integer_size_is_type_error():
-    with pytest.raises(TypeError, match="n_qubits"):
+    with pytest.raises(TypeError, match="^n_qubits must be an int >= 1, got 2.0$"):
         qnav.QIDEP(2.0, 1, 6)
 
 

@@ -15,6 +15,7 @@ from qnav.backends.qpu_time import (
     MAX_JOB_SECONDS,
     circuit_report,
     circuits_per_job,
+    pack_jobs,
     qpu_seconds,
     split_jobs,
 )
@@ -92,6 +93,21 @@ def test_physical_qubits_are_the_aer_device_engines():
     assert physical == engine.layout(c) and physical != [0, 1, 2]
 
 
+def test_a_best_layout_report_costs_the_qubits_the_search_places_the_circuit_on():
+    """FakeManilaV2 edited so that only qubits 3 and 4 (and their coupler) are well calibrated: under
+    ``layout="best"`` the report is of the circuit on 3 and 4, at their edited readout error; the default
+    layout leaves it on 0 and 1, at the bad one, with a larger expected error."""
+    from test_layout import BAD_RO, GOOD_RO, edited_manila
+
+    snap, c = edited_manila({3, 4}), qnav.QIDEP(2, 1, 6)
+    best, default = circuit_report(c, snap, layout="best"), circuit_report(c, snap)
+    assert {cal.physical for cal in best.qubits} == {3, 4}
+    assert [cal.readout_error for cal in best.qubits] == pytest.approx([GOOD_RO, GOOD_RO], rel=1e-12)
+    assert {cal.physical for cal in default.qubits} == {0, 1}
+    assert [cal.readout_error for cal in default.qubits] == pytest.approx([BAD_RO, BAD_RO], rel=1e-12)
+    assert best.expected_error < default.expected_error
+
+
 def test_jobs_split_at_the_execution_and_time_limits():
     assert MAX_EXECUTIONS_PER_JOB == 10_000_000 and MAX_JOB_SECONDS == 10_800
     t = 256e-6
@@ -103,6 +119,18 @@ def test_jobs_split_at_the_execution_and_time_limits():
     assert jobs == 3 and seconds == pytest.approx(3 * JOB_OVERHEAD_SECONDS + 10_520 * 1000 * t)
     with pytest.raises(ValueError, match="fewer shots"):
         circuits_per_job(20_000_000, 1e-4)
+
+
+def test_one_call_is_packed_into_jobs_in_order_at_both_limits():
+    """By hand. 1000 shots at 256 us: 10,000 circuits reach the 10 million executions, so 15,000 rows of
+    one circuit and 20 of another make a full job and a second holding the rest of the first, then the
+    second circuit. At 10 ms (10 s a circuit) 1000 rows fill 10,000 s of the 10,798 s a job has after
+    its overhead; the next circuit, at 1 ms (1 s a circuit), fills the 798 s left, and the rest goes on."""
+    assert JOB_OVERHEAD_SECONDS == 2.0
+    assert pack_jobs([15_000, 20], [256e-6, 256e-6], 1000) == [[(0, 0, 10_000)], [(0, 10_000, 15_000), (1, 0, 20)]]
+    assert pack_jobs([1000, 1000], [0.01, 0.001], 1000) == [[(0, 0, 1000), (1, 0, 798)], [(1, 798, 1000)]]
+    with pytest.raises(ValueError, match="^shots must be a positive integer, got 0$"):
+        pack_jobs([1], [256e-6], 0)
 
 
 def test_budget_of_a_tiny_case_by_hand(manila):

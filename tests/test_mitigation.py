@@ -316,7 +316,7 @@ def test_readout_inverse_equals_mthree():
         ({"mitigation": "zne", "zne_scales": (1, 3, 23)}, r"in \[1, 21\]"),
         ({"mitigation": "zne", "zne_scales": (3,)}, "at least 2 distinct"),
         ({"mitigation": "zne", "zne_scales": "135"}, "sequence of odd integers"),
-        ({"mitigation": "zne", "zne_order": 3}, "order"),
+        ({"mitigation": "zne", "zne_order": 3}, r"zne order must be an integer in \[1, 2\] for 3 scales"),
         ({"mitigation": "readout", "zne_scales": (1, 3)}, "apply to mitigation 'zne' only"),
         ({"mitigation": "readout+readout"}, "given twice"),
         ({"mitigation": "readout", "readout": "magic"}, "unknown readout source"),
@@ -360,6 +360,7 @@ def test_readout_mitigation_of_the_readout_error_model(engine):
     assert _error(noisy, c, x, w) > 0.05
     b = mitigate(noisy, "readout")
     assert b.readout.resolve(b) == "device" and _error(b, c, x, w) < 1e-9
+    assert ReadoutMitigation().resolve(b) == "device"  # the class's own default source is "auto" too
     assert b.mitigation_stats["calibration_circuits"] == 0
 
 

@@ -204,6 +204,44 @@ def test_rates_refuse_impossible_counts(args):
         st.wilson_interval(*args)
     with pytest.raises(ValueError, match="method"):
         st.exact_test(1, 2, 1, 2, "chi2")
+    for counts in ((*args, 1, 2), (1, 2, *args)):  # either group's impossible counts, named by the test
+        with pytest.raises(ValueError, match="^exact_test: "):
+            st.exact_test(*counts)
+
+
+def test_wilson_interval_at_another_level_against_scipy():
+    """At 90 %: the bounds of scipy's Wilson interval (``binomtest(...).proportion_ci``), and the level
+    and the number of runs carried on."""
+    for k, n in [(0, 5), (3, 10), (13, 40), (20, 20)]:
+        got = st.wilson_interval(k, n, level=0.9)
+        ref = scipy.stats.binomtest(k, n).proportion_ci(confidence_level=0.9, method="wilson")
+        assert (got.low, got.high) == pytest.approx((ref.low, ref.high), abs=1e-12)
+        assert (got.n, got.level) == (n, 0.9)
+
+
+def test_aggregate_interval_carries_the_finite_run_count_and_the_level():
+    """Six scores, one NaN: five runs; the level asked for, not the default."""
+    got = st.aggregate_interval([3.0, 1.0, math.nan, 4.0, 1.0, 5.0], "mean", reps=200, level=0.9)
+    assert (got.n, got.level) == (5, 0.9)
+    assert got.estimate == pytest.approx(14.0 / 5)
+
+
+def test_mean_interval_of_two_runs_is_the_cauchy_quantile():
+    """Two runs already give an interval: t with one degree of freedom is the Cauchy distribution, whose
+    quantile is ``tan(pi (p - 1/2))``; for 1 and 3 the mean is 2 and ``sd / sqrt(n)`` is 1."""
+    got = st.mean_interval([1.0, 3.0])
+    half = math.tan(math.pi * 0.475)  # 12.706...
+    assert (got.estimate, got.n) == (2.0, 2)
+    assert (got.low, got.high) == pytest.approx((2.0 - half, 2.0 + half), rel=1e-12)
+
+
+def test_paired_scores_are_flattened_alike():
+    """Scores given as a column (one row per seed, as a column of a seeds-by-metrics table) pair seed by
+    seed as a flat list does: the differences by hand are 0.8, 0.6, -0.2, 1.1."""
+    a, b = [1.0, 2.5, 0.7, 3.1], [0.2, 1.9, 0.9, 2.0]
+    for x, y in ((np.array(a)[:, None], b), (a, np.array(b)[:, None])):
+        got = st.paired_difference(x, y)
+        assert (got.estimate, got.n) == (pytest.approx(2.3 / 4), 4)
 
 
 def test_an_interval_is_written_with_its_level_and_its_seeds():
