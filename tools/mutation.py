@@ -79,6 +79,12 @@ SCOPE = (
     "qnav.rollout.x_replay_actions__*",
 )
 
+# Each mutmut process (and every test run it forks) may allocate at most this much: a mutant that loops
+# forever appending (``pack_jobs`` with ``start -= fit``) took 22 GB of a shared 24 GB machine before the
+# kernel killed it (mutmut calls that a segfault). Capped, it stops growing and mutmut's CPU-time limit
+# ends it: a timeout, which counts as killed. mutmut's clean run of every selected test passes under it.
+MEMORY_CAP_BYTES = 8 * 2**30
+
 BOOTSTRAP = "qnav.noise._checks.*"  # a handful of mutants, to make mutmut generate the others on a fresh start
 
 # mutmut's exit codes (mutmut.stats.status_by_exit_code); anything else is "suspicious"
@@ -128,7 +134,13 @@ def _mutmut(max_children: int, names) -> int:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env.setdefault("OMP_NUM_THREADS", "1")  # forked workers: one thread each (and no fork inside a thread pool)
     command = ["nice", "-n", "10", *mutmut_command(), "run", "--max-children", str(max_children), *names]
-    return subprocess.call(command, cwd=ROOT, env=env)
+    return subprocess.call(command, cwd=ROOT, env=env, preexec_fn=_cap_memory)
+
+
+def _cap_memory() -> None:
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_DATA, (MEMORY_CAP_BYTES, MEMORY_CAP_BYTES))
 
 
 def run(max_children: int, k: int | None, seed: int) -> int:
