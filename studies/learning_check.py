@@ -17,7 +17,8 @@ criterion rate over its seeds comes with its Wilson 95 % interval.
 Presets (``--preset``): ``smoke`` (tests), ``quick`` and ``paper`` (the three models on the learning
 check's recipe, :data:`VARIANTS`); ``candidates`` (NavA2C, 10 seeds, one variant per candidate recipe:
 PPO, PPO + shaping, A2C + shaping, :data:`CANDIDATES`); ``screen`` (the candidates' first 3000 episodes
-on 10 seeds, in the same run folders, so ``candidates`` continues them); ``rate`` (the chosen recipe
+on 10 seeds, in the same run folders, so ``candidates`` continues them; the screen's results go to
+``screen/`` in that folder); ``rate`` (the chosen recipe
 on 20 seeds, NavA2C and Nav-Q) and ``rate-noisy`` (the noisy Nav-Q on the same seeds); ``finetune``
 (``--init-from yielding``: behaviour cloning on the scripted yielding driver, then 2000 episodes of A2C
 or PPO; the pretrained agent, ``checkpoints/episode_000000.pt``, is evaluated beside the final one).
@@ -142,7 +143,8 @@ PRESET_VARIANTS = {
     "rate-noisy": RATE_NOISY_VARIANTS,
     "finetune": FINETUNE_VARIANTS,
 }
-# the screen's runs live in the candidates' folder: the candidates continue them to 10,000 episodes
+# the screen's runs live in the candidates' folder: the candidates continue them to 10,000 episodes; its
+# results (summary, tables, figures, agents) go to the subfolder ``screen/`` there, beside the candidates'
 PRESET_FOLDERS = {"screen": "candidates"}
 AGENT_SEEDS = 3  # final agents copied per variant
 
@@ -447,7 +449,7 @@ def train_runs(variants: list[Variant], preset: Preset, out: Path, args) -> None
     execute(jobs, executor=args.executor, workers=args.workers, address=args.address, progress=not args.no_progress)
 
 
-def finished_result(variants: list[Variant], preset: Preset, out: Path) -> tuple[StudyResult, dict]:
+def finished_result(variants: list[Variant], preset: Preset, out: Path, results: Path) -> tuple[StudyResult, dict]:
     """The study's curves and run tables (``runs.csv``, ``variants.csv``) over the finished runs only, and
     each variant's finished seeds."""
     curves, runs, table, kept, seeds = {}, [], [], [], {}
@@ -461,8 +463,8 @@ def finished_result(variants: list[Variant], preset: Preset, out: Path) -> tuple
         runs += part.runs
         table += part.table
         kept.append(variant)
-    write_csv(out / "runs.csv", runs)
-    write_csv(out / "variants.csv", table)  # the shared per-variant table; summary.csv is per run
+    write_csv(results / "runs.csv", runs)
+    write_csv(results / "variants.csv", table)  # the shared per-variant table; summary.csv is per run
     return StudyResult(out, kept, curves, runs, table), seeds
 
 
@@ -490,7 +492,9 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     # greedy evaluations and agent copies read each run's directory: no summaries from records
     if not getattr(args, "summary_only", False):
         train_runs([v for v in variants if v.name in chosen], preset, out, args)
-    result, finished = finished_result(variants, preset, out)
+    results = out / args.preset if args.preset in PRESET_FOLDERS else out  # where this preset's results go
+    results.mkdir(parents=True, exist_ok=True)
+    result, finished = finished_result(variants, preset, out, results)
     if not result.variants:
         raise ValueError(f"no run of preset {args.preset!r} has finished in {out}; train some first")
     for key, label in (("return", "return"), ("goal", "goal rate"), ("collision", "collision rate")):
@@ -498,7 +502,7 @@ def learning_check(preset: Preset, out: Path, args) -> str:
             result,
             key,
             preset.window,
-            out / f"{key}_vs_episodes.png",
+            results / f"{key}_vs_episodes.png",
             f"{label} (smoothed)",
             f"Learning check: {label} of the training episodes, window {preset.window}",
         )
@@ -511,9 +515,9 @@ def learning_check(preset: Preset, out: Path, args) -> str:
             test = greedy_evaluation(run_dir, "test", preset.eval_limit)
             rows.append(row_from(variant.name, seed, preset.episodes, train, test, algo))
             if seed in preset.seeds[:AGENT_SEEDS]:
-                copy_agent(run_dir, out / "agents" / f"{slug(variant.name)}-seed{seed}")
+                copy_agent(run_dir, results / "agents" / f"{slug(variant.name)}-seed{seed}")
             if variant.config.get("init_from") == "yielding":  # the pretrained agent, before RL
-                folder = out / "agents" / f"{slug(variant.name)}-seed{seed}-pretrained"
+                folder = results / "agents" / f"{slug(variant.name)}-seed{seed}-pretrained"
                 copy_snapshot_agent(run_dir, 0, folder)
                 before = [
                     greedy_evaluation(folder, g, lim)
@@ -522,12 +526,12 @@ def learning_check(preset: Preset, out: Path, args) -> str:
                 pretrained_rows.append(row_from(f"{variant.name} (pretrained)", seed, 0, *before, algo))
     references = reference_rows(preset)
     rows = rows + pretrained_rows
-    with open(out / "summary.csv", "w", newline="") as f:
+    with open(results / "summary.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=[*COLUMNS, "criterion"])
         writer.writeheader()
         for r in rows + references:
             writer.writerow({**r, "criterion": "reference" if r["seed"] == "-" else meets(r)})
-    plot_final(rows + references, out / "final_agents.png")
+    plot_final(rows + references, results / "final_agents.png")
     planned = {v.name: len(preset.seeds) for v in variants}
     planned |= {f"{v.name} (pretrained)": len(preset.seeds) for v in variants if v.config.get("init_from")}
     n_train = "all" if train_limit(preset) is None else f"an even spread of {train_limit(preset)}"
@@ -603,7 +607,7 @@ def learning_check(preset: Preset, out: Path, args) -> str:
         "![collision rate](collision_vs_episodes.png)",
         "![return](return_vs_episodes.png)",
     ]
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    (results / "summary.md").write_text("\n".join(lines) + "\n")
     return "\n".join(table)
 
 

@@ -470,9 +470,10 @@ def test_a_saved_evaluation_is_not_reused_once_the_run_is_extended(tmp_path, sho
     module.greedy_evaluation(run, "test", 2)
     short = RunDir(run).agent_sha256()
     for deterministic in (False, True):
-        assert json.loads(RunDir(run).eval_path("test", deterministic=deterministic, limit=2).read_text())[
-            "agent_sha256"
-        ] == short
+        assert (
+            json.loads(RunDir(run).eval_path("test", deterministic=deterministic, limit=2).read_text())["agent_sha256"]
+            == short
+        )
     execute_run(str(run), {**config.to_dict(), "episodes": 3}, 2)  # the study's extension
     longer = RunDir(run).agent_sha256()
     assert longer != short and RunDir(run).read_checkpoint(RunDir(run).final_path)["episode"] == 3
@@ -750,3 +751,20 @@ def test_learning_check_variant_trains_only_the_named_variants(tmp_path, monkeyp
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "'NavA2C'" in err and "NavA2C PPO + shaping" in err, err
     assert trained == [["NavA2C PPO", "NavA2C A2C + shaping"]]
+
+
+def test_learning_check_screen_writes_its_results_beside_the_candidates(tmp_path, monkeypatch):
+    # the screen trains the candidates' first 3000 episodes in their run folders; its summary must not
+    # overwrite the candidates' (10,000 episodes) at the folder's root
+    module = _load("learning_check")
+    seen = []
+    monkeypatch.setattr(module, "train_runs", lambda *args: None)
+
+    def finished(variants, preset, out, results):
+        seen.append((out, results))
+        return module.StudyResult(out, [], {}, [], []), {}
+
+    monkeypatch.setattr(module, "finished_result", finished)
+    for preset in ("screen", "candidates"):
+        assert module.main(["--preset", preset, "--out", str(tmp_path), "--no-progress"]) == 2  # nothing finished
+    assert seen == [(tmp_path, tmp_path / "screen"), (tmp_path, tmp_path)]
