@@ -2,6 +2,7 @@
 
     python tools/mutation.py run [--sample K] [--max-children N]   # mutate and test; resumable
     python tools/mutation.py report [--sample K] [--csv PATH]      # the score, and every survivor
+    (both take --seed S, and --exclude-seed S0 for a fresh sample disjoint from seed S0's)
 
 mutmut's settings are in ``pyproject.toml`` (``[tool.mutmut]``): the files it mutates (``only_mutate``),
 the tests it may run (``pytest_add_cli_args_test_selection``) and the plugin that pre-imports the heavy
@@ -112,14 +113,22 @@ def mutmut_command() -> list[str]:
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "mutmut"]
 
 
-def sample_of(names, k: int | None, seed: int) -> list[str]:
+def sample_of(names, k: int | None, seed: int, exclude_seeds=()) -> list[str]:
     """A seeded random ``k`` of ``names`` (all of them when ``k`` is None), in name order.
 
     The ``k`` names whose keyed hash (BLAKE2b of the seed and the name) is smallest: a uniform random
     sample that stays the same when mutants are added or removed elsewhere (a code change), and the
     sample of ``k`` is the first ``k`` of every larger one (a run stopped early leaves a smaller sample
-    whole)."""
+    whole).
+
+    Samples of different seeds are independent, so they overlap (two samples of 100 of some 4,800 share
+    about 2): ``exclude_seeds`` leaves out the sample of ``k`` of each of those seeds first, which gives a
+    uniform random ``k`` of the mutants they did not sample (an unbiased score of a suite whose gaps were
+    closed for an earlier sample)."""
     names = sorted(names)
+    if exclude_seeds and k is not None:
+        excluded = {n for s in exclude_seeds for n in sample_of(names, k, s)}
+        names = [n for n in names if n not in excluded]
     if k is None or k >= len(names):
         return names
 
@@ -143,27 +152,29 @@ def _cap_memory() -> None:
     resource.setrlimit(resource.RLIMIT_DATA, (MEMORY_CAP_BYTES, MEMORY_CAP_BYTES))
 
 
-def run(max_children: int, k: int | None, seed: int) -> int:
+def run(max_children: int, k: int | None, seed: int, exclude_seeds=()) -> int:
     if not (MUTANTS.exists() and results()):
         code = _mutmut(max_children, [BOOTSTRAP])
         if code != 0 or not results():
             return code or 1
     known = results()
-    names = [n for n in sample_of(known, k, seed) if known[n] == "not checked"]
+    names = [n for n in sample_of(known, k, seed, exclude_seeds) if known[n] == "not checked"]
     if not names:
         print("every mutant asked for has a result: `report` shows them (delete mutants/ to start again)")
         return 0
     return _mutmut(max_children, names)
 
 
-def report(csv_path: Path | None, k: int | None, seed: int) -> int:
+def report(csv_path: Path | None, k: int | None, seed: int, exclude_seeds=()) -> int:
     known = results()
     if not known:
         print("no results under mutants/: run `python tools/mutation.py run` first")
         return 1
-    found = {n: known[n] for n in sample_of(known, k, seed)}
+    found = {n: known[n] for n in sample_of(known, k, seed, exclude_seeds)}
     counts = Counter(found.values())
     what = f"a sample of {len(found)} (seed {seed}) of the {len(known)}" if k is not None else f"{len(found)}"
+    if exclude_seeds and k is not None:
+        what += f" less the samples of {k} of seeds {', '.join(map(str, exclude_seeds))}"
     print(f"{what} mutants in the scope: " + ", ".join(f"{n} {s}" for s, n in counts.most_common()))
     decided = counts["killed"] + counts["timeout"] + counts["survived"]
     if decided:
@@ -196,14 +207,26 @@ def main(argv=None) -> int:
     for p in (p_run, p_report):
         p.add_argument("--sample", type=int, default=None, metavar="K", help="a seeded random K of the mutants")
         p.add_argument("--seed", type=int, default=0, help="the sample's seed (default 0)")
+        p.add_argument(
+            "--exclude-seed",
+            type=int,
+            action="append",
+            default=[],
+            metavar="SEED",
+            help="leave out the sample of the same K at this seed (repeatable): a fresh sample, disjoint from it",
+        )
     args = parser.parse_args(argv)
     if args.sample is not None and args.sample < 1:
         parser.error(f"--sample must be >= 1, got {args.sample}")
+    if args.exclude_seed and args.sample is None:
+        parser.error("--exclude-seed needs --sample")
+    if args.seed in args.exclude_seed:
+        parser.error(f"--exclude-seed {args.seed} is the sample's own --seed")
     if args.command == "run":
         if args.max_children < 1:
             parser.error(f"--max-children must be >= 1, got {args.max_children}")
-        return run(args.max_children, args.sample, args.seed)
-    return report(args.csv, args.sample, args.seed)
+        return run(args.max_children, args.sample, args.seed, args.exclude_seed)
+    return report(args.csv, args.sample, args.seed, args.exclude_seed)
 
 
 if __name__ == "__main__":
