@@ -58,6 +58,7 @@ def test_calibration_comes_from_the_snapshot_tables(manila):
     (cx,) = r.two_qubit_gates
     assert cx["gate"] == "cx" and r.ops["cx"] == 1
     assert cx["error"] == pytest.approx(props.gate_error("cx", cx["qubits"]))
+    assert cx["seconds"] == pytest.approx(props.gate_length("cx", cx["qubits"]))
 
 
 @pytest.mark.parametrize("device, qubits", [("FakeManilaV2", 2), ("FakeLimaV2", 3)])

@@ -275,6 +275,17 @@ def test_readout_mitigation_recovers_noiseless_values(source):
     assert b.stats.circuits == 10 + calibration
 
 
+def test_readout_correction_keeps_the_dtype_of_its_input():
+    """``Backend.execute`` returns the dtype of its angles, so the correction of a float32 batch is float32:
+    ``(z - (p10 - p01)) / (1 - p01 - p10)`` per wire, by hand."""
+    z = torch.tensor([[0.5, -0.25], [1.0, 0.0], [-1.0, 0.75]], dtype=torch.float64)
+    by_hand = (z.numpy() - (P10 - P01)) / (1 - P01 - P10)
+    for dtype, tol in ((torch.float32, 1e-6), (torch.float64, 1e-15)):
+        got = ReadoutMitigation((P01, P10)).correct(_readout_backend(), qnav.QIDEP(2, 1, 6), z.to(dtype))
+        assert got.dtype == dtype
+        np.testing.assert_allclose(got.double().numpy(), by_hand, rtol=tol, atol=tol)
+
+
 def test_readout_calibration_shots_are_counted():
     c, x, w = _problem(batch=4)
     b = mitigate(_readout_backend(shots=20_000), "readout", readout="calibrate")

@@ -18,7 +18,7 @@ def _one_qubit_rx(t):
 
 
 @pytest.mark.parametrize("t", [0.0, 0.7, 2.5])
-@pytest.mark.parametrize("p1", [0.001, 0.05, 0.3])
+@pytest.mark.parametrize("p1", [0.001, 0.05, 0.3, 4 / 3])  # 4/3: the top of Qiskit's range (Bloch vector -1/3)
 def test_depolarizing_one_qubit_formula(t, p1):
     # Every gate is followed by the channel, which shrinks the Bloch vector by (1 - lam); the
     # Z-axis rotations and RY(0) commute with it, so after the 5 gates <Z> = (1 - p1)^5 cos t.
@@ -45,12 +45,12 @@ def test_depolarizing_matches_density_matrix(size):
     assert np.abs(got - clean).max() > 0.01  # noise is not a silent no-op
 
 
-def test_two_qubit_depolarizing_hits_cz():
+@pytest.mark.parametrize("p2", [0.2, 16 / 15])  # 16/15: the top of Qiskit's two-qubit range
+def test_two_qubit_depolarizing_hits_cz(p2):
     # p1 = 0 isolates the CZ channel: the only noise is after the CZ.
     c = qnav.QIDEP(2, 1, 6, input_scaling=None)
     x = torch.tensor([[0.3, 0.0, 0.0, 1.1, 0.0, 0.0]], dtype=torch.float64)
     w = torch.zeros(c.weight_shape, dtype=torch.float64)
-    p2 = 0.2
     z = qnav.make_backend("depolarizing", p1=0.0, p2=p2).expvals(c, x, w)[0].numpy()
     # CZ commutes with Z_j; the 2-qubit channel scales every non-identity Pauli term by (1 - p2).
     np.testing.assert_allclose(z, (1 - p2) * np.cos([0.3, 1.1]), atol=1e-12)
@@ -258,6 +258,16 @@ def test_thermal_relaxation_is_amplitude_then_phase_damping():
     torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
 
 
+def test_t2_of_twice_t1_is_relaxation_without_pure_dephasing():
+    """T2 = 2 T1 is the physical limit, allowed: lambda = 1 - exp(t / T1 - 2 t / T2) = 0, amplitude damping only."""
+    t1, t = 50e-6, (1e-6, 4e-6)
+    thermal = qnav.noise.ThermalRelaxation(t1, 2 * t1, t)
+    assert thermal.damping(1) == (pytest.approx(1 - math.exp(-1e-6 / t1)), 0.0)
+    assert thermal.damping(2) == (pytest.approx(1 - math.exp(-4e-6 / t1)), 0.0)
+    with pytest.raises(ValueError, match="t2 must be <= 2 t1"):
+        qnav.noise.ThermalRelaxation(t1, 2 * t1 * (1 + 1e-9), t)
+
+
 def test_default_gate_times_are_fake_manilas_calibration():
     """``GATE_TIMES`` against the snapshot it cites (FakeManilaV2's target: ``sx`` and ``cx`` on qubits
     (0, 1)), and the per-gate damping they give at T1 = T2 = 100 us, by hand."""
@@ -332,6 +342,7 @@ def test_config_records_every_modifier():
         "depolarizing",
         shots=10,
         gate_error=0.01,
+        gate_error_targets="all",
         readout_error=(0.01, 0.02),
         amplitude_damping=3e-4,
         phase_damping=1e-3,
@@ -340,6 +351,9 @@ def test_config_records_every_modifier():
         seed=3,
     )
     cfg = b.config()
+    # every option a noise part declares (each a `qnav train` flag) is recorded under its own name
+    assert {o.name for part in qnav.noise.Noise.PARTS for o in part.OPTIONS} <= set(cfg)
+    assert cfg["gate_error_targets"] == "all"
     assert cfg["t1"] == 1e-4 and cfg["t2"] == 1.5e-4 and cfg["gate_times"] == list(qnav.noise.GATE_TIMES)
     assert cfg["amplitude_damping"] == 3e-4 and cfg["phase_damping"] == 1e-3 and cfg["readout_error"] == [0.01, 0.02]
     assert cfg["shots"] == 10 and cfg["gate_error"] == 0.01 and cfg["p2"] == 0.01

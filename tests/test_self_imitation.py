@@ -119,8 +119,11 @@ def test_a_kept_episode_plays_again_exactly_from_its_seed_and_actions(short_conf
     again = replay_actions(make_env(config), scene, 11, played.actions.tolist())
     assert torch.equal(again.grids, played.grids) and torch.equal(again.scalars, played.scalars)
     assert torch.equal(again.rewards, played.rewards) and again.info["goal_reached"] == played.info["goal_reached"]
-    with pytest.raises(ValueError, match="ended at step"):
+    n = len(played.actions)
+    with pytest.raises(ValueError, match=rf"ended at step {n - 1} of {n - 1}$"):  # goes on after its last action
         replay_actions(env, scene, 11, played.actions.tolist()[:-1])
+    with pytest.raises(ValueError, match=rf"ended at step {n} of {n + 1}$"):  # ends before its last action
+        replay_actions(env, scene, 11, played.actions.tolist() + [0])
 
 
 # What the rollout decides: equal bit for bit when two runs play with the same weights.

@@ -22,6 +22,13 @@ def test_probability_of_improvement_counts_pairs():
     assert got.low <= got.estimate <= got.high
 
 
+def test_probability_of_improvement_of_one_run_has_its_point_and_no_interval():
+    # one run of x: the share of y's runs it beats (a tie counts 1/2); no bootstrap interval
+    for y, share in (([1.0, 1.5], 1.0), ([3.0, 2.0], 0.25), ([4.0], 0.0)):
+        got = st.probability_of_improvement([2.0], y)
+        assert got.estimate == share and math.isnan(got.low) and math.isnan(got.high) and got.n == 1
+
+
 def test_bootstrap_interval_of_the_mean_matches_the_normal_interval():
     # For many runs the percentile bootstrap of the mean approaches mean +- 1.96 s / sqrt(n).
     v = np.random.default_rng(1).normal(2.0, 1.0, 400)

@@ -172,9 +172,8 @@ def report(csv_path: Path | None, k: int | None, seed: int, exclude_seeds=()) ->
         return 1
     found = {n: known[n] for n in sample_of(known, k, seed, exclude_seeds)}
     counts = Counter(found.values())
-    what = f"a sample of {len(found)} (seed {seed}) of the {len(known)}" if k is not None else f"{len(found)}"
-    if exclude_seeds and k is not None:
-        what += f" less the samples of {k} of seeds {', '.join(map(str, exclude_seeds))}"
+    disjoint = f", disjoint from seed {', '.join(map(str, exclude_seeds))}'s" if exclude_seeds else ""
+    what = f"a sample of {len(found)} (seed {seed}{disjoint}) of the {len(known)}" if k is not None else f"{len(found)}"
     print(f"{what} mutants in the scope: " + ", ".join(f"{n} {s}" for s, n in counts.most_common()))
     decided = counts["killed"] + counts["timeout"] + counts["survived"]
     if decided:
