@@ -87,18 +87,19 @@ def hardware_diff_methods(shots: int = 1000) -> tuple[str, ...]:
 
 
 def counting_config(
-    qubits,
-    layers,
-    latent_dim,
-    shots,
-    diff_method,
-    mitigation,
-    zne_scales,
-    algo,
-    num_envs,
-    steps,
-    ppo_epochs,
-    ppo_minibatches,
+    *,
+    diff_method: str,
+    steps: int,
+    shots: int,
+    qubits: int,
+    layers: int,
+    latent_dim: int,
+    mitigation: str = "none",
+    zne_scales: str = "1,3,5",
+    num_envs: int = 1,
+    algo: str = "a2c",
+    ppo_epochs: int = 4,
+    ppo_minibatches: int = 4,
 ):
     """The ``TrainConfig`` of the budget's counting update: shots backend, ``steps``-decision episodes, no
     critic diagnostics (the noiseless twin runs on its own simulator, never on the QPU); PPO's settings
@@ -122,23 +123,7 @@ def counting_config(
     )
 
 
-def _training_update(
-    diff_method,
-    *,
-    steps: int,
-    shots: int,
-    qubits: int,
-    layers: int,
-    latent_dim: int,
-    mitigation: str = "none",
-    zne_scales: str = "1,3,5",
-    device=None,
-    num_envs: int = 1,
-    layout: str = "default",
-    algo: str = "a2c",
-    ppo_epochs: int = 4,
-    ppo_minibatches: int = 4,
-):
+def _training_update(diff_method, *, steps: int, device=None, layout: str = "default", **settings):
     """A function running the trainer's own update (:func:`qnav.a2c.update`, or :func:`qnav.ppo.update` for
     ``algo="ppo"``: every epoch's minibatch calls and the old-policy pass, without early stopping) on
     ``num_envs`` ``steps``-decision dummy episodes (one update, as ``--num-envs`` runs it) on a counting
@@ -151,30 +136,20 @@ def _training_update(
     from .trainer import ALGORITHMS, TrainState
 
     check_positive_int("steps", steps)
-    config = counting_config(
-        qubits,
-        layers,
-        latent_dim,
-        shots,
-        diff_method,
-        mitigation,
-        zne_scales,
-        algo,
-        num_envs,
-        steps,
-        ppo_epochs,
-        ppo_minibatches,
-    ).validate(memory=False)  # TrainConfig's own rules and bounds; a counting engine simulates no state:
+    # ``settings``: the rest of counting_config's (shots, qubits, layers, latent_dim, mitigation, ...)
+    config = counting_config(diff_method=diff_method, steps=steps, **settings).validate(
+        memory=False
+    )  # TrainConfig's own rules and bounds; a counting engine simulates no state:
     config._check_memory(simulated=False)  # its memory is the angles, the replay's encoder and the weights
     env = make_env(config)
     with warnings.catch_warnings():
         # mitigation on a backend without noise warns (it only costs circuits): here that is the point
         warnings.filterwarnings("ignore", message=".*(no gate noise|no readout error).*", category=UserWarning)
         state = TrainState.start(config, env)  # leaves torch's global generator alone
-        backend = counting_backend(shots, device, layout)
-        scales = parse_scales(zne_scales) if "zne" in mitigation else None
+        backend = counting_backend(config.shots, device, layout)
+        scales = parse_scales(config.zne_scales) if "zne" in config.mitigation else None
         # readout on a QPU: calibration circuits (the runtime engine has no readout model to read)
-        state.agent.critic.backend = mitigate(backend, mitigation, zne_scales=scales, readout="calibrate")
+        state.agent.critic.backend = mitigate(backend, config.mitigation, zne_scales=scales, readout="calibrate")
     env.close()
     spaces = env.observation_space
     # dummy episodes of `steps` decisions: what the update runs depends on their lengths only
@@ -186,8 +161,9 @@ def _training_update(
         {"goal_reached": False, "collision": False},
         False,
     )
-    batch = Batch(0, [episode] * num_envs, [0] * num_envs, [(0.0, 0.0)] * num_envs, [0] * num_envs)
-    step = ALGORITHMS[algo].update
+    n = config.num_envs
+    batch = Batch(0, [episode] * n, [0] * n, [(0.0, 0.0)] * n, [0] * n)
+    step = ALGORITHMS[config.algo].update
     return (lambda: step(batch, state)), state.agent.critic.backend
 
 
@@ -285,20 +261,17 @@ def budget(
     check_layout(layout)
     # every setting by TrainConfig's own rules and bounds (PPO's need algo "ppo"), and the memory the
     # counting update allocates, before anything is built
-    config = counting_config(
-        qubits,
-        layers,
-        latent_dim,
-        shots,
-        "parameter-shift",
-        mitigation,
-        zne_scales,
-        algo,
-        num_envs,
-        steps,
-        ppo_epochs,
-        ppo_minibatches,
+    common = dict(
+        steps=steps,
+        shots=shots,
+        qubits=qubits,
+        layers=layers,
+        latent_dim=latent_dim,
+        mitigation=mitigation,
+        zne_scales=zne_scales,
     )
+    ppo = dict(algo=algo, ppo_epochs=ppo_epochs, ppo_minibatches=ppo_minibatches)
+    config = counting_config(diff_method="parameter-shift", num_envs=num_envs, **common, **ppo)
     if algo != "ppo":
         TrainConfig(algo=algo, ppo_epochs=ppo_epochs, ppo_minibatches=ppo_minibatches)._check_algo()
     config.validate(memory=False)
@@ -321,19 +294,10 @@ def budget(
     keys = ("calls", "circuits", "shots", "executions", "jobs", "qpu_seconds")
     full, rest = divmod(episodes, num_envs)
     for method in diff_methods:
-        costs = dict(
-            steps=steps,
-            shots=shots,
-            qubits=qubits,
-            layers=layers,
-            latent_dim=latent_dim,
-            mitigation=mitigation,
-            zne_scales=zne_scales,
-            layout=layout,
-        )
+        costs = {**common, "layout": layout}
         if algo == "ppo":
             a2c_circuits = episode_costs(method, device, num_envs=num_envs, **costs)[0]["circuits"] / num_envs
-            costs.update(algo=algo, ppo_epochs=ppo_epochs, ppo_minibatches=ppo_minibatches)
+            costs.update(ppo)
         update, once = episode_costs(method, device, num_envs=num_envs, **costs)
         last = episode_costs(method, device, num_envs=rest, **costs)[0] if rest else dict.fromkeys(keys, 0)
         row = {"diff_method": method}
