@@ -109,6 +109,10 @@ SEED_LIMIT = 2**64
 NOISE_OPTIONS = tuple(o for o in Noise.options() if o.cli)
 
 
+# The schedule settings a resumed run may change, where the change leaves every played episode's learning rate
+# and entropy bonus as they were (TrainConfig.check_resume): a late decay added to a run continued from a snapshot.
+SCHEDULE_SETTINGS = ("lr_final", "lr_decay_start", "entropy_coef_final", "entropy_decay_start")
+
 # Settings that scale the update or the critic's values and gradients, so that a value of them can make
 # training diverge (the divergence message names those a run has changed): the step size and its clip, the
 # loss weights and return targets, PPO's epochs and clips, the shaping's scale, and the critic's noise (gate
@@ -222,7 +226,12 @@ class TrainConfig:
         "1,3,5", f"ZNE noise scale factors, distinct odd integers in [1, {MAX_SCALE}] (--mitigation zne)", quantum=True
     )
     # training (paper and authors' code)
-    episodes: int = setting(2500, "training episodes (the only setting --resume may change)", min=1, max=MAX_EPISODES)
+    episodes: int = setting(
+        2500,
+        "training episodes (--resume may change it, and a schedule after the episodes played)",
+        min=1,
+        max=MAX_EPISODES,
+    )
     seed: int = setting(0, "seed of every random stream", min=0, max=SEED_LIMIT - 1)
     lr: float = setting(
         3e-3,
@@ -642,16 +651,38 @@ class TrainConfig:
         episodes than the run already has."""
         a, b = saved.to_dict(), self.to_dict()
         for key in a:
-            if key != "episodes" and a[key] != b[key]:
-                raise ConfigError(
-                    key,
-                    f"cannot resume: the run was started with {key}={a[key]!r}, not {b[key]!r} (only episodes "
-                    "may change on resume); start a new run directory for other settings",
-                )
+            if key == "episodes" or a[key] == b[key]:
+                continue
+            if key in SCHEDULE_SETTINGS:
+                self._check_schedule_kept(saved, episodes_done, key)
+                continue
+            raise ConfigError(
+                key,
+                f"cannot resume: the run was started with {key}={a[key]!r}, not {b[key]!r} (only episodes, "
+                f"and the schedules where the run has not reached them, may change on resume); start a new run "
+                "directory for other settings",
+            )
         if self.episodes < episodes_done:
             raise ConfigError(
                 "episodes", f"episodes={self.episodes} is fewer than the {episodes_done} episodes this run already has"
             )
+
+    def _check_schedule_kept(self, saved: TrainConfig, episodes_done: int, key: str) -> None:
+        """A changed schedule setting is accepted only if the learning rate and the entropy bonus of every
+        episode the run has played stay what they were, to the bit: the continued run is then the run
+        that this config trains from its first episode (``qnav.rundir.RunDir.fork``)."""
+        for episode in range(episodes_done):
+            for name, now, then in (
+                ("learning rate", self.lr_at(episode), saved.lr_at(episode)),
+                ("entropy bonus", self.entropy_coef_at(episode), saved.entropy_coef_at(episode)),
+            ):
+                if now != then:
+                    raise ConfigError(
+                        key,
+                        f"cannot resume with {key}={getattr(self, key)!r}: it changes the {name} of episode "
+                        f"{episode} ({then!r} -> {now!r}), which the run has already played; a schedule may "
+                        f"change only after episode {episodes_done - 1}",
+                    )
 
     # -- schedule and serialisation ----------------------------------------------------
     def entropy_coef_at(self, episode: int) -> float:

@@ -52,6 +52,7 @@ from pathlib import Path
 
 import torch
 
+from .config import SCHEDULE_SETTINGS
 from .diagnostics import COLUMNS as DIAGNOSTIC_COLUMNS
 
 BASE_METRICS = (
@@ -449,8 +450,9 @@ class RunDir:
             raise RunDirError(f"{path} is not a qnav checkpoint (it lacks {', '.join(CHECKPOINT_KEYS)})")
         if self.exists():
             ours, theirs = normalised(self.read_config()), normalised(state["config"])
-            # Settings both know (a field added by a newer qnav is not a different run), episodes aside.
-            common = sorted((set(ours) & set(theirs)) - {"episodes"})
+            # Settings both know (a field added by a newer qnav is not a different run), episodes aside, and
+            # the schedules' later part, which a resumed run may change (TrainConfig.check_resume checks it).
+            common = sorted((set(ours) & set(theirs)) - {"episodes", *SCHEDULE_SETTINGS})
             key = next((k for k in common if ours[k] != theirs[k]), None)
             if key is not None:
                 raise ForeignCheckpoint(
@@ -499,6 +501,33 @@ class RunDir:
                 f"({self.CHECKPOINT}, {self.FINAL} and {self.SNAPSHOTS}/ are missing); start a new run directory"
             )
         return None
+
+    def fork(self, source, episode: int) -> None:
+        """Start this (new) run directory as the run in ``source`` was after ``episode`` episodes: its kept
+        snapshot of that episode (``checkpoints/episode_NNNNNN.pt``, digest checked) becomes ``checkpoint.pt``
+        here, with the ``metrics.csv`` rows it covers (checked against the snapshot's ``metrics_sha256``) and
+        the run's ``config.json``. ``qnav train --resume`` then continues it, with more episodes or a schedule
+        changed only after ``episode`` (:meth:`qnav.config.TrainConfig.check_resume`): the continued run is
+        the one that config trains from its first episode, and ``source`` is left as it was. TensorBoard
+        scalars start at ``episode``; the earlier ones stay in ``source``."""
+        source = source if isinstance(source, RunDir) else RunDir(source)
+        if self.exists() or self.metrics_path.exists():
+            raise RunDirError(f"{self.path} already holds a run; fork into a new directory")
+        path = source.snapshot_path(episode)
+        if not path.exists():
+            kept = sorted(int(p.stem.split("_")[1]) for p in source.snapshots.glob("episode_*.pt"))
+            raise RunDirError(f"{source.path} has no snapshot of episode {episode}; it keeps {kept or 'none'}")
+        state = source.read_checkpoint(path)
+        lines = source._metrics_bytes().splitlines(keepends=True)[: episode + 1]  # the header and its rows
+        self.path.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(self.metrics_path, b"".join(lines))
+        if state.get("metrics_sha256") is not None and self.metrics_digest(episode) != state["metrics_sha256"]:
+            self.metrics_path.unlink()
+            raise RunDirError(
+                f"{source.metrics_path}: rows 1-{episode} differ from those {path} was written after; not forked"
+            )
+        atomic_write_bytes(self.checkpoint_path, path.read_bytes())
+        self.write_config(source.read_config())
 
     def finish(self, episodes: int) -> None:
         """Make ``final.pt`` a readable copy of the last checkpoint once the run has all its

@@ -21,7 +21,9 @@ on 10 seeds, in the same run folders, so ``candidates`` continues them; the scre
 ``screen/`` in that folder); ``rate`` (the chosen recipe
 on 20 seeds, NavA2C and Nav-Q) and ``rate-noisy`` (the noisy Nav-Q on the same seeds); ``finetune``
 (``--init-from yielding``: behaviour cloning on the scripted yielding driver, then 2000 episodes of A2C
-or PPO; the pretrained agent, ``checkpoints/episode_000000.pt``, is evaluated beside the final one).
+or PPO; the pretrained agent, ``checkpoints/episode_000000.pt``, is evaluated beside the final one);
+``annealed`` (PPO with its learning rate annealed to 0 over the last fifth, :data:`ANNEALED`, 10 NavA2C seeds,
+each run a fork of the ``candidates`` PPO run of its seed at episode 8008, where the schedules part, :data:`FORKS`).
 Runs are trained seed by seed (every variant's seed 0 first), so a study cut short holds whole seeds;
 ``--summary-only`` summarises the finished runs without training the others.
 
@@ -32,7 +34,7 @@ study table: training curves aggregated per variant); ``runs.csv``; the figures;
 ``agents/<model>-seed<k>/`` with ``config.json`` and ``final.pt`` (the trained weights without the
 optimizer state; the first 3 seeds of each variant), which ``qnav eval DIR`` evaluates.
 
-    python studies/learning_check.py --preset {smoke,quick,paper,candidates,screen,rate,rate-noisy,finetune}
+    python studies/learning_check.py --preset {smoke,quick,paper,candidates,screen,rate,rate-noisy,finetune,annealed}
         [--seeds N] [--workers N] [--summary-only] [--variant NAME ...] [--out DIR]
 """
 
@@ -126,6 +128,15 @@ FINETUNE_VARIANTS = [
     *models({**TRAINING, **DEMONSTRATIONS}, " A2C from demonstrations", noisy=False),
     *models({**CANDIDATES["PPO"], **DEMONSTRATIONS}, " PPO from demonstrations", noisy=False),
 ]
+# The annealed recipe (eleventh round): PPO with its learning rate constant to episode 0.801 * 9999 = 8009, then
+# linear to 0 at the last (CleanRL's --anneal-lr, over the last fifth): the PPO candidates' greedy agents swung
+# across the criterion's bounds between snapshots 500 episodes apart (docs/learning-check.md#eleventh-round).
+# Its runs start as forks of the PPO candidates' runs at their episode-8008 snapshots (RunDir.fork): every episode
+# before has the same learning rate, so each continued fork is the candidate run as this schedule goes on.
+ANNEALED = {**CANDIDATES["PPO"], "lr_final": 0.0, "lr_decay_start": 0.801}
+ANNEALED_VARIANTS = [Variant("NavA2C PPO annealed", {**NAVA2C, **ANNEALED})]
+# preset: (the preset whose runs it forks, the variant there, the episode of the snapshot forked)
+FORKS = {"annealed": ("candidates", "NavA2C PPO", 8008)}
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=4, env={**ENV, "max_steps": 10}, checkpoint_every=2),
     "quick": Preset(episodes=10000, seeds=(0, 1, 2), window=100, eval_limit=414, env=ENV),
@@ -135,6 +146,7 @@ PRESETS = {
     "rate": Preset(episodes=10000, seeds=tuple(range(20)), window=100, eval_limit=414, env=ENV),
     "rate-noisy": Preset(episodes=10000, seeds=tuple(range(20)), window=100, eval_limit=414, env=ENV),
     "finetune": Preset(episodes=2000, seeds=(0, 1, 2), window=100, eval_limit=414, env=ENV),
+    "annealed": Preset(episodes=10000, seeds=tuple(range(10)), window=100, eval_limit=414, env=ENV),
 }
 PRESET_VARIANTS = {
     "candidates": CANDIDATE_VARIANTS,
@@ -142,6 +154,7 @@ PRESET_VARIANTS = {
     "rate": RATE_VARIANTS,
     "rate-noisy": RATE_NOISY_VARIANTS,
     "finetune": FINETUNE_VARIANTS,
+    "annealed": ANNEALED_VARIANTS,
 }
 # the screen's runs live in the candidates' folder: the candidates continue them to 10,000 episodes; its
 # results (summary, tables, figures, agents) go to the subfolder ``screen/`` there, beside the candidates'
@@ -439,11 +452,17 @@ def run_finished(out: Path, variant: Variant, preset: Preset, seed: int) -> bool
 
 def train_runs(variants: list[Variant], preset: Preset, out: Path, args) -> None:
     """Train (or resume, or extend) every run not finished, seed by seed: every variant's seed 0 first."""
+    from qnav.rundir import RunDir
+
     jobs = []
     for seed in preset.seeds:
         for variant in variants:
             config = study_config(variant, preset, seed)
             run_dir = run_dir_for(out, variant, seed)
+            if args.preset in FORKS and not RunDir(run_dir).exists():  # the run starts as a fork of another
+                folder, name, episode = FORKS[args.preset]
+                source = next(v for v in variants_for(folder) if v.name == name)
+                RunDir(run_dir).fork(run_dir_for(Path(out).parent / f"learning_check-{folder}", source, seed), episode)
             if not run_is_finished(run_dir, config, preset.eval_limit):
                 jobs.append((str(run_dir), config, preset.eval_limit, tuple(args.reuse or ())))
     execute(jobs, executor=args.executor, workers=args.workers, address=args.address, progress=not args.no_progress)

@@ -768,3 +768,22 @@ def test_learning_check_screen_writes_its_results_beside_the_candidates(tmp_path
     for preset in ("screen", "candidates"):
         assert module.main(["--preset", preset, "--out", str(tmp_path), "--no-progress"]) == 2  # nothing finished
     assert seen == [(tmp_path, tmp_path / "screen"), (tmp_path, tmp_path)]
+
+
+def test_the_annealed_preset_forks_where_its_schedule_leaves_the_ppo_candidates():
+    # its forks continue the PPO candidates' runs from their episode-8008 snapshots (RunDir.fork): the annealed
+    # learning rate must equal the constant one at every episode before, and differ soon after
+    from qnav.config import ConfigError, TrainConfig
+    from qnav.study import study_config
+
+    module = _load("learning_check")
+    folder, name, episode = module.FORKS["annealed"]
+    preset = module.PRESETS["annealed"]
+    source = next(v for v in module.variants_for(folder) if v.name == name)
+    (annealed,) = module.variants_for("annealed")
+    old = TrainConfig.from_dict(study_config(source, module.PRESETS[folder], 3))
+    new = TrainConfig.from_dict(study_config(annealed, preset, 3))
+    new.check_resume(old, episode)  # accepted
+    with pytest.raises(ConfigError, match="changes the learning rate of episode 8010"):
+        new.check_resume(old, episode + 16)
+    assert new.lr_at(episode + 16) < old.lr_at(episode + 16) and new.lr_at(preset.episodes - 1) == 0.0
