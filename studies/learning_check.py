@@ -117,17 +117,6 @@ CANDIDATES = {
     "A2C + shaping": {**TRAINING, "gae_lambda": 0.95, **SHAPING},
 }
 CANDIDATE_VARIANTS = [Variant(f"NavA2C {name}", {**NAVA2C, **recipe}) for name, recipe in CANDIDATES.items()]
-# the recipe the 20-seed rate runs use: the best candidate of the 10-seed screen (3000 episodes), PPO:
-# docs/learning-check.md#learning-to-yield-ninth-round-ppo-and-shaping-measured-as-a-rate
-RATE_RECIPE = CANDIDATES["PPO"]
-RATE_VARIANTS = models(RATE_RECIPE, noisy=False)
-RATE_NOISY_VARIANTS = [Variant("Nav-Q noisy", {**NAVQ, **NOISY, **RATE_RECIPE})]
-# a start from demonstrations, then 2000 episodes of A2C (TRAINING) or PPO
-DEMONSTRATIONS = {"init_from": "yielding"}
-FINETUNE_VARIANTS = [
-    *models({**TRAINING, **DEMONSTRATIONS}, " A2C from demonstrations", noisy=False),
-    *models({**CANDIDATES["PPO"], **DEMONSTRATIONS}, " PPO from demonstrations", noisy=False),
-]
 # The annealed recipe (eleventh round): PPO with its learning rate constant to episode 0.801 * 9999 = 8009, then
 # linear to 0 at the last (CleanRL's --anneal-lr, over the last fifth): the PPO candidates' greedy agents swung
 # across the criterion's bounds between snapshots 500 episodes apart (docs/learning-check.md#eleventh-round).
@@ -137,6 +126,17 @@ ANNEALED = {**CANDIDATES["PPO"], "lr_final": 0.0, "lr_decay_start": 0.801}
 ANNEALED_VARIANTS = [Variant("NavA2C PPO annealed", {**NAVA2C, **ANNEALED})]
 # preset: (the preset whose runs it forks, the variant there, the episode of the snapshot forked)
 FORKS = {"annealed": ("candidates", "NavA2C PPO", 8008)}
+# the recipe the 20-seed rate runs use: the best candidate of the 10-seed rounds, PPO annealed (9 of 10 NavA2C seeds
+# against PPO's 5 of 10 on the same seeds: docs/learning-check.md#eleventh-round)
+RATE_RECIPE = ANNEALED
+RATE_VARIANTS = models(RATE_RECIPE, noisy=False)
+RATE_NOISY_VARIANTS = [Variant("Nav-Q noisy", {**NAVQ, **NOISY, **RATE_RECIPE})]
+# a start from demonstrations, then 2000 episodes of A2C (TRAINING) or PPO
+DEMONSTRATIONS = {"init_from": "yielding"}
+FINETUNE_VARIANTS = [
+    *models({**TRAINING, **DEMONSTRATIONS}, " A2C from demonstrations", noisy=False),
+    *models({**CANDIDATES["PPO"], **DEMONSTRATIONS}, " PPO from demonstrations", noisy=False),
+]
 PRESETS = {
     "smoke": Preset(episodes=3, seeds=(0,), window=2, eval_limit=4, env={**ENV, "max_steps": 10}, checkpoint_every=2),
     "quick": Preset(episodes=10000, seeds=(0, 1, 2), window=100, eval_limit=414, env=ENV),

@@ -80,6 +80,7 @@ RECIPES = {
     "ppo": ("the learning check's candidate PPO", LC.CANDIDATES["PPO"]),
     "ppo-shaping": ("the learning check's candidate PPO + shaping", LC.CANDIDATES["PPO + shaping"]),
     "a2c-shaping": ("the learning check's candidate A2C + shaping", LC.CANDIDATES["A2C + shaping"]),
+    "ppo-annealed": ("the learning check's PPO, its learning rate annealed over the last fifth", LC.ANNEALED),
 }
 # THE switch: the recipe a new study folder trains on when --recipe is not given. A folder keeps the recipe
 # its first training call used (RECIPE_FILE), so its summary rebuilds however this line changes later.

@@ -130,7 +130,9 @@ def test_the_recipes_are_the_learning_checks():
         assert yn.recipe(name)["navq"] == {**lc.NAVQ, **lc.CANDIDATES[candidate]}, name
     assert yn.recipe("ppo-shaping")["navq"]["algo"] == "ppo" and yn.recipe("ppo-shaping")["navq"]["shaping"] == "ttc"
     assert yn.recipe("a2c-shaping")["nava2c"].get("algo", "a2c") == "a2c"
-    with pytest.raises(ValueError, match="recipe must be one of learning-check, ppo, ppo-shaping, a2c-shaping"):
+    annealed = {v.name: v.config for v in lc.ANNEALED_VARIANTS}["NavA2C PPO annealed"]
+    assert yn.recipe("ppo-annealed")["nava2c"] == annealed and yn.recipe("ppo-annealed")["navq"]["lr_final"] == 0.0
+    with pytest.raises(ValueError, match="recipe must be one of learning-check, ppo, ppo-shaping, a2c-shaping, ppo-an"):
         yn.recipe("ppo+shaping")
 
 
