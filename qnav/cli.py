@@ -36,7 +36,7 @@ def _int_at_least(minimum: int, what: str, limit: int | None = None):
         except ValueError:
             value = None
         if value is None or value < minimum or (limit is not None and value >= limit):
-            bound = f" below {limit}" if limit is not None else ""
+            bound = f" at most {limit - 1}" if limit is not None else ""
             raise argparse.ArgumentTypeError(f"expected a {what} integer{bound}, got {text!r}")
         return value
 

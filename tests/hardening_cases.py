@@ -400,7 +400,7 @@ def cases() -> list[Case]:
         (["--layers", "100000"], ["--layers"]),
         (["--qubits", "1000"], ["qubits"]),
         (["--shots", "99999999999999999999"], ["--shots"]),
-        (["--steps", "100000000"], ["--steps"]),
+        (["--steps", "100000000"], ["--steps", "at most 10000"]),
     ]:
         c.append(Case("CLI", "qnav budget " + " ".join(flags), "cli", [*BUDGET, *flags], words=tuple(words)))
     c.append(

@@ -375,6 +375,17 @@ def test_readout_mitigation_of_the_readout_error_model(engine):
     assert b.mitigation_stats["calibration_circuits"] == 0
 
 
+def test_auto_takes_the_readout_error_models_flips_where_the_engine_has_no_readout_matrices():
+    # it used to look for a backend.readout_error attribute that no backend has, and calibrate instead
+    import types
+
+    model = qnav.make_backend("exact", readout_error=(0.03, 0.1)).engine.noise
+    bare = types.SimpleNamespace(engine=types.SimpleNamespace(noise=model))  # no readout_matrices
+    assert ReadoutMitigation().resolve(bare) == (0.03, 0.1) and ReadoutMitigation().has_readout_error(bare)
+    clean = types.SimpleNamespace(engine=types.SimpleNamespace(noise=qnav.make_backend("exact").engine.noise))
+    assert ReadoutMitigation().resolve(clean) == "calibrate" and not ReadoutMitigation().has_readout_error(clean)
+
+
 def test_a_mitigated_backend_records_the_mitigation_it_runs():
     """The run's recorded backend config names what was asked of ``mitigate``, and only that."""
     base = qnav.make_backend("depolarizing", readout_error=(0.02, 0.05))

@@ -96,13 +96,13 @@ class ReadoutMitigation:
             return self.source
         if _model_readout(backend) and hasattr(backend.engine, "readout_matrices"):
             return "device"
-        model = getattr(backend, "readout_error", None)
-        if model is not None:
+        model = getattr(getattr(backend.engine, "noise", None), "readout", None)  # a readout_error modifier
+        if model is not None:  # an engine that cannot say its readout matrices still knows this model's flips
             return (model.p01, model.p10)
         return "calibrate"
 
     def has_readout_error(self, backend) -> bool:
-        if _model_readout(backend) or getattr(backend, "readout_error", None) is not None:
+        if _model_readout(backend):
             return True
         return isinstance(self.source, tuple | list)
 
