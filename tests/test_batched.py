@@ -32,7 +32,7 @@ from qnav.envs import (
     paper_train_scenes,
     yielding,
 )
-from qnav.envs.batched import polygon, polygons_intersecting
+from qnav.envs.batched import polygon, polygons_intersecting, polygons_intersecting_one
 from qnav.envs.pedestrian_crossing import KMH
 
 INFO_KEYS = ("goal_reached", "collision", "near_miss", "speed_kmh", "time", "distance_to_goal", "ped_speed")
@@ -280,6 +280,54 @@ def test_polygon_check_equals_highway_env():
         for e, m in zip(expected, move, strict=True):
             if e[1]:
                 assert m.tolist() == e[2].tolist()
+        # the one-pair version on Python floats (the scalar frame loop's): the same outputs, None where tilted
+        for car, ped, d_car, d_ped, e in zip(a, b, da, db, expected, strict=True):
+            one = polygons_intersecting_one(car.tolist(), ped.tolist(), d_car.tolist(), d_ped.tolist())
+            if tilted:
+                assert one is None
+            else:
+                assert one[:2] == (e[0], e[1]), (car, ped, d_car, d_ped)
+                assert one[2] == (tuple(e[2].tolist()) if e[1] else (0.0, 0.0))
+
+
+@pytest.mark.parametrize("config", [TRAINING_ENV, LEARNING_CHECK], ids=["training", "learning-check"])
+def test_scalar_frame_loop_equals_the_array_loop(config, monkeypatch):
+    """The frame loop in Python floats (``_frames_one``, used for up to ``SCALAR_UP_TO`` scenes) and the frame loop
+    in arrays give the same observations, rewards, flags and info, bit for bit, on 16 scenes of random actions with
+    restarts (collisions, predicted contacts and goals among them)."""
+
+    def play(scalar_up_to: int):
+        monkeypatch.setattr(batched_module, "SCALAR_UP_TO", scalar_up_to)
+        sim, rng = BatchedCrossing(16, config), np.random.default_rng(5)
+        scenes = paper_train_scenes() + random_scenes(40, 5)
+        draw = lambda k: [scenes[i] for i in rng.integers(len(scenes), size=k)]  # noqa: E731
+        out, ends = [sim.reset(draw(16))], {"collision": 0, "goal_reached": 0}
+        for t in range(400):
+            step = sim.step(rng.choice(3, size=16, p=[(0.6, 0.3, 0.1), (0.2, 0.3, 0.5)][t // 50 % 2]))
+            out.append(step)
+            done = (step[2] | step[3]).nonzero()[0]
+            ends = {k: v + int(step[4][k][done].sum()) for k, v in ends.items()}
+            if len(done):
+                out.append(sim.reset(draw(len(done)), done))
+        return out, ends
+
+    checks = []  # the scalar polygon check's (intersecting, will_intersect)
+    original = batched_module.polygons_intersecting_one
+
+    def counting(*args):
+        out = original(*args)
+        checks.append(out[:2])
+        return out
+
+    monkeypatch.setattr(batched_module, "polygons_intersecting_one", counting)
+    scalar, ends = play(batched_module.SCALAR_UP_TO)
+    arrays, _ = play(0)
+    # the scalar path saw collisions, contacts predicted a frame ahead (highway-env's impact) and goals
+    assert ends["collision"] > 0 and ends["goal_reached"] > 10, ends
+    assert (True, True) in checks and (False, True) in checks, set(checks)
+    for a, b in zip(scalar, arrays, strict=True):
+        for x, y in zip(a, b, strict=True):
+            _assert_tree_equal(x, y) if isinstance(x, dict) else _assert_tree_equal(np.asarray(x), np.asarray(y))
 
 
 def test_separation_shortcut_never_skips_a_contact():

@@ -82,6 +82,10 @@ BLOCKS_UP_TO = 24  # the pedestrian's cells as a block per scene up to this many
 # grids of cars on the lane centre copied from a kept road-only grid up to this many scenes; beyond, zeros and the
 # road channel were faster (measured: 12 against 48 us at 16 scenes, 4.7 against 2.9 ms at 256)
 COPY_UP_TO = 64
+# a decision's frame loop in Python floats, one scene after the other, up to this many scenes (the usual one to
+# three near the pedestrian or the goal): a frame costs a few us per scene there against some forty numpy calls
+# (about 35 us) for the whole set in arrays; beyond, the arrays (measured at 16 scenes, learning-check env)
+SCALAR_UP_TO = 8
 
 
 def polygon(position: np.ndarray, heading: float, length: float, width: float) -> np.ndarray:
@@ -136,11 +140,50 @@ def polygons_intersecting(a: np.ndarray, b: np.ndarray, disp_a: np.ndarray, disp
     flip = ~(d[:, 0] * ax + d[:, 1] * ay > 0)
     ax, ay = np.where(flip, -ax, ax), np.where(flip, -ay, ay)
     translation = np.where(will[:, None], np.stack([min_distance * ax, min_distance * ay], axis=1), 0.0)
-    for i in np.flatnonzero(~aligned):
+    for i in (~aligned).nonzero()[0]:
         hit, will_hit, move = utils.are_polygons_intersecting(a[i], b[i], disp_a[i], disp_b[i])
         intersecting[i], will[i] = hit, will_hit
         translation[i] = move if will_hit else 0.0
     return intersecting, will, translation
+
+
+def polygons_intersecting_one(a, b, disp_a, disp_b):
+    """:func:`polygons_intersecting` for one pair, on Python floats: ``a, b`` the closed corner lists (5 points
+    ``(x, y)``), ``disp_a, disp_b`` the displacements ``(x, y)``; returns ``(intersecting, will_intersect,
+    (tx, ty))``, or None where an edge is not exactly axis-aligned (the caller then asks highway-env's function).
+    The same operations in the same order (a product is the same rounded number in Python as in numpy)."""
+    axes = []
+    for poly in (a, b):
+        for (p1x, p1y), (p2x, p2y) in zip(poly[:-1], poly[1:], strict=True):
+            nx, ny = -p2y + p1y, p2x - p1x
+            if not (nx == 0 or ny == 0):
+                return None
+            norm = math.sqrt(nx * nx + ny * ny)
+            axes.append((nx / norm, ny / norm))
+    rel_x, rel_y = disp_a[0] - disp_b[0], disp_a[1] - disp_b[1]
+    intersecting = will = True
+    distances = []
+    for nx, ny in axes:
+        proj_a = [px * nx + py * ny for px, py in a]
+        proj_b = [px * nx + py * ny for px, py in b]
+        min_a, max_a, min_b, max_b = min(proj_a), max(proj_a), min(proj_b), max(proj_b)
+        if (min_b - max_a if min_a < min_b else min_a - max_b) > 0:
+            intersecting = False
+        vp = nx * rel_x + ny * rel_y
+        swept_min, swept_max = (min_a + vp, max_a) if vp < 0 else (min_a, max_a + vp)
+        distance = min_b - swept_max if swept_min < min_b else swept_min - max_b
+        if distance > 0:
+            will = False
+        distances.append(abs(distance))
+    if not will:
+        return intersecting, False, (0.0, 0.0)
+    k = distances.index(min(distances))  # np.argmin: the first of the least
+    ax, ay = axes[k]
+    dx = (((a[0][0] + a[1][0]) + a[2][0]) + a[3][0]) / 4 - (((b[0][0] + b[1][0]) + b[2][0]) + b[3][0]) / 4
+    dy = (((a[0][1] + a[1][1]) + a[2][1]) + a[3][1]) / 4 - (((b[0][1] + b[1][1]) + b[2][1]) + b[3][1]) / 4
+    if not dx * ax + dy * ay > 0:
+        ax, ay = -ax, -ay
+    return intersecting, True, (distances[k] * ax, distances[k] * ay)
 
 
 def resolve_config(config: dict | None) -> dict:
@@ -229,6 +272,8 @@ class BatchedCrossing:
         self.lane_heading = float(lane.heading)
         self.start = lane.position(margin, 0.0)
         self.goal = lane.position(margin + cfg["goal_distance"], 0.0)
+        # the frame loop in Python floats (see _frames_one): the clip inactive, the lane's heading exactly 0
+        self.scalar_frames = bool(self.clip_free and self.lane_heading == 0.0)
         # below this x the goal cannot be reached: the distance to it exceeds the tolerance by 1 m
         self.goal_near_x = self.goal[0] - cfg["goal_tolerance"] - 1.0
         # the pedestrian (Pedestrian.__init__): a square of ped_size heading across the road from a fixed x
@@ -246,6 +291,9 @@ class BatchedCrossing:
         self.ped_offsets = polygon(np.zeros(2), self.ped_heading, size, size)[:4]  # (rotation @ points).T
         self.ped_direction = np.array([np.cos(self.ped_heading), np.sin(self.ped_heading)])
         self.car_offsets = polygon(np.zeros(2), 0.0, CAR_LENGTH, CAR_WIDTH)[:4]
+        # the same as Python floats, for _collide_one
+        self._car_offsets, self._ped_offsets = self.car_offsets.tolist(), self.ped_offsets.tolist()
+        self._ped_direction = self.ped_direction.tolist()
         self.diagonals = (np.sqrt(CAR_LENGTH**2 + CAR_WIDTH**2) + np.sqrt(size**2 + size**2)) / 2
         # A car with heading 0 and the pedestrian are boxes along x and y: the separating-axis test of
         # utils.are_polygons_intersecting finds them apart (no contact now, none within the frame) whenever their
@@ -360,9 +408,9 @@ class BatchedCrossing:
         slots, as the scalar env's ``step`` returns them per scene. ``actions``: ints in {0, 1, 2}, one per slot."""
         idx = self._slots(index)
         actions = self._parse(actions, len(idx))
-        if not self.started[idx].all():
+        if np.count_nonzero(self.started[idx]) != len(idx):
             raise RuntimeError(f"call reset() for slots {idx[~self.started[idx]].tolist()} before step()")
-        if self.done[idx].any():
+        if np.count_nonzero(self.done[idx]):
             raise RuntimeError(f"the episodes of slots {idx[self.done[idx]].tolist()} have ended; reset them first")
         speed_before = self.speed[idx]  # the braking term looks at the speed the action was taken at
         self._simulate(idx, actions)
@@ -384,7 +432,7 @@ class BatchedCrossing:
         a = np.asarray(actions)
         if a.shape != (n,):
             raise ValueError(f"actions must have shape ({n},), one per slot, got {a.shape}")
-        if not np.issubdtype(a.dtype, np.integer) or (n and (a.min() < 0 or a.max() > 2)):
+        if a.dtype.kind not in "iu" or (n and (a.min() < 0 or a.max() > 2)):
             raise ValueError(
                 f"actions={actions!r} are not accepted; use 0 (accelerate), 1 (maintain) or 2 (decelerate)"
             )
@@ -405,7 +453,7 @@ class BatchedCrossing:
         (:meth:`_frame_loop`)."""
         # frame 0's act: MDPVehicle.act("FASTER" / "SLOWER") moves the target one grid step from the current speed
         change = actions != MAINTAIN
-        if change.any():
+        if np.count_nonzero(change):
             g = idx[change]
             top = self.target_speeds.size - 1
             moved = self._speed_index(self.speed[g]) + np.where(actions[change] == ACCELERATE, 1, -1)
@@ -424,31 +472,34 @@ class BatchedCrossing:
         x, speed, target = self.x[idx], self.speed[idx], self.target[idx]
         xs, vs = np.empty((frames + 1, len(idx))), np.empty((frames + 1, len(idx)))
         xs[0], vs[0] = x, speed
-        for f in range(frames):
-            acceleration = kp_a * (target - speed)
-            x = x + speed * dt
-            speed = speed + acceleration * dt
-            xs[f + 1], vs[f + 1] = x, speed
+        for f in range(frames):  # written straight into the frame's rows (out=): the same operations, no copies
+            acceleration = kp_a * (target - vs[f])
+            np.add(xs[f], vs[f] * dt, out=xs[f + 1])
+            np.add(vs[f], acceleration * dt, out=vs[f + 1])
+        x, speed = xs[frames], vs[frames]
         after, threshold = xs[1:], self.diagonals + vs[1:] * dt
         free = (self.y[idx] == self.lane_y) & (self.heading[idx] == self.lane_heading) & ~self.has_impact[idx]
         free &= ~(after >= self.goal_near_x).any(axis=0)
         near_x = np.abs(self.ped_x - after) <= threshold
-        if not free.any():
+        if not np.count_nonzero(free):
             return idx
         # Pedestrian.update, each frame before the car moves (the car's position before frame f is xs[f])
         walking, arrived, ped_y = self.walking[idx], self.arrived[idx], self.ped_y[idx]
         starts = (np.abs(self.ped_x - xs[:-1]) < self.trigger[idx]) & ~arrived
-        moves = walking.any() or starts.any()
+        moves = np.count_nonzero(walking) or np.count_nonzero(starts)
         if moves:
-            walk_step, stop = self.walk_step[idx], self.ped_stop
-            ped_ys = np.empty((frames, len(idx)))
-            for f in range(frames):
-                walking = walking | (starts[f] & ~arrived)
-                new_y = ped_y + walk_step
-                there = walking & self._reached(new_y, stop)
-                ped_y = np.where(walking, self._bounded(new_y, stop), ped_y)
-                arrived, walking = arrived | there, walking & ~there
-                ped_ys[f] = ped_y
+            # all frames at once. Once started, the pedestrian walks every frame until it arrives; then it stays at
+            # the stop and walks no more. Its position after k walking frames is ped_y + step + ... + step, added
+            # in turn (np.cumsum is a running sum, the frame loop's order); bounded, that is the stop from its
+            # arrival on. Slots that had arrived never start (``starts`` excludes them).
+            started = np.logical_or.accumulate(starts, axis=0) | walking  # walking at frame f, ignoring arrival
+            sums = np.empty((frames + 1, len(idx)))
+            sums[0], sums[1:] = ped_y, self.walk_step[idx]
+            new_y = np.cumsum(sums, axis=0)[np.cumsum(started, axis=0), np.arange(len(idx))]
+            stop = self.ped_stop
+            ped_ys = np.where(started, self._bounded(new_y, stop), ped_y)
+            arrived = arrived | (started & self._reached(new_y, stop)).any(axis=0)
+            walking, ped_y = started[-1] & ~arrived, ped_ys[-1]
         else:
             ped_ys = ped_y[None]
         # the pre-check's centre distance is at least max(|dx|, |dy|): beyond the threshold in either, no contact;
@@ -456,9 +507,9 @@ class BatchedCrossing:
         gap_y = np.abs(ped_ys - self.lane_y)
         apart = self._apart(np.abs(self.ped_x - after), gap_y, vs[1:], self.walk_speed[idx])  # walk_speed >= its speed
         free &= ~(near_x & (gap_y <= threshold) & ~apart).any(axis=0)
-        if not free.any():
+        if not np.count_nonzero(free):
             return idx
-        k = np.flatnonzero(free)
+        k = free.nonzero()[0]
         g = idx[k]
         self.x[g], self.speed[g], self.steering[g] = x[k], speed[k], 0.0
         tlen = self.trail_length[g]
@@ -482,22 +533,26 @@ class BatchedCrossing:
          tlen) = (getattr(self, k)[idx] for k in self.FRAME_STATE)  # fmt: skip
         walk_speed, walk_step, trigger = self.walk_speed[idx], self.walk_step[idx], self.trigger[idx]
         # on the lane centre with heading 0 steering_control gives exactly 0 and the car moves exactly along x
-        straight = bool(((y == self.lane_y) & (heading == self.lane_heading)).all())
+        straight = np.count_nonzero((y == self.lane_y) & (heading == self.lane_heading)) == len(idx)
+        if straight and self.scalar_frames and len(idx) <= SCALAR_UP_TO:
+            for i in idx.tolist():
+                self._frames_one(i)
+            return
         if straight:
             steering = np.zeros(len(idx))
-        pending = bool(has_impact.any())
+        pending = np.count_nonzero(has_impact) > 0
         g = idx
         for _ in range(frames):
             # ControlledVehicle.act: steering_control and speed_control
             if not straight:
                 steering = np.zeros(len(g))
-                off = np.flatnonzero((y != self.lane_y) | (heading != self.lane_heading))
+                off = ((y != self.lane_y) | (heading != self.lane_heading)).nonzero()[0]
                 self.trail_straight[g[off]] = False
                 steering[off] = self._steering_control(y[off] - self.lane_y, heading[off], speed[off])
             acceleration = kp_a * (target - speed)
             # Pedestrian.update, before the car moves
             walking = walking | (~arrived & (np.abs(ped_x - x) < trigger))
-            if walking.any():
+            if np.count_nonzero(walking):
                 new_y = ped_y + walk_step
                 there = walking & self._reached(new_y, stop)
                 ped_y = np.where(walking, self._bounded(new_y, stop), ped_y)
@@ -514,7 +569,7 @@ class BatchedCrossing:
                 )
             new_x = x + speed * dt  # speed * cos(0 + 0) * dt
             if not straight:
-                t = np.flatnonzero((steering != 0) | (heading != 0))
+                t = ((steering != 0) | (heading != 0)).nonzero()[0]
                 beta = np.arctan(1 / 2 * np.tan(steering[t]))
                 new_x[t] = x[t] + speed[t] * np.cos(heading[t] + beta) * dt
                 y = y.copy()
@@ -534,22 +589,24 @@ class BatchedCrossing:
             # the centre distance is at least |dx| and |dy|
             gap_x, gap_y = np.abs(ped_x - x), np.abs(ped_y - y)
             near = (gap_x <= threshold) & (gap_y <= threshold)
-            if near.any():  # boxes apart along x or y by more than both displacements: no contact (see __init__)
+            if np.count_nonzero(
+                near
+            ):  # boxes apart along x or y by more than both displacements: no contact (see __init__)
                 apart = self._apart(gap_x, gap_y, speed, ped_speed)
                 near &= ~apart if straight else ~(apart & (heading == 0))
-            if near.any():
+            if np.count_nonzero(near):
                 crashed, has_impact, impact = self._collide(
-                    np.flatnonzero(near), x, y, heading, speed, ped_y, ped_speed, threshold, crashed, has_impact, impact
+                    near.nonzero()[0], x, y, heading, speed, ped_y, ped_speed, threshold, crashed, has_impact, impact
                 )
-                pending = bool(has_impact.any())
+                pending = np.count_nonzero(has_impact) > 0
             self.trail_x[g, tlen], self.trail_y[g, tlen] = x, y
             tlen = tlen + 1
             # PedestrianCrossingEnv._simulate's checks: a collision or the goal ends the decision
             finished = crashed.copy()
-            close = np.flatnonzero(x >= self.goal_near_x)
+            close = (x >= self.goal_near_x).nonzero()[0]
             if len(close):
                 finished[close] |= self._goal_at(x[close], y[close])
-            if finished.any():
+            if np.count_nonzero(finished):
                 state = (x, y, heading, speed, target, steering, walking, arrived, ped_y, ped_speed, crashed,
                          has_impact, impact, tlen)  # fmt: skip
                 done = g[finished]
@@ -563,11 +620,97 @@ class BatchedCrossing:
                 (x, y, heading, speed, target, steering, walking, arrived, ped_y, ped_speed, crashed, has_impact,
                  impact, tlen) = (value[keep] for value in state)  # fmt: skip
                 walk_speed, walk_step, trigger = walk_speed[keep], walk_step[keep], trigger[keep]
-                pending = bool(has_impact.any())
+                pending = np.count_nonzero(has_impact) > 0
         state = (x, y, heading, speed, target, steering, walking, arrived, ped_y, ped_speed, crashed, has_impact,
                  impact, tlen)  # fmt: skip
         for name, value in zip(self.FRAME_STATE, state, strict=True):
             getattr(self, name)[g] = value
+
+    def _frames_one(self, i: int) -> None:
+        """:meth:`_frame_loop` for one slot whose car is on the lane centre with heading 0 (``straight`` there),
+        with the clip inactive (``clip_free``): the same operations in the same order on Python floats, which
+        round as numpy's float64 elementwise operations do (IEEE 754 double, round to nearest; no fused
+        multiply-add in either); the collision check by :meth:`_collide_one`."""
+        dt, kp_a, ped_x, stop, toward = self.dt, self.kp_a, self.ped_x, self.ped_stop, self.ped_sign > 0
+        x, y, heading = float(self.x[i]), float(self.y[i]), float(self.heading[i])
+        speed, target = float(self.speed[i]), float(self.target[i])
+        walking, arrived, ped_y = bool(self.walking[i]), bool(self.arrived[i]), float(self.ped_y[i])
+        ped_speed, crashed, has_impact = float(self.ped_speed[i]), bool(self.crashed[i]), bool(self.has_impact[i])
+        impact_x, impact_y = (float(v) for v in self.impact[i])
+        walk_speed, walk_step, trigger = float(self.walk_speed[i]), float(self.walk_step[i]), float(self.trigger[i])
+        tlen = int(self.trail_length[i])
+        trail_x, trail_y = self.trail_x[i], self.trail_y[i]
+        diagonals, goal_near_x = self.diagonals, self.goal_near_x
+        (goal_x, goal_y), tolerance = self.goal.tolist(), self.config["goal_tolerance"]
+        for _ in range(self.frames):
+            acceleration = kp_a * (target - speed)
+            # Pedestrian.update, before the car moves
+            walking = walking or (not arrived and abs(ped_x - x) < trigger)
+            if walking:
+                new_y = ped_y + walk_step
+                there = new_y >= stop if toward else new_y <= stop
+                # np.minimum / np.maximum: the second argument where the two are equal (signed zeros)
+                ped_y = (new_y if new_y < stop else stop) if toward else (new_y if new_y > stop else stop)
+                if there:
+                    arrived, walking = True, False
+                ped_speed = walk_speed if walking else 0.0
+            else:
+                ped_speed = 0.0
+            x = x + speed * dt
+            if has_impact:  # the impact predicted in the previous frame: applied, the car crashed
+                x, y = x + impact_x, y + impact_y
+                crashed, has_impact = True, False
+            speed = speed + acceleration * dt
+            threshold = diagonals + speed * dt
+            gap_x, gap_y = abs(ped_x - x), abs(ped_y - y)
+            if gap_x <= threshold and gap_y <= threshold:
+                reach = (abs(speed) + abs(ped_speed)) * dt
+                if not (gap_x > self.half_x + reach or gap_y > self.half_y + reach):
+                    hit, will, move = self._collide_one(x, y, heading, speed, ped_y, ped_speed, threshold)
+                    if will:
+                        (impact_x, impact_y), has_impact = move, True
+                    crashed = crashed or hit
+            trail_x[tlen], trail_y[tlen] = x, y
+            tlen += 1
+            # PedestrianCrossingEnv._simulate's checks: a collision or the goal ends the decision
+            finished = crashed
+            if x >= goal_near_x and not finished:  # _goal_at, _distance
+                gx, gy = goal_x - x, goal_y - y
+                finished = (abs(gx) if gy == 0 else math.hypot(gx, gy)) <= tolerance or x >= goal_x
+            if finished:
+                break
+        self.x[i], self.y[i], self.heading[i], self.speed[i], self.target[i] = x, y, heading, speed, target
+        self.steering[i], self.walking[i], self.arrived[i], self.ped_y[i] = 0.0, walking, arrived, ped_y
+        self.ped_speed[i], self.crashed[i], self.has_impact[i] = ped_speed, crashed, has_impact
+        self.impact[i], self.trail_length[i] = (impact_x, impact_y), tlen
+        if crashed:
+            self.crash_speed[i] = speed
+
+    def _collide_one(self, x, y, heading, speed, ped_y, ped_speed, threshold) -> tuple[bool, bool, tuple]:
+        """:meth:`_collide` for one car with heading 0: ``(intersecting, will_intersect, translation)``; the
+        polygon check by :func:`polygons_intersecting` on the same corners and displacements."""
+        dx, dy = self.ped_x - x, ped_y - y
+        distance = math.sqrt(dx * dx + dy * dy)
+        if abs(distance - threshold) <= 1e-9 * max(1.0, threshold):
+            # near the threshold: the distance exactly as highway-env computes it (np.linalg.norm)
+            distance = float(np.linalg.norm(np.array([dx, dy])))
+        if distance > threshold:
+            return False, False, (0.0, 0.0)
+        car = [(ox + x, oy + y) for ox, oy in self._car_offsets]
+        ped = [(ox + self.ped_x, oy + ped_y) for ox, oy in self._ped_offsets]
+        car.append(car[0]), ped.append(ped[0])
+        dt, (direction_x, direction_y) = self.dt, self._ped_direction
+        # the car's velocity speed * (cos 0, sin 0) = speed * (1.0, 0.0), times dt
+        disp_car, disp_ped = (
+            (speed * 1.0 * dt, speed * 0.0 * dt),
+            (ped_speed * direction_x * dt, ped_speed * direction_y * dt),
+        )
+        out = polygons_intersecting_one(car, ped, disp_car, disp_ped)
+        if out is None:  # an edge not exactly axis-aligned: highway-env's own function, as polygons_intersecting
+            a, b = np.array(car), np.array(ped)
+            hit, will, move = utils.are_polygons_intersecting(a, b, np.array(disp_car), np.array(disp_ped))
+            out = bool(hit), bool(will), (float(move[0]), float(move[1])) if will else (0.0, 0.0)
+        return out
 
     def _apart(self, gap_x, gap_y, speed, ped_speed) -> np.ndarray:
         """Whether a car with heading 0 and the pedestrian, their centres ``gap_x`` and ``gap_y`` apart, moving at
@@ -595,7 +738,7 @@ class BatchedCrossing:
         dx, dy = self.ped_x - x[c], ped_y[c] - y[c]
         distance = np.sqrt(dx * dx + dy * dy)
         near = ~(distance > threshold[c])
-        for i in np.flatnonzero(np.abs(distance - threshold[c]) <= 1e-9 * np.maximum(1.0, threshold[c])):
+        for i in (np.abs(distance - threshold[c]) <= 1e-9 * np.maximum(1.0, threshold[c])).nonzero()[0]:
             # near the threshold: the distance exactly as highway-env computes it (np.linalg.norm)
             near[i] = not np.linalg.norm(np.array([dx[i], dy[i]])) > threshold[c][i]
         m = c[near]
@@ -603,7 +746,7 @@ class BatchedCrossing:
             return crashed, has_impact, impact
         car = np.empty((len(m), 5, 2))
         car[:, :4] = self.car_offsets[None] + np.stack([x[m], y[m]], axis=1)[:, None]
-        for k in np.flatnonzero(heading[m] != 0):  # a tilted car: the rotation through numpy, as highway-env
+        for k in (heading[m] != 0).nonzero()[0]:  # a tilted car: the rotation through numpy, as highway-env
             car[k, :4] = polygon(np.array([x[m[k]], y[m[k]]]), heading[m[k]], CAR_LENGTH, CAR_WIDTH)[:4]
         car[:, 4] = car[:, 0]
         ped = np.empty((len(m), 5, 2))
@@ -627,8 +770,8 @@ class BatchedCrossing:
         dx, dy = self.goal[0] - x, self.goal[1] - y
         distance = np.abs(dx)
         off = dy != 0
-        if off.any():
-            for i in np.flatnonzero(off):
+        if np.count_nonzero(off):
+            for i in off.nonzero()[0]:
                 distance[i] = math.hypot(dx[i], dy[i])
         return distance
 
@@ -644,8 +787,8 @@ class BatchedCrossing:
         rx, ry = self.ped_x - x, self.ped_y[idx] - y
         heading = self.heading[idx]
         tilt = heading != 0
-        if tilt.any():
-            tilted = np.flatnonzero(tilt)
+        if np.count_nonzero(tilt):
+            tilted = tilt.nonzero()[0]
             c, s = np.ones(len(idx)), np.zeros(len(idx))
             for i in tilted:
                 c[i], s[i] = math.cos(heading[i]), math.sin(heading[i])
@@ -684,7 +827,7 @@ class BatchedCrossing:
         speed_kmh = speed / KMH
         crashed = status["crashed"]
         terms = {"goal": np.where(status["goal"], float(cfg["goal_reward"]), 0.0)}
-        if crashed.any():
+        if np.count_nonzero(crashed):
             impact_kmh = np.where(np.isnan(self.crash_speed[idx]), speed, self.crash_speed[idx]) / KMH
             terms["hit"] = np.where(crashed, -cfg["hit_penalty"] * self._speed_factor(impact_kmh), 0.0)
         else:
@@ -749,7 +892,7 @@ class BatchedCrossing:
         n = len(idx)
         _, h, w = self.grid_shape
         x0, y0 = self.x[idx], self.y[idx]
-        level = bool((y0 == self.lane_y).all())
+        level = np.count_nonzero(y0 == self.lane_y) == n
         if level and n <= COPY_UP_TO:  # every car on the lane centre: the road channel as on the lane, the rest zeros
             grid = self._on_lane_grids[:n].copy()
         else:
@@ -760,7 +903,7 @@ class BatchedCrossing:
         half_ped = self.ped_size / 2
         rows = np.abs(x0[:, None] + self._a[None] - self.ped_x) <= half_ped + self.res_long / 2
         cols = np.abs(y0[:, None] + self._l[None] - self.ped_y[idx, None]) <= half_ped + self.res_lat / 2
-        seen = np.flatnonzero(rows.any(axis=1) & cols.any(axis=1))
+        seen = (rows.any(axis=1) & cols.any(axis=1)).nonzero()[0]
         if len(seen) > BLOCKS_UP_TO:  # many scenes (evaluation's batches): one array operation for all
             grid[seen, 1] = rows[seen, :, None] & cols[seen, None, :]
             if self.speed_channel:
@@ -783,7 +926,7 @@ class BatchedCrossing:
         if level and self._lane_column is not None:
             grid[:, 2, :, self._lane_column] = path
         else:
-            k = np.flatnonzero(inside)
+            k = inside.nonzero()[0]
             grid[k, 2, :, j[k]] = path[k]
         # travelled path: the car's past positions, one per frame, all but the current one
         lengths = self.trail_length[idx] - 1
@@ -792,10 +935,10 @@ class BatchedCrossing:
             # a straight trail: every past position in column j, and its rows the run from the latest past
             # position's row to the start's (see __init__); each row index as the general case computes it
             simple = self.trail_straight[idx] & (lengths > 0)
-            if simple.any():
+            if np.count_nonzero(simple):
                 # all of them (the rollout's usual case): in the lane column, by plain slices
-                every = level and self._lane_column is not None and bool(simple.all())
-                s = slice(None) if every else np.flatnonzero(simple & inside)
+                every = level and self._lane_column is not None and np.count_nonzero(simple) == n
+                s = slice(None) if every else (simple & inside).nonzero()[0]
                 first = np.floor((self.ahead - (self.trail_x[idx[s], 0] - x0[s])) / self.res_long).astype(np.intp)
                 last_x = self.trail_x[idx[s], lengths[s] - 1]
                 last = np.floor((self.ahead - (last_x - x0[s])) / self.res_long).astype(np.intp)
@@ -806,10 +949,10 @@ class BatchedCrossing:
                 else:
                     grid[s, 3, :, j[s]] = run
                 general = ~simple
-        longest = int(lengths[general].max()) if general.any() else 0
+        longest = int(lengths[general].max()) if np.count_nonzero(general) else 0
         if longest:
             idx, x0, y0, lengths = idx[general], x0[general], y0[general], lengths[general]
-            rows_of = np.flatnonzero(general)
+            rows_of = general.nonzero()[0]
             px, py = self.trail_x[idx, :longest], self.trail_y[idx, :longest]
             i = np.floor((self.ahead - (px - x0[:, None])) / self.res_long).astype(np.intp)
             jj = np.floor((py - y0[:, None] + self.side) / self.res_lat).astype(np.intp)
