@@ -82,9 +82,10 @@ BLOCKS_UP_TO = 24  # the pedestrian's cells as a block per scene up to this many
 # grids of cars on the lane centre copied from a kept road-only grid up to this many scenes; beyond, zeros and the
 # road channel were faster (measured: 12 against 48 us at 16 scenes, 4.7 against 2.9 ms at 256)
 COPY_UP_TO = 64
-# a decision's frame loop in Python floats, one scene after the other, up to this many scenes (the usual one to
-# three near the pedestrian or the goal): a frame costs a few us per scene there against some forty numpy calls
-# (about 35 us) for the whole set in arrays; beyond, the arrays (measured at 16 scenes, learning-check env)
+# a decision's frame loop in Python floats, one scene after the other, up to this many scenes (usually one to three
+# are near the pedestrian or the goal); beyond, the loop in arrays. A frame in arrays is some forty numpy calls
+# whatever the number of scenes, in Python floats some thirty float operations per scene; 8 is set by that count,
+# not tuned (docs/batched-env.md#third-speed-round)
 SCALAR_UP_TO = 8
 
 
