@@ -261,6 +261,10 @@ def _cmd_train(args) -> int:
             saved = TrainConfig.from_dict(run.read_config())
             config = dataclasses.replace(saved, **given).validate()
             checkpoint = run.load_checkpoint(quiet=True)  # the trainer loads it again, and names what it skips
+            if checkpoint is not None:  # what the trainer checks: the episodes played were played under its config
+                from .factory import checkpoint_config
+
+                saved = checkpoint_config(checkpoint, run.loaded_path)
             config.check_resume(saved, checkpoint["episode"] if checkpoint is not None else 0)
         elif run.exists():
             raise UsageError(
@@ -283,6 +287,8 @@ def _cmd_train(args) -> int:
         path = train(config, args.out, resume=args.resume, progress=not args.no_progress)
     except (RunDirError, TrainingDiverged) as err:
         raise UsageError(f"qnav train: {err}") from None
+    except ConfigError as err:  # the trainer's own resume check, against the checkpoint it loaded
+        raise UsageError(f"qnav train: error: --{err.field.replace('_', '-')}: {err}") from None
     print(f"run saved to {path}")
     return 0
 

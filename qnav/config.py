@@ -647,14 +647,12 @@ class TrainConfig:
 
     def check_resume(self, saved: TrainConfig, episodes_done: int) -> None:
         """Raise :class:`ConfigError` unless this config may continue the run ``saved`` after
-        ``episodes_done`` episodes: every setting but ``episodes`` unchanged, and no fewer
-        episodes than the run already has."""
+        ``episodes_done`` episodes: every setting unchanged but ``episodes`` (no fewer than the run already
+        has) and the schedule settings (:data:`SCHEDULE_SETTINGS`), whose change must leave the learning
+        rate and the entropy bonus of every played episode as they were (:meth:`schedule_change`)."""
         a, b = saved.to_dict(), self.to_dict()
         for key in a:
-            if key == "episodes" or a[key] == b[key]:
-                continue
-            if key in SCHEDULE_SETTINGS:
-                self._check_schedule_kept(saved, episodes_done, key)
+            if key == "episodes" or key in SCHEDULE_SETTINGS or a[key] == b[key]:
                 continue
             raise ConfigError(
                 key,
@@ -662,27 +660,37 @@ class TrainConfig:
                 f"and the schedules where the run has not reached them, may change on resume); start a new run "
                 "directory for other settings",
             )
+        changed = [k for k in SCHEDULE_SETTINGS if a[k] != b[k]]
+        found = self.schedule_change(saved, episodes_done) if changed else None
+        if found is not None:
+            episode, name, then, now = found
+            what = ", ".join(f"{k}={b[k]!r}" for k in changed)
+            if self.episodes != saved.episodes:  # a schedule spreads over the run's length
+                what += f" and episodes={self.episodes} (was {saved.episodes})"
+            raise ConfigError(
+                changed[0],
+                f"cannot resume with {what}: the {name} of episode {episode}, which the run has already played, "
+                f"would change ({then!r} -> {now!r}); a schedule may change only after episode {episodes_done - 1}",
+            )
         if self.episodes < episodes_done:
             raise ConfigError(
                 "episodes", f"episodes={self.episodes} is fewer than the {episodes_done} episodes this run already has"
             )
 
-    def _check_schedule_kept(self, saved: TrainConfig, episodes_done: int, key: str) -> None:
-        """A changed schedule setting is accepted only if the learning rate and the entropy bonus of every
-        episode the run has played stay what they were, to the bit: the continued run is then the run
-        that this config trains from its first episode (``qnav.rundir.RunDir.fork``)."""
+    def schedule_change(self, saved: TrainConfig, episodes_done: int) -> tuple | None:
+        """The first of episodes ``0 .. episodes_done - 1`` whose learning rate or entropy bonus differs between
+        ``saved`` and this config, as ``(episode, "learning rate" or "entropy bonus", saved's, this one's)``; None
+        if every one is equal to the bit. With the same ``episodes``, a run continued under this config after
+        ``episodes_done`` episodes of ``saved`` is then the run this config trains from its first episode, where
+        ``episodes_done`` is the first episode of an update (``qnav.rundir.RunDir.fork``)."""
         for episode in range(episodes_done):
-            for name, now, then in (
-                ("learning rate", self.lr_at(episode), saved.lr_at(episode)),
-                ("entropy bonus", self.entropy_coef_at(episode), saved.entropy_coef_at(episode)),
+            for name, then, now in (
+                ("learning rate", saved.lr_at(episode), self.lr_at(episode)),
+                ("entropy bonus", saved.entropy_coef_at(episode), self.entropy_coef_at(episode)),
             ):
                 if now != then:
-                    raise ConfigError(
-                        key,
-                        f"cannot resume with {key}={getattr(self, key)!r}: it changes the {name} of episode "
-                        f"{episode} ({then!r} -> {now!r}), which the run has already played; a schedule may "
-                        f"change only after episode {episodes_done - 1}",
-                    )
+                    return episode, name, then, now
+        return None
 
     # -- schedule and serialisation ----------------------------------------------------
     def entropy_coef_at(self, episode: int) -> float:

@@ -52,7 +52,7 @@ from pathlib import Path
 
 import torch
 
-from .config import SCHEDULE_SETTINGS
+from .config import SCHEDULE_SETTINGS, TrainConfig
 from .diagnostics import COLUMNS as DIAGNOSTIC_COLUMNS
 
 BASE_METRICS = (
@@ -459,7 +459,29 @@ class RunDir:
                     f"{path} belongs to another run: it was written with {key}={theirs[key]!r}, "
                     f"{self.config_path} says {ours[key]!r}"
                 )
+            self._check_played_schedule(path, state, ours, theirs)
         return state
+
+    def _check_played_schedule(self, path: Path, state: dict, ours: dict, theirs: dict) -> None:
+        """A checkpoint whose schedule settings differ from ``config.json``'s belongs to this run only if
+        ``config.json``'s schedule gives every episode it played the same learning rate and entropy bonus (a
+        run resumed under a later decay, TrainConfig.check_resume); else it is another run's."""
+        changed = [k for k in SCHEDULE_SETTINGS if k in ours and k in theirs and ours[k] != theirs[k]]
+        if not changed:
+            return
+        try:
+            played = TrainConfig.from_dict(theirs)
+            found = TrainConfig.from_dict({**theirs, **{k: ours[k] for k in changed}}).schedule_change(
+                played, int(state["episode"])
+            )
+        except (TypeError, ValueError) as err:
+            raise ForeignCheckpoint(f"{path}: its config is not this run's ({_first_line(err)})") from None
+        if found is not None:
+            episode, name, then, now = found
+            raise ForeignCheckpoint(
+                f"{path} belongs to another run: it played episode {episode} with the {name} {then!r}, "
+                f"{self.config_path}'s schedule ({', '.join(f'{k}={ours[k]!r}' for k in changed)}) gives {now!r}"
+            )
 
     def load_checkpoint(self, final_first: bool = False, *, quiet: bool = False) -> dict | None:
         """The state to resume from (``checkpoint.pt``), or with ``final_first`` the trained agent
@@ -506,12 +528,18 @@ class RunDir:
         """Start this (new) run directory as the run in ``source`` was after ``episode`` episodes: its kept
         snapshot of that episode (``checkpoints/episode_NNNNNN.pt``, digest checked) becomes ``checkpoint.pt``
         here, with the ``metrics.csv`` rows it covers (checked against the snapshot's ``metrics_sha256``) and
-        the run's ``config.json``. ``qnav train --resume`` then continues it, with more episodes or a schedule
-        changed only after ``episode`` (:meth:`qnav.config.TrainConfig.check_resume`): the continued run is
-        the one that config trains from its first episode, and ``source`` is left as it was. TensorBoard
-        scalars start at ``episode``; the earlier ones stay in ``source``."""
+        the config the snapshot was written with as ``config.json``. The directory is built beside this one
+        and renamed into place, so a failed or killed fork leaves nothing; ``source`` is left as it was.
+
+        ``qnav train --resume`` then continues it, with more episodes or with a schedule changed only after
+        ``episode`` (:meth:`qnav.config.TrainConfig.check_resume`). With ``episodes`` unchanged, and ``episode``
+        the first of an update (as every snapshot of a run trained straight through is), the continued fork is
+        the run that the new config trains from its first episode. TensorBoard scalars start at ``episode``;
+        the earlier ones stay in ``source``."""
+        import shutil
+
         source = source if isinstance(source, RunDir) else RunDir(source)
-        if self.exists() or self.metrics_path.exists():
+        if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
             raise RunDirError(f"{self.path} already holds a run; fork into a new directory")
         path = source.snapshot_path(episode)
         if not path.exists():
@@ -519,15 +547,23 @@ class RunDir:
             raise RunDirError(f"{source.path} has no snapshot of episode {episode}; it keeps {kept or 'none'}")
         state = source.read_checkpoint(path)
         lines = source._metrics_bytes().splitlines(keepends=True)[: episode + 1]  # the header and its rows
-        self.path.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(self.metrics_path, b"".join(lines))
-        if state.get("metrics_sha256") is not None and self.metrics_digest(episode) != state["metrics_sha256"]:
-            self.metrics_path.unlink()
-            raise RunDirError(
-                f"{source.metrics_path}: rows 1-{episode} differ from those {path} was written after; not forked"
-            )
-        atomic_write_bytes(self.checkpoint_path, path.read_bytes())
-        self.write_config(source.read_config())
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        building = RunDir(self.path.parent / f".{self.path.name}.fork-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+        try:
+            building.path.mkdir()
+            atomic_write_bytes(building.metrics_path, b"".join(lines))
+            if len(lines) < episode + 1 or (
+                state.get("metrics_sha256") is not None and building.metrics_digest(episode) != state["metrics_sha256"]
+            ):
+                raise RunDirError(
+                    f"{source.metrics_path}: rows 1-{episode} are missing or differ from those {path} was written "
+                    "after; not forked"
+                )
+            atomic_write_bytes(building.checkpoint_path, path.read_bytes())
+            building.write_config(normalised(state["config"]))
+            os.replace(building.path, self.path)  # an empty directory there is replaced; a full one refuses
+        finally:
+            shutil.rmtree(building.path, ignore_errors=True)
 
     def finish(self, episodes: int) -> None:
         """Make ``final.pt`` a readable copy of the last checkpoint once the run has all its

@@ -124,7 +124,8 @@ CANDIDATE_VARIANTS = [Variant(f"NavA2C {name}", {**NAVA2C, **recipe}) for name, 
 # before has the same learning rate, so each continued fork is the candidate run as this schedule goes on.
 ANNEALED = {**CANDIDATES["PPO"], "lr_final": 0.0, "lr_decay_start": 0.801}
 ANNEALED_VARIANTS = [Variant("NavA2C PPO annealed", {**NAVA2C, **ANNEALED})]
-# preset: (the preset whose runs it forks, the variant there, the episode of the snapshot forked)
+# preset: (the preset whose runs it forks, the variant there, the episode of the snapshot forked); the source runs
+# are that preset's folder beside this preset's (``learning_check-candidates`` next to ``--out``)
 FORKS = {"annealed": ("candidates", "NavA2C PPO", 8008)}
 # the recipe the 20-seed rate runs use: the best candidate of the 10-seed rounds, PPO annealed (9 of 10 NavA2C seeds
 # against PPO's 5 of 10 on the same seeds: docs/learning-check.md#eleventh-round)

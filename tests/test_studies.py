@@ -784,6 +784,6 @@ def test_the_annealed_preset_forks_where_its_schedule_leaves_the_ppo_candidates(
     old = TrainConfig.from_dict(study_config(source, module.PRESETS[folder], 3))
     new = TrainConfig.from_dict(study_config(annealed, preset, 3))
     new.check_resume(old, episode)  # accepted
-    with pytest.raises(ConfigError, match="changes the learning rate of episode 8010"):
+    with pytest.raises(ConfigError, match="the learning rate of episode 8010, which the run has already played"):
         new.check_resume(old, episode + 16)
     assert new.lr_at(episode + 16) < old.lr_at(episode + 16) and new.lr_at(preset.episodes - 1) == 0.0

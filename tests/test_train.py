@@ -340,7 +340,7 @@ def test_resume_drops_a_half_written_row(tmp_path, train_cli, read_metrics):
         (["train", "--seed", str(2**64), "--out", "X"], ["--seed", "in [0, 18446744073709551615]"]),
         (["train", "--out", ""], ["--out", "empty"]),
         (["eval", "nowhere", "--record-scene", "1.0", "20"], ["--record-scene", "--record"]),
-        (["eval", "nowhere", "--seed", str(2**64)], ["--seed", "below"]),
+        (["eval", "nowhere", "--seed", str(2**64)], ["--seed", "at most 18446744073709551615"]),
         (["train", "--threads", "0", "--out", "X"], ["--threads", "in [1, "]),
         # PPO, shaping and demonstrations (issue 31)
         (["train", "--algo", "sarsa", "--out", "X"], ["--algo", "a2c", "ppo"]),
