@@ -84,7 +84,9 @@ RECIPES = {
 }
 # THE switch: the recipe a new study folder trains on when --recipe is not given. A folder keeps the recipe
 # its first training call used (RECIPE_FILE), so its summary rebuilds however this line changes later.
-RECIPE_NAME = "learning-check"
+# ppo-annealed: the learning check's best recipe (9 of 10 NavA2C seeds meet its criterion,
+# docs/learning-check.md#eleventh-round); the committed quick folder keeps learning-check (its recipe.json)
+RECIPE_NAME = "ppo-annealed"
 RECIPE_FILE = "recipe.json"
 
 
