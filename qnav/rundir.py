@@ -45,6 +45,7 @@ import io
 import json
 import os
 import re
+import shutil
 import stat
 import sys
 import uuid
@@ -536,8 +537,6 @@ class RunDir:
         the first of an update (as every snapshot of a run trained straight through is), the continued fork is
         the run that the new config trains from its first episode. TensorBoard scalars start at ``episode``;
         the earlier ones stay in ``source``."""
-        import shutil
-
         source = source if isinstance(source, RunDir) else RunDir(source)
         if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
             raise RunDirError(f"{self.path} already holds a run; fork into a new directory")
