@@ -314,6 +314,35 @@ def critic_probe(run_dir: Path, episodes: int = PROBE_EPISODES, seed: int = 0) -
     }
 
 
+REGIONS = ("inside", "faster", "later", "both")  # where a test scene lies against the training grid's ranges
+
+
+def region_line(model: str, seed, regions: dict) -> str:
+    """One markdown row of :func:`crashes_by_region`'s counts: crashes of scenes (%) per region, then all."""
+    cells = [f"{c} of {n} ({100 * c / n:.1f} %)" if n else "-" for c, n in regions.values()]
+    crashes, n = (sum(x) for x in zip(*regions.values(), strict=True))
+    return f"| {model} | {seed} | " + " | ".join(cells) + f" | {crashes} of {n} ({100 * crashes / n:.1f} %) |"
+
+
+def crashes_by_region(episodes: list[dict], train_scenes) -> dict:
+    """Crashes and scenes of a test evaluation's ``episodes``, by where each scene lies against the
+    training grid's ranges: ``inside`` both ranges; ``faster`` (or slower) pedestrian only; ``later``
+    (or earlier) start distance only; ``both`` outside. The authors' test grid is wider than their
+    training grid on both axes (``qnav.envs.scenes``), so ``inside`` is the in-distribution part.
+    Returns ``{region: (crashes, scenes)}``."""
+    speeds = [float(s) for s, _ in train_scenes]
+    distances = [float(d) for _, d in train_scenes]
+    lo_s, hi_s, lo_d, hi_d = min(speeds), max(speeds), min(distances), max(distances)
+    counts = {region: [0, 0] for region in REGIONS}
+    for e in episodes:
+        speed_out = not lo_s <= e["ped_speed"] <= hi_s
+        distance_out = not lo_d <= e["ped_distance"] <= hi_d
+        region = REGIONS[speed_out + 2 * distance_out]
+        counts[region][0] += bool(e["collision"])
+        counts[region][1] += 1
+    return {region: tuple(c) for region, c in counts.items()}
+
+
 def greedy_evaluation(run_dir: Path, grid: str, limit: int | None) -> dict:
     """``qnav eval RUN --deterministic`` metrics on a grid, reusing a saved evaluation."""
     from qnav.evaluation import evaluate_run
@@ -325,16 +354,18 @@ def greedy_evaluation(run_dir: Path, grid: str, limit: int | None) -> dict:
     return evaluate_run(run_dir, scenes=grid, deterministic=True, limit=limit, seed=0)["metrics"]
 
 
-def yield_required_set(preset: Preset) -> set:
-    """The yield-required training scenes of the preset's env, as ``(ped_speed, ped_distance)`` floats."""
+def training_scenes(preset: Preset) -> tuple[list, set]:
+    """The training scenes of the preset's env, and the yield-required ones among them as a set of
+    ``(ped_speed, ped_distance)`` floats."""
     from qnav.config import TrainConfig
     from qnav.envs import yield_required_scenes
     from qnav.factory import make_env
 
     env = make_env(TrainConfig(env=preset.env))
-    required = {(float(a), float(b)) for a, b in yield_required_scenes(env.train_scenes(), env.config)}
+    scenes = env.train_scenes()
+    required = {(float(a), float(b)) for a, b in yield_required_scenes(scenes, env.config)}
     env.close()
-    return required
+    return scenes, required
 
 
 def reference_rows(preset: Preset) -> list[dict]:
@@ -503,6 +534,8 @@ def copy_snapshot_agent(run_dir: Path, episode: int, target: Path) -> None:
 
 def learning_check(preset: Preset, out: Path, args) -> str:
     """Train the preset's variants; evaluate the final agents greedily against the criterion."""
+    from qnav.rundir import RunDir
+
     variants = variants_for(args.preset)
     names = [v.name for v in variants]
     chosen = getattr(args, "variant", None) or names
@@ -558,11 +591,18 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     n_test = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
     env = ", ".join(f"`{k}={v}`" for k, v in preset.env.items()) or "none"
     table = markdown(rows + references)
-    probe_lines, late_lines = [], []
-    required = yield_required_set(preset)
+    probe_lines, late_lines, region_lines = [], [], []
+    scenes, required = training_scenes(preset)
     for v in result.variants:
+        variant_regions = {region: [0, 0] for region in REGIONS}
         for seed in finished[v.name]:
             run_dir = run_dir_for(out, v, seed)
+            test = RunDir(run_dir).saved_eval("test", deterministic=True, limit=preset.eval_limit)
+            regions = crashes_by_region(test["episodes"], scenes)
+            for region, (crashes, n) in regions.items():
+                variant_regions[region][0] += crashes
+                variant_regions[region][1] += n
+            region_lines.append(region_line(v.name, seed, regions))
             with open(run_dir / "metrics.csv") as f:
                 history = list(csv.DictReader(f))
             late = late_training(history, required, LATE_EPISODES)
@@ -577,6 +617,8 @@ def learning_check(preset: Preset, out: Path, args) -> str:
                 f"{late['other_goal_pct']:.1f} | {late['entropy']:.3f} | {best['yield_goal_pct']:.1f} / "
                 f"{best['other_goal_pct']:.1f} (episodes {best['start']}-{best['end'] - 1}) |"
             )
+        if finished[v.name]:
+            region_lines.append(region_line(v.name, "all", variant_regions))
     lines = [
         "# Learning check: learning to yield",
         "",
@@ -618,6 +660,15 @@ def learning_check(preset: Preset, out: Path, args) -> str:
         "others goal % |",
         "|---|---|---|---|---|---|",
         *late_lines,
+        "",
+        "Where the greedy final agents crash on the test grid: crashes of test scenes, by where a scene lies "
+        "against the training grid's ranges (`crashes_by_region`). The test grid is wider on both axes: "
+        "pedestrian speed (faster or slower than any training scene) and start distance (later or earlier). "
+        "Crashes outside the ranges are extrapolation; the criterion's bound is on all of them together.",
+        "",
+        "| model | seed | inside both ranges | speed outside only | distance outside only | both outside | all |",
+        "|---|---|---|---|---|---|---|",
+        *region_lines,
         "",
         "Training curves (sampled actions; with scene replay (`failures`, `plr`) a share of the episodes replays "
         "failed scenes, so training rates are lower than on the uniform grid):",

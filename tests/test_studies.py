@@ -566,6 +566,24 @@ def test_learning_check_best_window_by_hand():
     }
 
 
+def test_learning_check_crashes_by_region_by_hand():
+    module = _load("learning_check")
+    train = [(0.6, 0.0), (2.0, 40.0), (1.0, 20.0)]  # ranges: speed 0.6-2.0, distance 0-40, both ends inside
+
+    def e(speed, distance, collision):
+        return {"ped_speed": speed, "ped_distance": distance, "collision": collision}
+
+    episodes = [e(0.6, 40.0, True), e(2.0, 0.0, False), e(2.1, 20.0, True), e(0.25, 20.0, False)]
+    episodes += [e(1.0, 40.75, True), e(1.0, 49.75, True), e(2.85, 49.75, False)]
+    regions = module.crashes_by_region(episodes, train)
+    assert regions == {"inside": (1, 2), "faster": (1, 2), "later": (2, 2), "both": (0, 1)}
+    line = module.region_line("Nav-Q", 3, regions)
+    assert line == (
+        "| Nav-Q | 3 | 1 of 2 (50.0 %) | 1 of 2 (50.0 %) | 2 of 2 (100.0 %) | 0 of 1 (0.0 %) | 4 of 7 (57.1 %) |"
+    )
+    assert "| - |" in module.region_line("Nav-Q", 3, {**regions, "both": (0, 0)})  # no scene there
+
+
 def test_learning_check_affine_explained_variance():
     module = _load("learning_check")
     rng = np.random.default_rng(0)
