@@ -286,13 +286,30 @@ def critic_probe(run_dir: Path, episodes: int = PROBE_EPISODES, seed: int = 0) -
     discounted return-to-go (the run's gamma, raw rewards) by an affine fit on the critic's values
     (``ev_values``) and on the LSTM state it reads (``ev_hidden``, the most any critic head on h could
     reach linearly), and the LSTM state's spread (``hidden_std``, mean over its dimensions of the
-    per-dimension standard deviation over the steps)."""
+    per-dimension standard deviation over the steps).
+
+    The result is saved in the run directory (``critic_probe_<episodes>_seed<seed>.json``, naming the agent
+    it probed) and reused while the run's agent is the same: a summary rebuilt with ``--summary-only``
+    probes only the runs finished since."""
+    import json
+
     import torch
 
     from qnav.a2c import discounted_returns
     from qnav.factory import load_agent
     from qnav.rollout import collect_episode
+    from qnav.rundir import RunDir, atomic_write_bytes
 
+    run = RunDir(run_dir)
+    path = Path(run_dir) / f"critic_probe_{episodes}_seed{seed}.json"
+    agent_sha256 = run.agent_sha256()
+    if path.exists():
+        try:
+            saved = json.loads(path.read_text())
+        except ValueError:
+            saved = {}  # a garbled file is probed again, and overwritten
+        if saved.get("agent_sha256") == agent_sha256:
+            return saved["probe"]
     agent, config, env = load_agent(run_dir)
     scenes = env.train_scenes()
     rng = np.random.default_rng(seed)
@@ -307,11 +324,14 @@ def critic_probe(run_dir: Path, episodes: int = PROBE_EPISODES, seed: int = 0) -
         values.append(v.numpy())
         returns.append(discounted_returns(episode.rewards.double(), config.gamma).numpy())
     h, v, g = np.concatenate(hidden), np.concatenate(values), np.concatenate(returns)
-    return {
+    probe = {
         "ev_values": affine_explained_variance(v[:, None], g),
         "ev_hidden": affine_explained_variance(h, g),
         "hidden_std": float(h.std(axis=0).mean()),
     }
+    saved = {"agent_sha256": agent_sha256, "episodes": episodes, "seed": seed, "probe": probe}
+    atomic_write_bytes(path, (json.dumps(saved, indent=2) + "\n").encode())
+    return probe
 
 
 REGIONS = ("inside", "faster", "later", "both")  # where a test scene lies against the training grid's ranges

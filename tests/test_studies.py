@@ -616,6 +616,33 @@ def test_learning_check_agent_copy_is_small_and_evaluable(tmp_path):
     assert ours == theirs
 
 
+def test_learning_check_critic_probe_is_reused_only_for_the_same_agent(tmp_path, monkeypatch):
+    import qnav.factory
+    from qnav.cli import main
+
+    module = _load("learning_check")
+    run = tmp_path / "run"
+    flags = ["train", "--model", "nava2c", "--episodes", "2", "--env", "max_steps=10", "--no-progress"]
+    assert main([*flags, "--out", str(run)]) == 0
+    probe = module.critic_probe(run, episodes=2)
+    saved = run / "critic_probe_2_seed0.json"
+    assert json.loads(saved.read_text())["agent_sha256"] == RunDir(run).agent_sha256()
+
+    def no_agent(*args, **kwargs):
+        raise AssertionError("probed again")
+
+    monkeypatch.setattr(qnav.factory, "load_agent", no_agent)
+    assert module.critic_probe(run, episodes=2) == probe  # the same agent: the saved probe
+    with pytest.raises(AssertionError, match="probed again"):
+        module.critic_probe(run, episodes=3)  # other settings: a new probe
+    saved.write_text(json.dumps({**json.loads(saved.read_text()), "agent_sha256": "another agent"}))
+    with pytest.raises(AssertionError, match="probed again"):
+        module.critic_probe(run, episodes=2)
+    saved.write_text("{garbled")
+    with pytest.raises(AssertionError, match="probed again"):
+        module.critic_probe(run, episodes=2)
+
+
 def test_run_summary_averages_the_critic_diagnostics(tmp_path):
     from qnav.rundir import METRICS
     from qnav.study import read_run, summarise_run
