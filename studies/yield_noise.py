@@ -318,17 +318,13 @@ def run_job(job: dict) -> str:
 
 def execute_jobs(jobs: list[dict], workers: int | None, progress: bool) -> None:
     """:func:`run_job` over ``jobs``, on ``workers`` processes (spawned; a worker ends with the study)."""
-    import os
-
     from tqdm import tqdm
 
-    from qnav.study import exit_with_parent
+    from qnav.rollout import TrainingDiverged
+    from qnav.study.execution import map_in_processes
 
     if not jobs:
         return
-    from qnav.rollout import TrainingDiverged
-
-    workers = workers or os.cpu_count() or 1
     bar = tqdm(total=len(jobs), disable=not progress, unit="run", desc="yield_noise", dynamic_ncols=True)
     failed = []
 
@@ -341,22 +337,7 @@ def execute_jobs(jobs: list[dict], workers: int | None, progress: bool) -> None:
         bar.update(1)
 
     try:
-        if workers == 1:
-            for job in jobs:
-                done(job, lambda job=job: run_job(job))
-        else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor, as_completed
-
-            with ProcessPoolExecutor(
-                max_workers=min(workers, len(jobs)),
-                mp_context=mp.get_context("spawn"),
-                initializer=exit_with_parent,
-                initargs=(os.getpid(),),
-            ) as pool:
-                futures = {pool.submit(run_job, job): job for job in jobs}
-                for future in as_completed(futures):
-                    done(futures[future], future.result)
+        map_in_processes(run_job, jobs, workers, done)
     finally:
         bar.close()
     if failed:
@@ -369,16 +350,11 @@ def execute_jobs(jobs: list[dict], workers: int | None, progress: bool) -> None:
 def scenes_of(preset: YieldPreset) -> tuple[list, list]:
     """``(required, level_selected)``: the yield-required training scenes of the preset's env, and the
     scenes whose episodes the level counts (the same, or every training scene for ``level_scenes="all"``)."""
-    from qnav.config import TrainConfig
-    from qnav.factory import make_env
-
-    required = sorted(LC.yield_required_set(preset.main))
+    scenes, required = LC.training_scenes(preset.main)
+    required = sorted(required)
     if preset.level_scenes == "yield_required":
         return required, required
-    env = make_env(TrainConfig(env=preset.main.env))
-    every = sorted((float(a), float(b)) for a, b in env.train_scenes())
-    env.close()
-    return required, every
+    return required, sorted((float(a), float(b)) for a, b in scenes)
 
 
 def config_for(variant: Variant, preset: Preset, seed: int, episodes: int | None = None, init_from=None) -> dict:

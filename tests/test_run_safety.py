@@ -367,3 +367,22 @@ def test_study_pool_workers_end_when_the_study_is_killed():
         assert _gone(worker), "the pool worker outlived its killed study"
     finally:
         study.kill()
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_map_in_processes_hands_each_result_or_error_to_its_job(workers):
+    import math
+
+    from qnav.study import map_in_processes
+
+    seen = {}
+
+    def each(job, call):
+        try:
+            seen[job] = call()
+        except ValueError as err:  # math.sqrt(-1): one job's error, the others still run
+            seen[job] = str(err)
+
+    map_in_processes(math.sqrt, [4.0, -1.0, 9.0], workers, each)
+    assert seen == {4.0: 2.0, -1.0: "math domain error", 9.0: 3.0}
+    map_in_processes(math.sqrt, [], workers, each)  # nothing to do: no pool

@@ -139,25 +139,39 @@ def execute(
             if started:
                 ray.shutdown()
         else:
-            workers = workers or os.cpu_count() or 1
-            if workers == 1:
-                for job in jobs:
-                    execute_run(*job)
-                    bar.update(1)
-            else:
-                import multiprocessing as mp
 
-                with ProcessPoolExecutor(
-                    max_workers=min(workers, len(jobs)),
-                    mp_context=mp.get_context("spawn"),
-                    initializer=exit_with_parent,
-                    initargs=(os.getpid(),),
-                ) as pool:
-                    for future in as_completed([pool.submit(_run_star, job) for job in jobs]):
-                        future.result()
-                        bar.update(1)
+            def each(job, call):
+                call()
+                bar.update(1)
+
+            map_in_processes(_run_star, jobs, workers, each)
     finally:
         bar.close()
+
+
+def map_in_processes(function, jobs: list, workers: int | None, each) -> None:
+    """``function(job)`` for every job, on ``workers`` spawned processes (all cores if None; in this
+    process for 1), each worker ending with its parent (:func:`exit_with_parent`). As each job ends,
+    ``each(job, call)`` runs here: ``call()`` returns the job's result or raises its error, so that
+    ``each`` decides whether one job's error ends the others."""
+    if not jobs:
+        return
+    workers = workers or os.cpu_count() or 1
+    if workers == 1:
+        for job in jobs:
+            each(job, lambda job=job: function(job))
+        return
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(
+        max_workers=min(workers, len(jobs)),
+        mp_context=mp.get_context("spawn"),
+        initializer=exit_with_parent,
+        initargs=(os.getpid(),),
+    ) as pool:
+        futures = {pool.submit(function, job): job for job in jobs}
+        for future in as_completed(futures):
+            each(futures[future], future.result)
 
 
 def run_study(
