@@ -125,6 +125,9 @@ class _Differences(Rule):
     def __eq__(self, other) -> bool:
         return type(self) is type(other) and self._step == other._step
 
+    def __hash__(self) -> int:  # defining __eq__ alone would leave the class unhashable
+        return hash((type(self), self._step))
+
 
 class ParameterShift(_Differences):
     """The exact two-term shift rule for rotations: ``(f(t + pi/2) - f(t - pi/2)) / 2``."""

@@ -187,8 +187,8 @@ def test_shot_values_within_standard_error():
 
 
 def test_rules_show_and_compare_by_their_settings():
-    """By hand: a rule's repr names its settings; rules with the same settings are equal (and, for the
-    rules that hash, hash alike: one key of a dict); other settings make other rules."""
+    """By hand: a rule's repr names its settings; rules with the same settings are equal and hash alike
+    (one key of a dict); other settings make other rules."""
     from qnav.gradients import SPSA, FiniteDiff, ParameterShift
 
     assert repr(ParameterShift()) == "ParameterShift()"
@@ -197,3 +197,5 @@ def test_rules_show_and_compare_by_their_settings():
     assert SPSA(3, 0.05) == SPSA(3, 0.05) and hash(SPSA(3, 0.05)) == hash(SPSA(3, 0.05))
     assert len({SPSA(3, 0.05): 0, SPSA(3, 0.05): 1, SPSA(2, 0.05): 2, SPSA(3, 0.1): 3}) == 3
     assert SPSA(3, 0.05) != SPSA(3, 0.1) and FiniteDiff(0.01) != FiniteDiff(0.02) and FiniteDiff() != ParameterShift()
+    rules = {ParameterShift(): 0, ParameterShift(): 1, FiniteDiff(0.01): 2, FiniteDiff(0.01): 3, FiniteDiff(0.02): 4}
+    assert len(rules) == 3 and rules[ParameterShift()] == 1 and rules[FiniteDiff(0.01)] == 3
