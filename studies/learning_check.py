@@ -552,6 +552,83 @@ def copy_snapshot_agent(run_dir: Path, episode: int, target: Path) -> None:
     torch.save({**state, "optimizer": None}, target / RunDir.FINAL)
 
 
+# Other agents a finished run could hand in (twelfth round: the final agent's criterion swings between snapshots):
+# the last snapshot before the learning-rate decay starts (the run as a constant-rate run of that length would end),
+# and the weights averaged over the last CHOICE_SNAPSHOTS snapshots (stochastic weight averaging, Izmailov et al.,
+# "Averaging Weights Leads to Wider Optima and Better Generalization", UAI 2018). Summarised for these presets.
+CHOICE_PRESETS = ("rate", "rate-noisy")
+CHOICE_SNAPSHOTS = 5
+CHOICES = ("final", "before decay", f"mean of the last {CHOICE_SNAPSHOTS} snapshots")
+
+
+def snapshot_episodes(run_dir: Path) -> list[int]:
+    """The episodes of a run's kept snapshots (``checkpoints/episode_NNNNNN.pt``), in order."""
+    from qnav.rundir import RunDir
+
+    folder = RunDir(run_dir).snapshot_path(0).parent
+    return sorted(int(p.stem.split("_")[1]) for p in folder.glob("episode_*.pt"))
+
+
+def averaged_agent(run_dir: Path, episodes: list[int], target: Path) -> None:
+    """An agent folder whose weights are the mean of the snapshots' at ``episodes`` (floating-point entries;
+    integer buffers such as BatchNorm's batch count from the last), for :func:`greedy_evaluation`."""
+    import torch
+
+    from qnav.rundir import RunDir
+
+    run = RunDir(run_dir)
+    states = [run.read_checkpoint(run.snapshot_path(e)) for e in episodes]
+    last = states[-1]["agent"]
+    mean = {
+        k: torch.stack([s["agent"][k] for s in states]).mean(0) if v.is_floating_point() else v for k, v in last.items()
+    }
+    target.mkdir(parents=True, exist_ok=True)
+    (target / RunDir.CONFIG).write_text(run.config_path.read_text())
+    torch.save({**states[-1], "agent": mean, "optimizer": None}, target / RunDir.FINAL)
+
+
+def choice_folders(run_dir: Path) -> dict[str, Path]:
+    """The agent folders of :data:`CHOICES` for a finished run (made once, in ``run_dir/choices``): the run
+    itself, its last snapshot at or before the learning-rate decay's start, and the mean of its last
+    :data:`CHOICE_SNAPSHOTS` snapshots. ValueError if the run has too few snapshots, or no decay."""
+    from qnav.config import TrainConfig
+    from qnav.rundir import RunDir
+
+    config = TrainConfig.from_dict(RunDir(run_dir).read_config())
+    kept = snapshot_episodes(run_dir)
+    if config.lr_final is None or len(kept) < CHOICE_SNAPSHOTS:
+        raise ValueError(f"{run_dir}: the agent choices need a learning-rate decay and {CHOICE_SNAPSHOTS} snapshots")
+    start = config.lr_decay_start * (config.episodes - 1)  # the schedule's last constant episode (qnav.config)
+    before = max(e for e in kept if e <= start)
+    folders = {CHOICES[0]: Path(run_dir)}
+    folders[CHOICES[1]] = Path(run_dir) / "choices" / f"episode_{before:06d}"
+    folders[CHOICES[2]] = Path(run_dir) / "choices" / f"mean_last{CHOICE_SNAPSHOTS}"
+    if not (folders[CHOICES[1]] / RunDir.FINAL).exists():
+        copy_snapshot_agent(run_dir, before, folders[CHOICES[1]])
+    if not (folders[CHOICES[2]] / RunDir.FINAL).exists():
+        averaged_agent(run_dir, kept[-CHOICE_SNAPSHOTS:], folders[CHOICES[2]])
+    return folders
+
+
+def choice_lines(met: dict) -> list[str]:
+    """Per variant and agent choice: the criterion count with its Wilson interval, and McNemar's exact test
+    against the final agent on the same runs. ``met``: ``{variant: {choice: [bool per run]}}``."""
+    from qnav.statistics import paired_rate_test, wilson_interval
+
+    lines = ["| variant | agent | criterion met | Wilson 95 % | against the final agent: gained, lost, McNemar p |"]
+    lines.append("|---|---|---|---|---|")
+    for name, by_choice in met.items():
+        final = by_choice[CHOICES[0]]
+        for choice, outcomes in by_choice.items():
+            ci = wilson_interval(sum(outcomes), len(outcomes))
+            gained, lost, p = paired_rate_test(outcomes, final)
+            versus = "-" if choice == CHOICES[0] else f"{gained}, {lost}, {p:.2f}"
+            lines.append(
+                f"| {name} | {choice} | {sum(outcomes)} of {len(outcomes)} | {ci.low:.2f}-{ci.high:.2f} | {versus} |"
+            )
+    return lines
+
+
 def learning_check(preset: Preset, out: Path, args) -> str:
     """Train the preset's variants; evaluate the final agents greedily against the criterion."""
     from qnav.rundir import RunDir
@@ -611,6 +688,24 @@ def learning_check(preset: Preset, out: Path, args) -> str:
     n_test = "all 1242" if preset.eval_limit is None else f"an even spread of {preset.eval_limit}"
     env = ", ".join(f"`{k}={v}`" for k, v in preset.env.items()) or "none"
     table = markdown(rows + references)
+    choice_met, choice_rows = {}, []
+    if args.preset in CHOICE_PRESETS:
+        for v in result.variants:
+            choice_met[v.name] = {c: [] for c in CHOICES}
+            for seed in finished[v.name]:
+                cells = []
+                for choice, folder in choice_folders(run_dir_for(out, v, seed)).items():
+                    evaluated = [
+                        greedy_evaluation(folder, g, lim)
+                        for g, lim in (("train", train_limit(preset)), ("test", preset.eval_limit))
+                    ]
+                    row = row_from(v.name, seed, preset.episodes, *evaluated)
+                    choice_met[v.name][choice].append(meets(row))
+                    cells.append(
+                        f"{'met' if meets(row) else 'not met'}: {row['train_collision']:.2f} / {row['yield_goal']:.1f}"
+                        f" / {row['test_crash']:.2f}"
+                    )
+                choice_rows.append(f"| {v.name} | {seed} | " + " | ".join(cells) + " |")
     probe_lines, late_lines, region_lines = [], [], []
     scenes, required = training_scenes(preset)
     for v in result.variants:
@@ -690,6 +785,25 @@ def learning_check(preset: Preset, out: Path, args) -> str:
         "|---|---|---|---|---|---|---|",
         *region_lines,
         "",
+        *(
+            [
+                "Which agent of a run to hand in (`choice_folders`): the final agent; the last snapshot before the "
+                "learning rate starts to decay (the run as a constant-rate run of that length would end); and the "
+                f"weights averaged over the last {CHOICE_SNAPSHOTS} snapshots (stochastic weight averaging). Each is "
+                "evaluated greedily as the criterion asks; the same runs, so the comparison is paired.",
+                "",
+                *choice_lines(choice_met),
+                "",
+                "| model | seed | "
+                + " | ".join(f"{c}: training collisions / yield-required goal / test crashes %" for c in CHOICES)
+                + " |",
+                "|---|---|" + "---|" * len(CHOICES),
+                *choice_rows,
+                "",
+            ]
+            if choice_met
+            else []
+        ),
         "Training curves (sampled actions; with scene replay (`failures`, `plr`) a share of the episodes replays "
         "failed scenes, so training rates are lower than on the uniform grid):",
         "",

@@ -643,6 +643,48 @@ def test_learning_check_critic_probe_is_reused_only_for_the_same_agent(tmp_path,
         module.critic_probe(run, episodes=2)
 
 
+def test_learning_check_agent_choices_are_the_snapshot_before_the_decay_and_the_mean_of_the_last(
+    tmp_path, short_config
+):
+    import torch
+
+    from qnav.trainer import train
+
+    module = _load("learning_check")
+    settings = dict(model="nava2c", episodes=12, num_envs=2, snapshot_every=2, lr_final=0.0, lr_decay_start=0.5)
+    run = train(short_config(6, **settings), tmp_path / "run", progress=False)
+    assert module.snapshot_episodes(run) == [2, 4, 6, 8, 10, 12]
+    folders = module.choice_folders(run)
+    assert list(folders) == list(module.CHOICES) and folders["final"] == run
+    # the decay starts at 0.5 x 11 = 5.5: the last snapshot at or before it is episode 4's
+    assert folders["before decay"].name == "episode_000004"
+    snapshot = RunDir(run).read_checkpoint(RunDir(run).snapshot_path(4))["agent"]
+    before = torch.load(folders["before decay"] / "final.pt", weights_only=True)["agent"]
+    assert all(torch.equal(before[k], snapshot[k]) for k in snapshot)
+    # the mean of the last 5 snapshots (episodes 4-12), entry by entry
+    states = [RunDir(run).read_checkpoint(RunDir(run).snapshot_path(e))["agent"] for e in (4, 6, 8, 10, 12)]
+    mean = torch.load(folders["mean of the last 5 snapshots"] / "final.pt", weights_only=True)["agent"]
+    key = next(k for k, v in mean.items() if v.is_floating_point() and v.numel() > 1)
+    assert torch.allclose(mean[key], sum(s[key] for s in states) / 5, atol=1e-7)
+    assert not torch.equal(mean[key], states[-1][key])
+    for folder in folders.values():  # each is an agent the criterion can evaluate
+        assert module.greedy_evaluation(folder, "test", 2)["episodes"] == 2
+    assert module.choice_folders(run) == folders  # made once
+    constant = train(short_config(6, **{**settings, "lr_final": None}), tmp_path / "constant", progress=False)
+    with pytest.raises(ValueError, match="learning-rate decay"):
+        module.choice_folders(constant)
+
+
+def test_learning_check_choice_lines_count_and_pair_with_the_final_agent():
+    module = _load("learning_check")
+    final, before, mean = module.CHOICES
+    met = {"Nav-Q": {final: [True, False, False, True], before: [True, True, True, True], mean: [False] * 4}}
+    lines = module.choice_lines(met)
+    assert lines[2].startswith("| Nav-Q | final | 2 of 4 |") and lines[2].endswith("| - |")
+    assert "| 4 of 4 |" in lines[3] and lines[3].endswith("| 2, 0, 0.50 |")  # gained 2, lost 0: binomial p 0.5
+    assert "| 0 of 4 |" in lines[4] and lines[4].endswith("| 0, 2, 0.50 |")
+
+
 def test_run_summary_averages_the_critic_diagnostics(tmp_path):
     from qnav.rundir import METRICS
     from qnav.study import read_run, summarise_run
