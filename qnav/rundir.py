@@ -228,6 +228,10 @@ class RunDir:
     def snapshot_path(self, episode: int) -> Path:
         return self.snapshots / f"episode_{episode:06d}.pt"
 
+    def snapshot_episodes(self) -> list[int]:
+        """The episodes of the kept snapshots (``checkpoints/episode_NNNNNN.pt``), in order."""
+        return sorted(int(p.stem.split("_")[1]) for p in self.snapshots.glob("episode_*.pt"))
+
     def eval_path(self, scenes: str = "test", *, deterministic: bool = False, limit: int | None = None) -> Path:
         """Where ``qnav eval`` saves its result for these settings."""
         name = f"eval_{scenes}{'_deterministic' if deterministic else ''}"
@@ -542,7 +546,7 @@ class RunDir:
             raise RunDirError(f"{self.path} already holds a run; fork into a new directory")
         path = source.snapshot_path(episode)
         if not path.exists():
-            kept = sorted(int(p.stem.split("_")[1]) for p in source.snapshots.glob("episode_*.pt"))
+            kept = source.snapshot_episodes()
             raise RunDirError(f"{source.path} has no snapshot of episode {episode}; it keeps {kept or 'none'}")
         state = source.read_checkpoint(path)
         lines = source._metrics_bytes().splitlines(keepends=True)[: episode + 1]  # the header and its rows

@@ -561,14 +561,6 @@ CHOICE_SNAPSHOTS = 5
 CHOICES = ("final", "before decay", f"mean of the last {CHOICE_SNAPSHOTS} snapshots")
 
 
-def snapshot_episodes(run_dir: Path) -> list[int]:
-    """The episodes of a run's kept snapshots (``checkpoints/episode_NNNNNN.pt``), in order."""
-    from qnav.rundir import RunDir
-
-    folder = RunDir(run_dir).snapshot_path(0).parent
-    return sorted(int(p.stem.split("_")[1]) for p in folder.glob("episode_*.pt"))
-
-
 def averaged_agent(run_dir: Path, episodes: list[int], target: Path) -> None:
     """An agent folder whose weights are the mean of the snapshots' at ``episodes`` (floating-point entries;
     integer buffers such as BatchNorm's batch count from the last), for :func:`greedy_evaluation`."""
@@ -595,7 +587,7 @@ def choice_folders(run_dir: Path) -> dict[str, Path]:
     from qnav.rundir import RunDir
 
     config = TrainConfig.from_dict(RunDir(run_dir).read_config())
-    kept = snapshot_episodes(run_dir)
+    kept = RunDir(run_dir).snapshot_episodes()
     if config.lr_final is None or len(kept) < CHOICE_SNAPSHOTS:
         raise ValueError(f"{run_dir}: the agent choices need a learning-rate decay and {CHOICE_SNAPSHOTS} snapshots")
     start = config.lr_decay_start * (config.episodes - 1)  # the schedule's last constant episode (qnav.config)

@@ -653,7 +653,7 @@ def test_learning_check_agent_choices_are_the_snapshot_before_the_decay_and_the_
     module = _load("learning_check")
     settings = dict(model="nava2c", episodes=12, num_envs=2, snapshot_every=2, lr_final=0.0, lr_decay_start=0.5)
     run = train(short_config(6, **settings), tmp_path / "run", progress=False)
-    assert module.snapshot_episodes(run) == [2, 4, 6, 8, 10, 12]
+    assert RunDir(run).snapshot_episodes() == [2, 4, 6, 8, 10, 12]
     folders = module.choice_folders(run)
     assert list(folders) == list(module.CHOICES) and folders["final"] == run
     # the decay starts at 0.5 x 11 = 5.5: the last snapshot at or before it is episode 4's
