@@ -621,6 +621,80 @@ def choice_lines(met: dict) -> list[str]:
     return lines
 
 
+# A preset whose runs pair seed by seed with one variant of another preset: its summary compares them, read
+# from that preset's committed summary.csv (so the comparison rebuilds on a clone without the run directories)
+TWINS = {"rate-noisy": ("rate", "Nav-Q")}
+TWIN_OUTCOMES = (("criterion met", meets), ("yields (yield-required goal >= 60 %)", lambda r: r["yield_goal"] >= 60.0))
+TWIN_MEASURES = (
+    ("training collision %", "train_collision"),
+    ("yield-required goal %", "yield_goal"),
+    ("test crash %", "test_crash"),
+    ("test near miss %", "test_near_miss"),
+)
+
+
+def read_summary_rows(path: Path, model: str) -> dict:
+    """The runs of ``model`` in a learning check's ``summary.csv``: ``{seed: row}``, numbers as floats."""
+    numeric = [c for c in COLUMNS if c not in ("model", "algo", "seed")]
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["model"] == model and r["seed"] != "-"]
+    return {int(r["seed"]): {**r, **{c: float(r[c]) for c in numeric}} for r in rows}
+
+
+def twin_lines(mine: dict, twin: dict, name: str, twin_name: str) -> list[str]:
+    """``mine`` and ``twin`` (``{seed: row}``) paired by seed, over the seeds both have: each yes/no outcome's
+    rates (Wilson), their difference (Newcombe), Barnard's, Fisher's and McNemar's p; then each measure's
+    per-seed difference ``mine - twin`` with its Student-t interval."""
+    from qnav import statistics
+
+    seeds = sorted(set(mine) & set(twin))
+    if not seeds:
+        return [f"No seed of {name} has a finished twin in {twin_name} yet."]
+    n = len(seeds)
+    lines = [
+        f"| outcome ({n} paired seeds) | {name} | {twin_name} | difference [Newcombe 95 %] | Barnard p | Fisher p "
+        f"| only {name} / only {twin_name}, McNemar p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for what, test in TWIN_OUTCOMES:
+        a, b = [test(mine[s]) for s in seeds], [test(twin[s]) for s in seeds]
+        k1, k2 = sum(a), sum(b)
+        d = statistics.rate_difference(k1, n, k2, n)
+        only_a, only_b, p = statistics.paired_rate_test(a, b)
+        barnard, fisher = (statistics.exact_test(k1, n, k2, n, method) for method in ("barnard", "fisher"))
+        lines.append(
+            f"| {what} | {k1} of {n} | {k2} of {n} | {d.estimate:+.2f} [{d.low:+.2f}, {d.high:+.2f}] | "
+            f"{barnard:.2f} | {fisher:.2f} | {only_a} / {only_b}, {p:.2f} |"
+        )
+    lines += ["", f"| measure | {name}: mean | {twin_name}: mean | per-seed difference [95 % t] |", "|---|---|---|---|"]
+    for what, key in TWIN_MEASURES:
+        a, b = [mine[s][key] for s in seeds], [twin[s][key] for s in seeds]
+        if n < 2:
+            diff = f"{a[0] - b[0]:+.2f} (1 seed)"
+        else:
+            d = statistics.paired_difference(a, b)
+            diff = f"{d.estimate:+.2f} [{d.low:+.2f}, {d.high:+.2f}]"
+        lines.append(f"| {what} | {np.mean(a):.2f} | {np.mean(b):.2f} | {diff} |")
+    return lines
+
+
+def twin_section(preset_name: str, rows: list[dict], out: Path) -> list[str]:
+    """The summary's comparison of a :data:`TWINS` preset's runs with their twins (none for other presets)."""
+    if preset_name not in TWINS:
+        return []
+    twin_preset, twin_model = TWINS[preset_name]
+    path = out.parent / f"learning_check-{twin_preset}" / "summary.csv"
+    head = f"Against `{twin_preset}`'s {twin_model}, the same recipe and seeds ({path.parent.name}/summary.csv)"
+    if not path.exists():
+        return [f"{head}: not found, so no paired comparison.", ""]
+    twin = read_summary_rows(path, twin_model)
+    lines = []
+    for name in dict.fromkeys(r["model"] for r in rows):
+        mine = {int(r["seed"]): r for r in rows if r["model"] == name}
+        lines += twin_lines(mine, twin, name, f"{twin_model} ({twin_preset})")
+    return [f"{head}, paired by seed:", "", *lines, ""]
+
+
 def learning_check(preset: Preset, out: Path, args) -> str:
     """Train the preset's variants; evaluate the final agents greedily against the criterion."""
     from qnav.rundir import RunDir
@@ -741,6 +815,7 @@ def learning_check(preset: Preset, out: Path, args) -> str:
         "",
         *rate_lines(rows, planned),
         "",
+        *twin_section(args.preset, rows, out),
         *table,
         "",
         "What the critics learnt. Late EV: the critic's explained variance of its value targets "

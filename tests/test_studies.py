@@ -1,5 +1,6 @@
 """Study scripts: smoke presets end to end, AUC, plots, resume, and the Ray executor."""
 
+import csv
 import dataclasses
 import importlib.util
 import json
@@ -683,6 +684,40 @@ def test_learning_check_choice_lines_count_and_pair_with_the_final_agent():
     assert lines[2].startswith("| Nav-Q | final | 2 of 4 |") and lines[2].endswith("| - |")
     assert "| 4 of 4 |" in lines[3] and lines[3].endswith("| 2, 0, 0.50 |")  # gained 2, lost 0: binomial p 0.5
     assert "| 0 of 4 |" in lines[4] and lines[4].endswith("| 0, 2, 0.50 |")
+
+
+def test_learning_check_twin_lines_pair_by_seed_by_hand(tmp_path):
+    module = _load("learning_check")
+    base = {"train_goal": 99.0, "train_collision": 1.0, "yield_goal": 90.0, "test_near_miss": 2.0}
+    # seeds 0-2 in both; seed 3 only in the twin, so it is left out. Criterion: the twin meets it on all three,
+    # mine on none (test crashes 11-13 % > 10 %); all six yield. Test crash differences 11-8, 12-10, 13-10.
+    mine = {s: {**base, "test_crash": c} for s, c in zip((0, 1, 2), (11.0, 12.0, 13.0), strict=True)}
+    twin = {s: {**base, "test_crash": c} for s, c in zip((0, 1, 2, 3), (8.0, 10.0, 10.0, 0.0), strict=True)}
+    lines = module.twin_lines(mine, twin, "noisy", "exact")
+    assert lines[0].startswith("| outcome (3 paired seeds) |")
+    criterion, yields = lines[2].split(" | "), lines[3].split(" | ")
+    assert criterion[1:3] == ["0 of 3", "3 of 3"] and criterion[3].startswith("-1.00 [")
+    assert criterion[6] == "0 / 3, 0.25 |"  # McNemar: 3 discordant pairs, all the twin's: 2 x 1/8
+    assert yields[1:3] == ["3 of 3", "3 of 3"] and yields[3].startswith("+0.00 [") and yields[6] == "0 / 0, 1.00 |"
+    crash = next(line for line in lines if line.startswith("| test crash %"))
+    # differences 3, 2, 3: mean 8/3, sd 1/sqrt(3), half-width t(0.975, 2) sd / sqrt(3) = 4.3027 / 3
+    half = 4.302653 / 3
+    assert crash == f"| test crash % | 12.00 | 9.33 | +2.67 [{8 / 3 - half:+.2f}, {8 / 3 + half:+.2f}] |"
+    assert module.twin_lines(mine, {7: twin[0]}, "noisy", "exact")[0].startswith("No seed of noisy")
+    # the section reads the twin preset's summary.csv beside the preset's own folder
+    folder = tmp_path / "learning_check-rate"
+    folder.mkdir()
+    row = {c: 0 for c in module.COLUMNS} | base | {"model": "Nav-Q", "algo": "ppo", "seed": 0, "test_crash": 8.0}
+    with open(folder / "summary.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=[*module.COLUMNS, "criterion"])
+        writer.writeheader()
+        writer.writerow({**row, "criterion": True})
+        writer.writerow({**row, "seed": "-", "model": "scripted", "criterion": "reference"})
+    assert module.read_summary_rows(folder / "summary.csv", "Nav-Q")[0]["test_crash"] == 8.0
+    rows = [{**mine[0], "model": "Nav-Q noisy", "seed": 0}]
+    section = module.twin_section("rate-noisy", rows, tmp_path / "learning_check-rate-noisy")
+    assert "| criterion met | 0 of 1 | 1 of 1 |" in "\n".join(section)
+    assert module.twin_section("rate", rows, tmp_path / "learning_check-rate") == []
 
 
 def test_run_summary_averages_the_critic_diagnostics(tmp_path):
