@@ -44,6 +44,7 @@ import dataclasses
 import importlib.util
 import json
 import math
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -261,6 +262,106 @@ def load_run_record(path: Path, config: dict, root: Path, train_limit, test_limi
     return record
 
 
+def copied_from(run_dir: Path, root: Path) -> str | None:
+    """The run a copied run directory was trained as (``qnav.study.COPIED_FROM``), named without machine
+    paths: relative to the folder above the study's (``learning_check-rate/runs/nav-q/seed3``); None for a
+    run this study trained."""
+    from qnav.study import COPIED_FROM
+
+    path = Path(run_dir) / COPIED_FROM
+    if not path.exists():
+        return None
+    source = Path(path.read_text().strip())
+    try:
+        return source.relative_to(Path(root).resolve().parent).as_posix()
+    except ValueError:
+        return Path(*source.parts[-4:]).as_posix()
+
+
+def split_from_metrics(rows: list[dict], selected: set, config: dict) -> list[dict]:
+    """:class:`qnav.callbacks.CriticSplit`'s rows as far as ``metrics.csv`` holds them, for a run trained
+    without it (copied from another study): per update (``num_envs`` episodes) its first episode, its
+    episodes and how many played a ``selected`` scene, and the update's own critic diagnostics, which
+    CriticSplit copies from the same place. The scene groups' columns need the update's per-row values,
+    which no file keeps, so they are NaN."""
+    step = int(config.get("num_envs", 1))
+    out = []
+    for first in range(0, len(rows), step):
+        update = rows[first : first + step]
+        row = dict.fromkeys(SPLIT_KEPT, math.nan)
+        row["episode"], row["episodes"] = first, len(update)
+        row["selected_episodes"] = sum((float(r["ped_speed"]), float(r["ped_distance"])) in selected for r in update)
+        for key in ("value_rmse", "grad_cos_weights", "grad_cos_hidden", "value_explained_variance"):
+            value = update[0][key]
+            row[key] = math.nan if value in ("", None) else float(value)
+        out.append(row)
+    return out
+
+
+class BranchPointSaved(Exception):
+    """Ends :func:`replay_level_snapshot`'s training once its level snapshot is saved."""
+
+
+def replay_level_snapshot(run_dir: Path, snapshot) -> None:
+    """Save ``snapshot`` (a :class:`qnav.callbacks.LevelSnapshot` of ``run_dir``) for a finished run that
+    was trained without it (copied from another study), by training the run again from its last kept
+    snapshot before the update in which it reached the level (from its start if it keeps none) up to that
+    update, in a scratch directory beside it. Training is deterministic given the config (the resume
+    tests), so the replay is that run: every replayed ``metrics.csv`` row must equal the run's own (all but
+    ``wall_seconds``), else :class:`qnav.rundir.RunDirError` says where they part and nothing is saved. A run
+    that never reached the level has no snapshot, as when trained here."""
+    import shutil
+
+    from qnav.callbacks import Callback, LevelSnapshot
+    from qnav.config import TrainConfig
+    from qnav.rundir import RunDir, RunDirError
+    from qnav.trainer import train
+
+    run = RunDir(run_dir)
+    config = TrainConfig.from_dict(run.read_config())
+    rows = run.read_metrics()
+    scenes = [(float(r["ped_speed"]), float(r["ped_distance"])) in snapshot.selected for r in rows]
+    reached = reach_episode(scenes, [int(float(r["goal"])) for r in rows], snapshot.level)
+    if reached is None:
+        return
+    end = min(-(-reached // config.num_envs) * config.num_envs, config.episodes)  # its update's last episode
+    start = max((e for e in run.snapshot_episodes() if e <= end), default=0)
+
+    class StopWhenSaved(Callback):
+        def on_training_start(self, state) -> None:
+            self.on_update_end(state, None, None)
+
+        def on_update_end(self, state, batch, losses) -> None:
+            if watcher.done:
+                raise BranchPointSaved
+
+    scratch = RunDir(run.path.parent / f".{run.path.name}.replay")
+    shutil.rmtree(scratch.path, ignore_errors=True)  # one left by a killed replay
+    try:
+        if start:
+            scratch.fork(run, start)
+        watcher = LevelSnapshot(scratch.path, snapshot.selected, snapshot.level, snapshot.name)
+        try:
+            train(config, scratch.path, resume=bool(start), progress=False, callbacks=[watcher, StopWhenSaved()])
+        except BranchPointSaved:
+            pass
+        replayed = scratch.read_metrics()
+        for i in range(start, len(replayed)):
+            differs = [k for k in replayed[i] if k != "wall_seconds" and replayed[i][k] != rows[i].get(k)]
+            if differs:
+                raise RunDirError(
+                    f"{run.path}: training it again from episode {start} gives another episode {i} "
+                    f"({differs[0]} {replayed[i][differs[0]]} against {rows[i].get(differs[0])}); its level "
+                    "snapshot is not recovered"
+                )
+        if not watcher.path.exists() or len(replayed) != end:
+            raise RunDirError(f"{run.path}: the replay from episode {start} did not reach the level at episode {end}")
+        snapshot.path.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(watcher.path, snapshot.path)
+    finally:
+        shutil.rmtree(scratch.path, ignore_errors=True)
+
+
 def run_job(job: dict) -> str:
     """Train (or resume) one run with the study's callbacks, evaluate its final agent greedily, write its
     record and, for a run that keeps a branch point, the slim branch checkpoint. Safe to call again after
@@ -270,7 +371,7 @@ def run_job(job: dict) -> str:
     from qnav.callbacks import CriticSplit, LevelSnapshot, read_split
     from qnav.config import TrainConfig
     from qnav.rundir import RunDir
-    from qnav.study import read_run, run_totals
+    from qnav.study import copy_equal_run, read_run, run_totals
     from qnav.trainer import train
 
     torch.set_num_threads(1)
@@ -280,6 +381,11 @@ def run_job(job: dict) -> str:
     run = RunDir(run_dir)
     required = [tuple(s) for s in job["required"]]
     snapshot = LevelSnapshot(run_dir, [tuple(s) for s in job["level_selected"]], Level(*job["level"]), "yield_level")
+    if job.get("reuse"):  # a finished run of this config in another study's folder (--reuse) is copied
+        copy_equal_run(run_dir, config, job["reuse"])
+    copied = copied_from(run_dir, root)
+    if copied is not None and job["branch"] and not snapshot.path.exists():
+        replay_level_snapshot(run_dir, snapshot)
     if not run.final_path.exists():
         callbacks = [CriticSplit(run_dir, required)] + ([snapshot] if job["branch"] else [])
         train(TrainConfig.from_dict(config), run_dir, resume=run.exists(), progress=False, callbacks=callbacks)
@@ -293,13 +399,14 @@ def run_job(job: dict) -> str:
     curves = {key: np.round(data[key], RECORD_DECIMALS) for key in records.CURVES}
     curves["yield_required"] = [int((float(r["ped_speed"]), float(r["ped_distance"])) in selected) for r in rows]
     curves["near_miss"] = [int(float(r["near_miss"])) for r in rows]
-    split = read_split(run_dir / CriticSplit.FILE)
+    split = read_split(run_dir / CriticSplit.FILE) if copied is None else split_from_metrics(rows, selected, config)
     extra = {
         "train_limit": job["train_limit"],
         "greedy_train": greedy_train,
         "critic_split": {key: [float(r[key]) for r in split] for key in (SPLIT_KEPT if split else ())},
         "level_reached": None,
         "branch_episode": None,
+        "copied_from": copied,
     }
     if job["branch"] and snapshot.path.exists():
         state = torch.load(snapshot.path, weights_only=True)
@@ -517,14 +624,17 @@ def demonstration_starts(out: Path, preset: YieldPreset) -> list[tuple[str, Path
     return starts
 
 
-def plan(out: Path, preset: YieldPreset, stages=STAGES) -> list[dict]:
-    """The jobs of the stages that can run now (branching needs its branch points' records)."""
+def plan(out: Path, preset: YieldPreset, stages=STAGES, reuse=()) -> list[dict]:
+    """The jobs of the stages that can run now (branching needs its branch points' records). ``reuse``:
+    other studies' folders whose finished runs with a main run's exact config are copied, not trained
+    (``--reuse``; a continuation starts from this study's own branch points, so no other study has it)."""
     scenes = scenes_of(preset)
     jobs = []
     if "main" in stages:
+        reuse = [str(Path(folder).resolve()) for folder in reuse]
         for cell in main_cells(preset):
             branch = branch_path(out, cell.seed) if cell.variant.name == EXACT else None
-            jobs.append(job_for(cell, out, preset, scenes, main_config(cell, preset), branch))
+            jobs.append({**job_for(cell, out, preset, scenes, main_config(cell, preset), branch), "reuse": reuse})
     if "branching" in stages:
         cells = continuation_cells("branching", branch_starts(out, preset), NAVQ_VARIANTS, preset.continuation_seeds)
         jobs += [job_for(c, out, preset, scenes, continuation_config(c, p, preset), None) for c, p in cells]
@@ -573,6 +683,7 @@ def run_row(record: dict, preset: YieldPreset, level_selected_all: bool) -> dict
         row[key] = totals.get(key, math.nan)
     row["circuits"], row["shots"] = int(row["circuits"]), int(row["shots"])
     row |= critic_phases(extra.get("critic_split", {}), row["reach"])
+    row["copied_from"] = extra.get("copied_from") or ""
     return row
 
 
@@ -896,7 +1007,7 @@ def yield_noise(preset: YieldPreset, out: Path, args) -> str:
         progress = not args.no_progress
         for stage in STAGES:  # each stage's jobs are planned once the stage before has recorded its runs
             if stage in stages:
-                execute_jobs(plan(out, preset, (stage,)), args.workers, progress)
+                execute_jobs(plan(out, preset, (stage,), args.reuse or ()), args.workers, progress)
     return summarise(out, preset)
 
 
@@ -923,6 +1034,24 @@ def collect_rows(out: Path, preset: YieldPreset) -> tuple[dict, list[dict], list
                 row = run_row(record, preset, everything)
                 continuation[stage].append({"stage": stage, "start": start, "variant": variant.name, **row})
     return main, continuation["branching"], continuation["finetune"]
+
+
+def copied_lines(main: dict) -> list[str]:
+    """The summary's note on the main runs copied from another study (``--reuse``), if any."""
+    copied = {name: sum(bool(r["copied_from"]) for r in rows.values()) for name, rows in main.items()}
+    if not any(copied.values()):
+        return []
+    counts = ", ".join(f"{name} {k}" for name, k in copied.items() if k)
+    return [
+        f"Copied runs ({counts}): trained by another study with the same configuration, field for field, and "
+        "copied instead of trained again (`--reuse`; `copied_from` in runs.csv names each). Training is "
+        "deterministic given the configuration, so they are the runs this study would train. That study did not "
+        "split their critic diagnostics by scene group, so the critic's group columns cover only the runs "
+        "trained here. The exact runs' branch points were recovered by training again from the last kept "
+        "snapshot before the level, every replayed episode checked against the run's own "
+        "(`replay_level_snapshot`).",
+        "",
+    ]
 
 
 def summarise(out: Path, preset: YieldPreset) -> str:
@@ -968,6 +1097,7 @@ def summarise(out: Path, preset: YieldPreset) -> str:
         + ", ".join(f"{name} {len(rows)}" for name, rows in main.items())
         + ".",
         "",
+        *copied_lines(main),
         f"Recipe (every variant, `--recipe {RECIPE['name']}`): {RECIPES[RECIPE['name']][0]} "
         "(`studies/learning_check.py`): "
         + LC.settings_text(RECIPE["settings"])
@@ -1171,5 +1301,12 @@ def add_arguments(parser) -> None:
     )
 
 
+def main(argv=None) -> int:
+    """The study's command line (``--reuse DIR`` copies another study's finished main runs of the same config)."""
+    return study_main(
+        "yield_noise", PRESETS, yield_noise, HERE / "results", argv, add_arguments=add_arguments, reuses=True
+    )
+
+
 if __name__ == "__main__":
-    sys.exit(study_main("yield_noise", PRESETS, yield_noise, HERE / "results", add_arguments=add_arguments))
+    sys.exit(main())

@@ -28,14 +28,7 @@ FILES += ["critic_fidelity.png", "branching.png"]
 
 
 def _main(out, *extra):
-    return yn.study_main(
-        "yield_noise",
-        yn.PRESETS,
-        yn.yield_noise,
-        STUDIES / "results",
-        ["--preset", "smoke", "--out", str(out), "--no-progress", "--workers", "1", *extra],
-        add_arguments=yn.add_arguments,
-    )
+    return yn.main(["--preset", "smoke", "--out", str(out), "--no-progress", "--workers", "1", *extra])
 
 
 @pytest.fixture(scope="module")
@@ -248,3 +241,134 @@ def test_fine_tuning_starts_every_variant_from_the_same_demonstration_agent(tmp_
         assert config["init_from"] == f"branches/{path.parent.parent.name}.pt"
     summary = (tmp_path / "summary.md").read_text()
     assert "## Fine-tuning from demonstrations" in summary and "Nav-Q paper noise" in summary.split("Fine-tuning")[1]
+
+
+def _assert_same(a, b, where: str) -> None:
+    """``a`` and ``b`` equal to the bit, through dicts, lists and arrays (NaN equal to NaN)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), where
+        for key in a:
+            _assert_same(a[key], b[key], f"{where}.{key}")
+    elif isinstance(a, (list, tuple, np.ndarray)) and not isinstance(a, str):
+        np.testing.assert_array_equal(np.asarray(a, dtype=object), np.asarray(b, dtype=object), err_msg=where)
+    else:
+        assert a == b or (a != a and b != b), f"{where}: {a!r} != {b!r}"
+
+
+def _as_another_study(smoke, folder, keep_snapshots=True):
+    """The smoke study's main runs laid out as another study keeps its runs (``runs/<slug>/seed<k>``), as
+    trained without the yield-noise study's callbacks: no critic_split.csv, no level snapshot."""
+    for variant in yn.VARIANTS:
+        source, target = smoke / "runs" / "main" / variant.slug / "seed0", folder / "runs" / variant.slug / "seed0"
+        shutil.copytree(source, target, ignore=shutil.ignore_patterns("critic_split.csv", "yield_level.pt", "*.lock"))
+        if not keep_snapshots:
+            shutil.rmtree(target / "checkpoints", ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_reuse_copies_equal_runs_whose_records_equal_the_trained_ones(smoke, tmp_path, monkeypatch):
+    import torch
+
+    import qnav.trainer
+    from qnav.study import records
+
+    other = tmp_path / "learning_check-x"
+    _as_another_study(smoke, other)
+    trained, real_train = [], qnav.trainer.train
+
+    def counting_train(config, out_dir, **kwargs):
+        trained.append(Path(out_dir).name)
+        return real_train(config, out_dir, **kwargs)
+
+    monkeypatch.setattr(qnav.trainer, "train", counting_train)
+    out = tmp_path / "study"
+    assert _main(out, "--stages", "main", "--reuse", str(other)) == 0
+    # only the exact run trains again, and only in the scratch replay of its branch point
+    assert trained == [".seed0.replay"]
+    for variant in yn.VARIANTS:
+        mine = records.read(out / "records" / "main" / variant.slug / "seed0.json.gz")
+        theirs = records.read(smoke / "records" / "main" / variant.slug / "seed0.json.gz")
+        for part in ("curves", "evaluation", "totals"):
+            _assert_same(mine[part], theirs[part], part)
+        _assert_same(mine["extra"]["greedy_train"], theirs["extra"]["greedy_train"], "greedy_train")
+        assert mine["extra"]["copied_from"] == f"learning_check-x/runs/{variant.slug}/seed0"
+        # the whole updates' critic columns are those CriticSplit wrote; the scene groups' are unknown
+        split, trained_split = mine["extra"]["critic_split"], theirs["extra"]["critic_split"]
+        for key in ("episode", "episodes", "selected_episodes", "value_rmse", "grad_cos_hidden"):
+            np.testing.assert_array_equal(split[key], trained_split[key], err_msg=key)
+        assert np.isnan(split["value_rmse_selected"]).all() and np.isnan(split["rows_other"]).all()
+        assert mine["extra"]["branch_episode"] == theirs["extra"]["branch_episode"]
+    # the branch point recovered by the replay is the one the trained run kept
+    mine, theirs = (torch.load(d / "branches" / "from-exact-seed0.pt", weights_only=True) for d in (out, smoke))
+    assert mine["episode"] == theirs["episode"] and mine["level_reached"] == theirs["level_reached"]
+    for key, value in theirs["agent"].items():
+        assert torch.equal(mine["agent"][key], value), key
+    exact = next(v.slug for v in yn.VARIANTS if v.name == yn.EXACT)
+    assert not list((out / "runs" / "main" / exact).glob(".*replay*"))  # the scratch is gone
+    assert "| Nav-Q exact |" in (out / "summary.md").read_text()
+    assert "Copied runs (NavA2C 1, Nav-Q exact 1," in (out / "summary.md").read_text()
+    assert f"learning_check-x/runs/{exact}/seed0" in (out / "runs.csv").read_text()
+
+
+def test_a_replay_that_parts_from_the_copied_run_is_refused(smoke, tmp_path):
+    from qnav.callbacks import LevelSnapshot
+    from qnav.rundir import RunDir, RunDirError
+
+    other = tmp_path / "other"
+    _as_another_study(smoke, other, keep_snapshots=False)  # the replay starts from episode 0
+    exact = next(v for v in yn.VARIANTS if v.name == yn.EXACT)
+    run_dir = other / "runs" / exact.slug / "seed0"
+    lines = (run_dir / "metrics.csv").read_text().splitlines(keepends=True)
+    header, first = lines[0].strip().split(","), lines[1].split(",")
+    first[header.index("return")] = "123.0"  # as if that run had played another first episode
+    (run_dir / "metrics.csv").write_text("".join([lines[0], ",".join(first), *lines[2:]]))
+    preset = yn.PRESETS["smoke"]
+    _, selected = yn.scenes_of(preset)
+    snapshot = LevelSnapshot(run_dir, selected, preset.level, "yield_level")
+    with pytest.raises(RunDirError, match="gives another episode 0 \\(return"):
+        yn.replay_level_snapshot(run_dir, snapshot)
+    assert not snapshot.path.exists() and not RunDir(run_dir).snapshots.exists()
+
+
+def test_reuse_must_name_a_study_folder(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        _main(tmp_path / "out", "--reuse", str(tmp_path / "nothing"))
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--reuse must name a study folder" in err
+
+
+def test_the_replay_forks_the_last_kept_snapshot_and_recovers_the_level_snapshot(tmp_path, monkeypatch):
+    import torch
+
+    from qnav.callbacks import LevelSnapshot
+    from qnav.config import TrainConfig
+    from qnav.learning_speed import Level
+    from qnav.rundir import RunDir
+    from qnav.trainer import train
+
+    preset = yn.PRESETS["smoke"]
+    nava2c = next(v for v in yn.VARIANTS if v.name == "NavA2C")
+    settings = {"episodes": 12, "num_envs": 2, "snapshot_every": 4, "checkpoint_every": 2}
+    config = TrainConfig.from_dict({**yn.config_for(nava2c, preset.main, 0), **settings})
+    _, selected = yn.scenes_of(preset)  # the smoke preset's level counts every scene
+    level = Level(6, 0.0)  # reached at episode 6: the update of episodes 4-5, after the snapshot of episode 4
+    watched, plain = tmp_path / "watched", tmp_path / "plain"
+    train(config, watched, progress=False, callbacks=[LevelSnapshot(watched, selected, level, "yield_level")])
+    train(config, plain, progress=False)
+    assert RunDir(plain).snapshot_episodes() == [4, 8, 12]
+    forked, real_fork = [], RunDir.fork
+
+    def recording_fork(self, source, episode):
+        forked.append(episode)
+        return real_fork(self, source, episode)
+
+    monkeypatch.setattr(RunDir, "fork", recording_fork)
+    snapshot = LevelSnapshot(plain, selected, level, "yield_level")
+    yn.replay_level_snapshot(plain, snapshot)
+    assert forked == [4]
+    mine = torch.load(snapshot.path, weights_only=True)
+    theirs = torch.load(watched / "checkpoints" / "yield_level.pt", weights_only=True)
+    assert mine["episode"] == theirs["episode"] == 6 and mine["level_reached"] == theirs["level_reached"] == 6
+    for key, value in theirs["agent"].items():
+        assert torch.equal(mine["agent"][key], value), key

@@ -107,10 +107,13 @@ def add_study_arguments(parser, presets: dict) -> None:
     parser.add_argument("--no-progress", action="store_true")
 
 
-def study_main(name: str, presets: dict, body, results_root, argv=None, add_arguments=None, variants=None) -> int:
+def study_main(
+    name: str, presets: dict, body, results_root, argv=None, add_arguments=None, variants=None, reuses: bool = False
+) -> int:
     """Shared command line of the study scripts: one-line errors, exit status 2. ``add_arguments(parser)``
     adds a study's own flags (the body reads them from ``args``). A training study passes its
-    ``variants``, which adds ``--status`` (:func:`study_status`)."""
+    ``variants``, which adds ``--status`` (:func:`study_status`); one that lays out its runs itself and
+    copies them with ``--reuse`` on its own (yield_noise) passes ``reuses=True``."""
     import argparse
 
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
@@ -135,7 +138,7 @@ def study_main(name: str, presets: dict, body, results_root, argv=None, add_argu
         parser.error(f"--workers must be >= 1, got {args.workers}")
     if args.seeds is not None and not 1 <= args.seeds <= MAX_SEEDS:
         parser.error(f"--seeds must be in [1, {MAX_SEEDS}], got {args.seeds}")
-    if args.reuse and variants is None:
+    if args.reuse and variants is None and not reuses:
         parser.error("--reuse copies study runs, and this study trains none; drop --reuse")
     for folder in args.reuse or ():
         if not (Path(folder) / "runs").is_dir():
