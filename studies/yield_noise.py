@@ -306,15 +306,16 @@ def replay_level_snapshot(run_dir: Path, snapshot) -> None:
     """Save ``snapshot`` (a :class:`qnav.callbacks.LevelSnapshot` of ``run_dir``) for a finished run that
     was trained without it (copied from another study), by training the run again from its last kept
     snapshot before the update in which it reached the level (from its start if it keeps none) up to that
-    update, in a scratch directory beside it. Training is deterministic given the config (the resume
-    tests), so the replay is that run: every replayed ``metrics.csv`` row must equal the run's own (all but
-    ``wall_seconds``), else :class:`qnav.rundir.RunDirError` says where they part and nothing is saved. A run
-    that never reached the level has no snapshot, as when trained here."""
+    update, in a scratch directory of this process's own beside it (one left by a dead process is
+    removed). Training is deterministic given the config (the resume tests), so the replay is that run:
+    every replayed ``metrics.csv`` row must equal the run's own (all but ``wall_seconds``), else
+    :class:`qnav.rundir.RunDirError` says where they part and nothing is saved. A run that never reached the
+    level has no snapshot, as when trained here."""
     import shutil
 
     from qnav.callbacks import Callback, LevelSnapshot
     from qnav.config import TrainConfig
-    from qnav.rundir import RunDir, RunDirError
+    from qnav.rundir import RunDir, RunDirError, pid_alive
     from qnav.trainer import train
 
     run = RunDir(run_dir)
@@ -335,8 +336,12 @@ def replay_level_snapshot(run_dir: Path, snapshot) -> None:
             if watcher.done:
                 raise BranchPointSaved
 
-    scratch = RunDir(run.path.parent / f".{run.path.name}.replay")
-    shutil.rmtree(scratch.path, ignore_errors=True)  # one left by a killed replay
+    for stale in run.path.parent.glob(f".{run.path.name}.replay-*"):  # left by a killed replay
+        pid = stale.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and not pid_alive(int(pid)):
+            shutil.rmtree(stale, ignore_errors=True)
+    scratch = RunDir(run.path.parent / f".{run.path.name}.replay-{os.getpid()}")  # this process's own
+    shutil.rmtree(scratch.path, ignore_errors=True)
     try:
         if start:
             scratch.fork(run, start)

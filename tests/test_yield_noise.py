@@ -284,7 +284,7 @@ def test_reuse_copies_equal_runs_whose_records_equal_the_trained_ones(smoke, tmp
     out = tmp_path / "study"
     assert _main(out, "--stages", "main", "--reuse", str(other)) == 0
     # only the exact run trains again, and only in the scratch replay of its branch point
-    assert trained == [".seed0.replay"]
+    assert [name.rsplit("-", 1)[0] for name in trained] == [".seed0.replay"]
     for variant in yn.VARIANTS:
         mine = records.read(out / "records" / "main" / variant.slug / "seed0.json.gz")
         theirs = records.read(smoke / "records" / "main" / variant.slug / "seed0.json.gz")
@@ -364,9 +364,11 @@ def test_the_replay_forks_the_last_kept_snapshot_and_recovers_the_level_snapshot
         return real_fork(self, source, episode)
 
     monkeypatch.setattr(RunDir, "fork", recording_fork)
+    stale = tmp_path / ".plain.replay-999999999"  # a scratch left by a process that is gone
+    stale.mkdir()
     snapshot = LevelSnapshot(plain, selected, level, "yield_level")
     yn.replay_level_snapshot(plain, snapshot)
-    assert forked == [4]
+    assert forked == [4] and not stale.exists()
     mine = torch.load(snapshot.path, weights_only=True)
     theirs = torch.load(watched / "checkpoints" / "yield_level.pt", weights_only=True)
     assert mine["episode"] == theirs["episode"] == 6 and mine["level_reached"] == theirs["level_reached"] == 6
