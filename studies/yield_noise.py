@@ -34,7 +34,10 @@ the level); cost; and, for the continuations, retention (greedy yield-required g
 continuation of the same branch point) and the criterion rate.
 
     python studies/yield_noise.py --preset {smoke,quick,paper} [--recipe NAME] [--workers 2] [--no-train]
-        [--stages main,branching,finetune] [--out DIR]
+        [--stages main,branching,finetune] [--variant NAME ...] [--reuse DIR ...] [--out DIR]
+
+``--reuse DIR``: a main run whose config equals a finished run in that study folder (the learning check's
+rate presets train three of these variants) is copied, not trained (:func:`run_job`); docs/yield-noise.md.
 """
 
 from __future__ import annotations
@@ -629,23 +632,28 @@ def demonstration_starts(out: Path, preset: YieldPreset) -> list[tuple[str, Path
     return starts
 
 
-def plan(out: Path, preset: YieldPreset, stages=STAGES, reuse=()) -> list[dict]:
+def plan(out: Path, preset: YieldPreset, stages=STAGES, reuse=(), variants=None) -> list[dict]:
     """The jobs of the stages that can run now (branching needs its branch points' records). ``reuse``:
     other studies' folders whose finished runs with a main run's exact config are copied, not trained
-    (``--reuse``; a continuation starts from this study's own branch points, so no other study has it)."""
+    (``--reuse``; a continuation starts from this study's own branch points, so no other study has it).
+    ``variants``: the names of the variants whose runs to plan (``--variant``; None: all)."""
     scenes = scenes_of(preset)
     jobs = []
     if "main" in stages:
         reuse = [str(Path(folder).resolve()) for folder in reuse]
         for cell in main_cells(preset):
+            if variants is not None and cell.variant.name not in variants:
+                continue
             branch = branch_path(out, cell.seed) if cell.variant.name == EXACT else None
             jobs.append({**job_for(cell, out, preset, scenes, main_config(cell, preset), branch), "reuse": reuse})
     if "branching" in stages:
-        cells = continuation_cells("branching", branch_starts(out, preset), NAVQ_VARIANTS, preset.continuation_seeds)
+        chosen = [v for v in NAVQ_VARIANTS if variants is None or v.name in variants]
+        cells = continuation_cells("branching", branch_starts(out, preset), chosen, preset.continuation_seeds)
         jobs += [job_for(c, out, preset, scenes, continuation_config(c, p, preset), None) for c, p in cells]
     if "finetune" in stages and yielding_available():
-        for name, path, variants in demonstration_starts(out, preset):
-            for cell, start in continuation_cells("finetune", [(name, path)], variants, preset.finetune_seeds):
+        for name, path, starting in demonstration_starts(out, preset):
+            chosen = [v for v in starting if variants is None or v.name in variants]
+            for cell, start in continuation_cells("finetune", [(name, path)], chosen, preset.finetune_seeds):
                 jobs.append(job_for(cell, out, preset, scenes, continuation_config(cell, start, preset), None))
     return [j for j in jobs if not _recorded(j)]
 
@@ -1007,12 +1015,17 @@ def yield_noise(preset: YieldPreset, out: Path, args) -> str:
     if bad:
         raise ValueError(f"--stages takes {', '.join(STAGES)} (comma-separated), got {', '.join(bad)}")
     use_recipe(folder_recipe(out, args.recipe))
+    names = [v.name for v in VARIANTS]
+    unknown = [n for n in args.variant or () if n not in names]
+    if unknown:
+        raise ValueError(f"--variant {unknown[0]!r} is not a variant of this study; it has {names}")
     if not args.no_train:
         write_folder_recipe(out)
         progress = not args.no_progress
         for stage in STAGES:  # each stage's jobs are planned once the stage before has recorded its runs
             if stage in stages:
-                execute_jobs(plan(out, preset, (stage,), args.reuse or ()), args.workers, progress)
+                jobs = plan(out, preset, (stage,), args.reuse or (), args.variant)
+                execute_jobs(jobs, args.workers, progress)
     return summarise(out, preset)
 
 
@@ -1297,6 +1310,13 @@ def add_arguments(parser) -> None:
         "--stages", default=None, help=f"stages to train, comma-separated (default all: {', '.join(STAGES)})"
     )
     parser.add_argument("--no-train", action="store_true", help="only summarise the recorded runs")
+    parser.add_argument(
+        "--variant",
+        action="append",
+        metavar="NAME",
+        default=None,
+        help="train only this variant's runs (repeatable; default all); the summary covers every recorded run",
+    )
     parser.add_argument(
         "--recipe",
         choices=tuple(RECIPES),

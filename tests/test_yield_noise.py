@@ -374,3 +374,15 @@ def test_the_replay_forks_the_last_kept_snapshot_and_recovers_the_level_snapshot
     assert mine["episode"] == theirs["episode"] == 6 and mine["level_reached"] == theirs["level_reached"] == 6
     for key, value in theirs["agent"].items():
         assert torch.equal(mine["agent"][key], value), key
+
+
+def test_variant_plans_only_the_named_variants_runs(tmp_path, capsys):
+    preset = yn.PRESETS["smoke"]
+    everything = yn.plan(tmp_path, preset, ("main",))
+    chosen = yn.plan(tmp_path, preset, ("main",), variants=["NavA2C", yn.EXACT])
+    assert len(everything) == len(yn.VARIANTS) * len(preset.main.seeds)
+    slugs = {Path(job["run_dir"]).parent.name for job in chosen}
+    assert slugs == {v.slug for v in yn.VARIANTS if v.name in ("NavA2C", yn.EXACT)} and len(chosen) == 2
+    assert _main(tmp_path / "out", "--variant", "Nav-Q exactly") == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--variant 'Nav-Q exactly' is not a variant" in err
