@@ -305,6 +305,23 @@ class BranchPointSaved(Exception):
     """Ends :func:`replay_level_snapshot`'s training once its level snapshot is saved."""
 
 
+def remove_stale_replays(run_dir: Path) -> None:
+    """Remove the scratch directories of :func:`replay_level_snapshot` (and of a fork inside one) that a
+    process no longer alive left beside ``run_dir``."""
+    import shutil
+
+    from qnav.rundir import pid_alive
+
+    run_dir = Path(run_dir)
+    for stale in [
+        *run_dir.parent.glob(f".{run_dir.name}.replay-*"),
+        *run_dir.parent.glob(f"..{run_dir.name}.replay-*"),
+    ]:
+        pid = stale.name.split(".replay-", 1)[1].split(".", 1)[0]
+        if pid.isdigit() and not pid_alive(int(pid)):
+            shutil.rmtree(stale, ignore_errors=True)
+
+
 def replay_level_snapshot(run_dir: Path, snapshot) -> None:
     """Save ``snapshot`` (a :class:`qnav.callbacks.LevelSnapshot` of ``run_dir``) for a finished run that
     was trained without it (copied from another study), by training the run again from its last kept
@@ -312,13 +329,14 @@ def replay_level_snapshot(run_dir: Path, snapshot) -> None:
     update, in a scratch directory of this process's own beside it (one left by a dead process is
     removed). Training is deterministic given the config (the resume tests), so the replay is that run:
     every replayed ``metrics.csv`` row must equal the run's own (all but ``wall_seconds``), else
-    :class:`qnav.rundir.RunDirError` says where they part and nothing is saved. A run that never reached the
-    level has no snapshot, as when trained here."""
+    :class:`qnav.rundir.RunDirError` says where they part and nothing is saved. The replay ends at that
+    update in any case, so it trains at most about one snapshot interval. A run that never
+    reached the level has no snapshot, as when trained here."""
     import shutil
 
     from qnav.callbacks import Callback, LevelSnapshot
     from qnav.config import TrainConfig
-    from qnav.rundir import RunDir, RunDirError, pid_alive
+    from qnav.rundir import RunDir, RunDirError
     from qnav.trainer import train
 
     run = RunDir(run_dir)
@@ -331,18 +349,15 @@ def replay_level_snapshot(run_dir: Path, snapshot) -> None:
     end = min(-(-reached // config.num_envs) * config.num_envs, config.episodes)  # its update's last episode
     start = max((e for e in run.snapshot_episodes() if e <= end), default=0)
 
-    class StopWhenSaved(Callback):
+    class StopWhenSaved(Callback):  # at the snapshot, or at the update that should have reached the level
         def on_training_start(self, state) -> None:
             self.on_update_end(state, None, None)
 
         def on_update_end(self, state, batch, losses) -> None:
-            if watcher.done:
+            if watcher.done or state.episode >= end:
                 raise BranchPointSaved
 
-    for stale in run.path.parent.glob(f".{run.path.name}.replay-*"):  # left by a killed replay
-        pid = stale.name.rsplit("-", 1)[-1]
-        if pid.isdigit() and not pid_alive(int(pid)):
-            shutil.rmtree(stale, ignore_errors=True)
+    remove_stale_replays(run.path)
     scratch = RunDir(run.path.parent / f".{run.path.name}.replay-{os.getpid()}")  # this process's own
     shutil.rmtree(scratch.path, ignore_errors=True)
     try:
@@ -355,12 +370,14 @@ def replay_level_snapshot(run_dir: Path, snapshot) -> None:
             pass
         replayed = scratch.read_metrics()
         for i in range(start, len(replayed)):
-            differs = [k for k in replayed[i] if k != "wall_seconds" and replayed[i][k] != rows[i].get(k)]
+            # the columns both files have (a source written before a column was added lacks it)
+            differs = [k for k in replayed[i] if k in rows[i] and k != "wall_seconds" and replayed[i][k] != rows[i][k]]
             if differs:
                 raise RunDirError(
                     f"{run.path}: training it again from episode {start} gives another episode {i} "
-                    f"({differs[0]} {replayed[i][differs[0]]} against {rows[i].get(differs[0])}); its level "
-                    "snapshot is not recovered"
+                    f"({differs[0]} {replayed[i][differs[0]]} against {rows[i][differs[0]]}), so its level "
+                    "snapshot cannot be recovered; remove that copied run directory (or drop --reuse) to train "
+                    "the run here"
                 )
         if not watcher.path.exists() or len(replayed) != end:
             raise RunDirError(f"{run.path}: the replay from episode {start} did not reach the level at episode {end}")
@@ -392,8 +409,10 @@ def run_job(job: dict) -> str:
     if job.get("reuse"):  # a finished run of this config in another study's folder (--reuse) is copied
         copy_equal_run(run_dir, config, job["reuse"])
     copied = copied_from(run_dir, root)
-    if copied is not None and job["branch"] and not snapshot.path.exists():
-        replay_level_snapshot(run_dir, snapshot)
+    if copied is not None and job["branch"]:
+        if not snapshot.path.exists():
+            replay_level_snapshot(run_dir, snapshot)
+        remove_stale_replays(run_dir)  # one a kill left after its snapshot was saved
     if not run.final_path.exists():
         callbacks = [CriticSplit(run_dir, required)] + ([snapshot] if job["branch"] else [])
         train(TrainConfig.from_dict(config), run_dir, resume=run.exists(), progress=False, callbacks=callbacks)
@@ -725,6 +744,8 @@ def critic_phases(split: dict, reach: int | None) -> dict:
     for key, _, _ in CRITIC:
         whole = np.asarray(split.get(key, []), dtype=float)
         out[f"{key}_run"] = _finite_mean(whole)
+        for phase, mask in (("before", ~after), ("after", after)):  # all of an update's rows
+            out[f"{key}_all_{phase}"] = _finite_mean(whole[mask]) if whole.size else math.nan
         for group, _ in GROUPS:
             values = np.asarray(split.get(f"{key}_{group}", []), dtype=float)
             for phase, mask in (("before", ~after), ("after", after)):
@@ -897,6 +918,19 @@ def summary_tables(main: dict, preset: YieldPreset) -> list[str]:
                 for p, _ in PHASES
             ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "The same over all of each update's rows (the update's own diagnostics, which runs copied from another "
+        "study have too):",
+        "",
+        "| variant | " + " | ".join(f"{label}: {p}" for _, label, _ in CRITIC for p, _ in PHASES) + " |",
+        "|" + "---|" * (1 + len(CRITIC) * 2),
+    ]
+    for name, rows in main.items():
+        if rows:
+            r = list(rows.values())
+            cells = [_mean([x[f"{key}_all_{p}"] for x in r], digits) for key, _, digits in CRITIC for p, _ in PHASES]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "![critic fidelity](critic_fidelity.png)", "", "## Training and the paper's claims", ""]
     lines += [
         f"Late entropy (mean over the last 10 % of training episodes) and AUC of the smoothed return (window "
@@ -1065,7 +1099,8 @@ def copied_lines(main: dict) -> list[str]:
         "copied instead of trained again (`--reuse`; `copied_from` in runs.csv names each). Training is "
         "deterministic given the configuration, so they are the runs this study would train. That study did not "
         "split their critic diagnostics by scene group, so the critic's group columns cover only the runs "
-        "trained here. The exact runs' branch points were recovered by training again from the last kept "
+        "trained here (the table over all of an update's rows has them). Their wall time is the other study's, "
+        "under its load. The exact runs' branch points were recovered by training again from the last kept "
         "snapshot before the level, every replayed episode checked against the run's own "
         "(`replay_level_snapshot`).",
         "",

@@ -173,6 +173,7 @@ def test_critic_phases_by_hand():
     assert out["value_rmse_selected_after"] == pytest.approx(0.35)
     assert out["value_rmse_other_before"] == pytest.approx(1.5)
     assert out["value_rmse_run"] == pytest.approx(2.5)
+    assert out["value_rmse_all_before"] == pytest.approx(1.5) and out["value_rmse_all_after"] == pytest.approx(3.5)
     never = yn.critic_phases(split, reach=None)
     assert never["value_rmse_other_before"] == pytest.approx(2.5) and math.isnan(never["value_rmse_other_after"])
 
@@ -260,7 +261,9 @@ def _as_another_study(smoke, folder, keep_snapshots=True):
     trained without the yield-noise study's callbacks: no critic_split.csv, no level snapshot."""
     for variant in yn.VARIANTS:
         source, target = smoke / "runs" / "main" / variant.slug / "seed0", folder / "runs" / variant.slug / "seed0"
-        shutil.copytree(source, target, ignore=shutil.ignore_patterns("critic_split.csv", "yield_level.pt", "*.lock"))
+        # without the evaluations too, so that the study evaluates the copy itself
+        skip = shutil.ignore_patterns("critic_split.csv", "yield_level.pt", "*.lock", "eval_*.json")
+        shutil.copytree(source, target, ignore=skip)
         if not keep_snapshots:
             shutil.rmtree(target / "checkpoints", ignore_errors=True)
 
@@ -374,6 +377,16 @@ def test_the_replay_forks_the_last_kept_snapshot_and_recovers_the_level_snapshot
     assert mine["episode"] == theirs["episode"] == 6 and mine["level_reached"] == theirs["level_reached"] == 6
     for key, value in theirs["agent"].items():
         assert torch.equal(mine["agent"][key], value), key
+    # reached in the update that ends on the snapshot of episode 4: that snapshot's state, nothing trained
+    level, watched = Level(4, 0.0), tmp_path / "watched4"
+    train(config, watched, progress=False, callbacks=[LevelSnapshot(watched, selected, level, "at4")])
+    snapshot, forked[:] = LevelSnapshot(plain, selected, level, "at4"), []
+    yn.replay_level_snapshot(plain, snapshot)
+    mine = torch.load(snapshot.path, weights_only=True)
+    theirs = torch.load(watched / "checkpoints" / "at4.pt", weights_only=True)
+    assert forked == [4] and mine["episode"] == theirs["episode"] == 4 and mine["level_reached"] == 4
+    for key, value in theirs["agent"].items():
+        assert torch.equal(mine["agent"][key], value), key
 
 
 def test_variant_plans_only_the_named_variants_runs(tmp_path, capsys):
@@ -386,3 +399,25 @@ def test_variant_plans_only_the_named_variants_runs(tmp_path, capsys):
     assert _main(tmp_path / "out", "--variant", "Nav-Q exactly") == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--variant 'Nav-Q exactly' is not a variant" in err
+
+
+@pytest.mark.parametrize("name", ["NavA2C", "Nav-Q exact", "Nav-Q paper noise"])
+def test_three_variants_are_the_learning_checks_rate_runs(name):
+    """What --reuse relies on (docs/yield-noise.md): on the default recipe, these variants' paper-preset
+    runs have the resolved configs of the learning check's rate / rate-noisy runs of the same seed."""
+    from qnav.study import same_config, study_config
+
+    lc = yn.LC
+    twin = {
+        "NavA2C": ("rate", "NavA2C"),
+        "Nav-Q exact": ("rate", "Nav-Q"),
+        "Nav-Q paper noise": ("rate-noisy", "Nav-Q noisy"),
+    }
+    preset_name, twin_name = twin[name]
+    variant = next(v for v in yn.VARIANTS if v.name == name)
+    theirs = next(v for v in lc.variants_for(preset_name) if v.name == twin_name)
+    preset = yn.PRESETS["paper"]
+    assert preset.main.seeds == lc.PRESETS[preset_name].seeds
+    for seed in (0, 19):
+        config = yn.config_for(variant, preset.main, seed)
+        assert same_config(study_config(theirs, lc.PRESETS[preset_name], seed), config)
