@@ -37,7 +37,8 @@ continuation of the same branch point) and the criterion rate.
         [--stages main,branching,finetune] [--variant NAME ...] [--reuse DIR ...] [--out DIR]
 
 ``--reuse DIR``: a main run whose config equals a finished run in that study folder (the learning check's
-rate presets train three of these variants) is copied, not trained (:func:`run_job`); docs/yield-noise.md.
+rate presets train three of these variants) is copied, not trained (:func:`run_job`);
+docs/yield-noise.md#variants-recipe-and-pairing.
 """
 
 from __future__ import annotations

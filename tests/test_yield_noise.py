@@ -403,8 +403,9 @@ def test_variant_plans_only_the_named_variants_runs(tmp_path, capsys):
 
 @pytest.mark.parametrize("name", ["NavA2C", "Nav-Q exact", "Nav-Q paper noise"])
 def test_three_variants_are_the_learning_checks_rate_runs(name):
-    """What --reuse relies on (docs/yield-noise.md): on the default recipe, these variants' paper-preset
-    runs have the resolved configs of the learning check's rate / rate-noisy runs of the same seed."""
+    """What --reuse relies on (docs/yield-noise.md#variants-recipe-and-pairing): on the default recipe, these
+    variants' paper-preset runs have the resolved configs of the learning check's rate / rate-noisy runs of the
+    same seed."""
     from qnav.study import same_config, study_config
 
     lc = yn.LC
