@@ -40,6 +40,7 @@ file; the temporary files removed when the lock is taken are only those qnav its
 from __future__ import annotations
 
 import csv
+import glob
 import hashlib
 import io
 import json
@@ -185,6 +186,16 @@ def load_checked(path: Path):
         raise RunDirError(
             f"{path} is unreadable: truncated, corrupt or not a qnav checkpoint ({type(err).__name__})"
         ) from None
+
+
+def remove_scratch_of_dead(parent, prefix: str) -> None:
+    """Remove the scratch directories ``<prefix><PID>...`` in ``parent`` (a run being copied or replayed
+    beside its final place) whose process ``PID`` is gone: what a kill midway left. A live process's
+    directory stays, and so does a symbolic link or a file of that name."""
+    for stale in Path(parent).glob(f"{glob.escape(prefix)}*"):
+        pid = re.match(r"[0-9]+", stale.name[len(prefix) :])
+        if pid and stale.is_dir() and not stale.is_symlink() and not pid_alive(int(pid[0])):
+            shutil.rmtree(stale, ignore_errors=True)
 
 
 def pid_alive(pid: int) -> bool:

@@ -295,7 +295,7 @@ def split_from_metrics(rows: list[dict], selected: set, config: dict) -> list[di
         row = dict.fromkeys(SPLIT_KEPT, math.nan)
         row["episode"], row["episodes"] = first, len(update)
         row["selected_episodes"] = sum((float(r["ped_speed"]), float(r["ped_distance"])) in selected for r in update)
-        for key in ("value_rmse", "grad_cos_weights", "grad_cos_hidden", "value_explained_variance"):
+        for key in WHOLE_UPDATE:
             value = update[0][key]
             row[key] = math.nan if value in ("", None) else float(value)
         out.append(row)
@@ -309,18 +309,11 @@ class BranchPointSaved(Exception):
 def remove_stale_replays(run_dir: Path) -> None:
     """Remove the scratch directories of :func:`replay_level_snapshot` (and of a fork inside one) that a
     process no longer alive left beside ``run_dir``."""
-    import shutil
+    from qnav.rundir import remove_scratch_of_dead
 
-    from qnav.rundir import pid_alive
-
-    run_dir = Path(run_dir)
-    for stale in [
-        *run_dir.parent.glob(f".{run_dir.name}.replay-*"),
-        *run_dir.parent.glob(f"..{run_dir.name}.replay-*"),
-    ]:
-        pid = stale.name.split(".replay-", 1)[1].split(".", 1)[0]
-        if pid.isdigit() and not pid_alive(int(pid)):
-            shutil.rmtree(stale, ignore_errors=True)
+    name = Path(run_dir).name
+    for prefix in (f".{name}.replay-", f"..{name}.replay-"):
+        remove_scratch_of_dead(Path(run_dir).parent, prefix)
 
 
 def replay_level_snapshot(run_dir: Path, snapshot) -> None:
@@ -722,8 +715,9 @@ def run_row(record: dict, preset: YieldPreset, level_selected_all: bool) -> dict
 
 RECORD_DECIMALS = 6  # of a record's per-episode return and entropy
 # the columns of critic_split.csv a record keeps (what the summary reads)
-SPLIT_KEPT = ("episode", "episodes", "selected_episodes", "value_rmse", "grad_cos_weights", "grad_cos_hidden")
-SPLIT_KEPT += ("value_explained_variance",)
+# the update's own critic diagnostics among them (what CriticSplit copies from the update, as metrics.csv does)
+WHOLE_UPDATE = ("value_rmse", "grad_cos_weights", "grad_cos_hidden", "value_explained_variance")
+SPLIT_KEPT = ("episode", "episodes", "selected_episodes", *WHOLE_UPDATE)
 SPLIT_KEPT += tuple(
     f"{part}_{group}"
     for group in ("selected", "other")

@@ -472,3 +472,20 @@ def test_a_record_is_checked_against_its_declared_lengths_and_a_bad_eval_json_is
     saved.write_text('{"metrics": {"episodes"')
     with pytest.raises(RunDirError, match=r"eval_test_limit1\.json is unreadable"):
         saved_evaluation(run.path, 1)
+
+
+def test_scratch_of_dead_processes_is_removed_and_nothing_else(tmp_path):
+    from qnav.rundir import remove_scratch_of_dead
+
+    target = tmp_path / "elsewhere"
+    target.mkdir()
+    (target / "keep.txt").write_text("x")
+    dead, live = tmp_path / ".seed0.replay-999999999", tmp_path / f".seed0.replay-{os.getpid()}"
+    link, file, other = tmp_path / ".seed0.replay-999999998", tmp_path / ".seed0.replay-999999997", tmp_path / "seed0"
+    for folder in (dead, live, other):
+        folder.mkdir()
+    link.symlink_to(target, target_is_directory=True)
+    file.write_text("not a scratch directory")
+    remove_scratch_of_dead(tmp_path, ".seed0.replay-")
+    assert not dead.exists() and live.is_dir() and other.is_dir() and file.is_file()
+    assert link.is_symlink() and (target / "keep.txt").exists()

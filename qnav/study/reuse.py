@@ -9,7 +9,7 @@ import uuid
 from pathlib import Path
 
 from ..config import TrainConfig
-from ..rundir import RunDir, normalised, pid_alive
+from ..rundir import RunDir, normalised, remove_scratch_of_dead
 
 COPIED_FROM = "copied_from.txt"  # in a run directory copied from another study: the source folder
 
@@ -65,10 +65,7 @@ def copy_equal_run(run_dir: Path, config: dict, studies) -> Path | None:
     source = find_equal_run(config, studies)
     if source is None:
         return None
-    for stale in run_dir.parent.glob(f".{run_dir.name}.copying-*"):
-        pid = stale.name.rsplit("-", 2)[-2]
-        if pid.isdigit() and not pid_alive(int(pid)):
-            shutil.rmtree(stale, ignore_errors=True)
+    remove_scratch_of_dead(run_dir.parent, f".{run_dir.name}.copying-")
     link = next((p for p in [source, *source.rglob("*")] if p.is_symlink()), None)
     if link is not None:  # copytree would copy the link's target as a regular file
         print(
