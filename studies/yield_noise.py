@@ -1000,13 +1000,14 @@ def continuation_lines(rows: list[dict], reference: str, what: str) -> list[str]
 
     lines = [
         f"| variant | {what} | runs | greedy yield-required goal % | minus {reference}, paired by start | "
-        f"criterion met | minus {reference} | Barnard p | late entropy | minus {reference}, paired by start |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"criterion met | minus {reference} | Barnard p | minus {reference}, paired by start | late entropy | "
+        f"minus {reference}, paired by start |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
-    def by_start(variant, key, digits):
-        a = [start_mean(variant, s, key) for s in starts]
-        b = [start_mean(reference, s, key) for s in starts]
+    def by_start(variant, key, digits, scale=1.0):
+        a = [scale * start_mean(variant, s, key) for s in starts]
+        b = [scale * start_mean(reference, s, key) for s in starts]
         ok = [i for i in range(len(starts)) if np.isfinite(a[i]) and np.isfinite(b[i])]
         if len(ok) >= 2:
             d = statistics.paired_difference([a[i] for i in ok], [b[i] for i in ok])
@@ -1021,7 +1022,7 @@ def continuation_lines(rows: list[dict], reference: str, what: str) -> list[str]
         goal, entropy = _mean([r["yield_goal"] for r in mine], 1), _mean([r["late_entropy"] for r in mine])
         rate = f"{k1} of {n1}: {_pct(statistics.wilson_interval(k1, n1))}"
         if variant == reference or not ref_rows:
-            cells = [goal, "-", rate, "-", "-", entropy, "-"]
+            cells = [goal, "-", rate, "-", "-", "-", entropy, "-"]
         else:
             cells = [
                 goal,
@@ -1029,6 +1030,7 @@ def continuation_lines(rows: list[dict], reference: str, what: str) -> list[str]
                 rate,
                 _diff_pct(statistics.rate_difference(k1, n1, k2, n2)),
                 f"{statistics.exact_test(k1, n1, k2, n2, 'barnard'):.2f}",
+                by_start(variant, "criterion", 0, scale=100.0),  # points: each start's share of its seeds
                 entropy,
                 by_start(variant, "late_entropy", 3),
             ]
@@ -1169,7 +1171,11 @@ def summarise(out: Path, preset: YieldPreset) -> str:
             f"variant, {len(preset.continuation_seeds)} continuation seeds (a new run from those weights and "
             "return moments, a fresh optimizer: qnav.initialisation). Retention: the continuation's greedy "
             "yield-required goal, minus the exact continuation of the same start (per start the mean over its "
-            "seeds, then Student t over starts).",
+            "seeds, then Student t over starts). The criterion's Newcombe interval and Barnard's test treat "
+            "the continuations as independent, but the seeds of one start share it; its paired column (each "
+            "start's share of seeds that meet the criterion, then Student t over starts) allows for that. "
+            "Every variant is compared with Nav-Q exact, and no interval or p value is corrected for the "
+            "number of comparisons.",
             "",
             *continuation_lines(branching, EXACT, "starts"),
             "",

@@ -186,7 +186,8 @@ def test_retention_is_paired_by_start():
             exact = {"yield_goal": base + jitter, "criterion": True, "late_entropy": 0.5}
             rows.append({"start": start, "variant": "exact", "seed": seed, **exact})
             loss = 10.0 if start == "a" else 30.0
-            noisy = {"yield_goal": base - loss, "criterion": seed == 0, "late_entropy": 0.5 + loss / 100}
+            met = start == "a" or seed == 0
+            noisy = {"yield_goal": base - loss, "criterion": met, "late_entropy": 0.5 + loss / 100}
             rows.append({"start": start, "variant": "noisy", "seed": seed, **noisy})
     lines = yn.continuation_lines(rows, "exact", "starts")
     noisy = next(line for line in lines if line.startswith("| noisy"))
@@ -194,7 +195,9 @@ def test_retention_is_paired_by_start():
 
     d = paired_difference([80.0, 40.0], [90.0, 70.0])
     assert f"{d.estimate:+.1f} [{d.low:+.1f}, {d.high:+.1f}] (2 starts)" in noisy
-    assert "2 of 4" in noisy
+    assert "3 of 4" in noisy
+    c = paired_difference([100.0, 50.0], [100.0, 100.0])  # noisy seeds meeting it: 2 of 2 at a, 1 of 2 at b
+    assert f"| {c.estimate:+.0f} [{c.low:+.0f}, {c.high:+.0f}] (2 starts) |" in noisy
     e = paired_difference([0.6, 0.8], [0.5, 0.5])
     assert noisy.rstrip(" |").endswith(f"{e.estimate:+.3f} [{e.low:+.3f}, {e.high:+.3f}] (2 starts)")
 
