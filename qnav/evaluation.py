@@ -263,6 +263,34 @@ def spread(scenes: list, limit: int | None) -> list:
     return [scenes[int(i * step)] for i in range(limit)]
 
 
+def evaluate_agent(
+    agent,
+    env,
+    *,
+    scenes: str = "test",
+    deterministic: bool = False,
+    limit: int | None = None,
+    seed: int = 0,
+    progress: bool = False,
+    env_impl: str = "batched",
+) -> tuple[dict, list[dict]]:
+    """The driving metrics (with the yield-required split) and the episode outcomes of ``agent`` in
+    ``env``'s scenario on a grid (see :func:`evaluate_run`, which calls it for a run's saved agent and
+    saves the result; this one saves nothing, for an agent that is not a run's, such as a start)."""
+    if scenes not in SCENE_GRIDS:
+        raise ValueError(f"scenes must be one of {', '.join(SCENE_GRIDS)}, got {scenes!r}")
+    grid = env.train_scenes() if scenes == "train" else paper_test_scenes()
+    chosen = spread(grid, limit)  # an even spread over the grid, not just its first rows
+    outcomes = run_episodes(
+        agent, env, chosen, deterministic=deterministic, seed=check_seed(seed), progress=progress, env_impl=env_impl
+    )
+    dt = 1.0 / env.config["policy_frequency"]
+    metrics = driving_metrics(outcomes, dt)
+    # Yield-required: the scenes where cruise(50 km/h) collides in this run's env (cached per env config).
+    metrics["split"] = split_metrics(outcomes, yield_required_scenes(chosen, env.config, env_impl=env_impl), dt)
+    return metrics, outcomes
+
+
 def evaluate_run(
     run_dir,
     *,
@@ -289,15 +317,16 @@ def evaluate_run(
     seed = check_seed(seed)
     agent_sha256 = RunDir(run_dir).agent_sha256()  # the saved result names the agent it evaluated
     agent, config, env = load_agent(run_dir, critic=False)  # driving needs the actor only
-    grid = env.train_scenes() if scenes == "train" else paper_test_scenes()
-    chosen = spread(grid, limit)  # an even spread over the grid, not just its first rows
-    outcomes = run_episodes(
-        agent, env, chosen, deterministic=deterministic, seed=seed, progress=progress, env_impl=env_impl
+    metrics, outcomes = evaluate_agent(
+        agent,
+        env,
+        scenes=scenes,
+        deterministic=deterministic,
+        limit=limit,
+        seed=seed,
+        progress=progress,
+        env_impl=env_impl,
     )
-    dt = 1.0 / env.config["policy_frequency"]
-    metrics = driving_metrics(outcomes, dt)
-    # Yield-required: the scenes where cruise(50 km/h) collides in this run's env (cached per env config).
-    metrics["split"] = split_metrics(outcomes, yield_required_scenes(chosen, env.config, env_impl=env_impl), dt)
     result = {
         "run": str(Path(run_dir).name),
         "scenes": scenes,

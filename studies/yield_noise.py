@@ -645,6 +645,77 @@ def demonstration_starts(out: Path, preset: YieldPreset) -> list[tuple[str, Path
     return starts
 
 
+def start_record_path(out: Path, name: str) -> Path:
+    return out / "records" / "finetune" / f"{name}.start.json"
+
+
+def evaluate_starts(out: Path, preset: YieldPreset) -> None:
+    """The greedy outcomes of each demonstration-initialised start itself, on the grids its continuations
+    are judged on, saved once as ``records/finetune/<start>.start.json`` with the start file's SHA-256:
+    what a fine-tuning continuation keeps is read against them."""
+    import hashlib
+
+    import torch
+
+    from qnav.evaluation import evaluate_agent
+    from qnav.factory import checkpoint_config, make_agent, make_env
+    from qnav.rundir import atomic_write_bytes
+
+    torch.set_num_threads(1)
+    for name, path, _ in demonstration_starts(out, preset):
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        if read_start_record(out, name, path) is not None:
+            continue
+        state = torch.load(path, weights_only=True)
+        config = checkpoint_config(state, path)
+        env = make_env(config)
+        agent = make_agent(config, env, critic=False)  # driving needs the actor only
+        agent.load_state_dict({k: v for k, v in state["agent"].items() if not k.startswith("critic.")})
+        agent.eval()
+        train, _ = evaluate_agent(agent, env, scenes="train", deterministic=True, limit=preset.train_limit)
+        test, _ = evaluate_agent(agent, env, scenes="test", deterministic=True, limit=preset.main.eval_limit)
+        env.close()
+        record = {"start": name, "start_sha256": digest, "greedy_train": train, "greedy_test": test}
+        record |= {"train_limit": preset.train_limit, "test_limit": preset.main.eval_limit}
+        target = start_record_path(out, name)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(target, (json.dumps(record, indent=1) + "\n").encode())
+
+
+def read_start_record(out: Path, name: str, path: Path) -> dict | None:
+    """A start's saved evaluation, or None: none saved, or one of another start file (its SHA-256)."""
+    import hashlib
+
+    target = start_record_path(out, name)
+    if not target.exists() or not path.exists():
+        return None
+    record = json.loads(target.read_text())
+    return record if record.get("start_sha256") == hashlib.sha256(path.read_bytes()).hexdigest() else None
+
+
+def start_lines(out: Path) -> list[str]:
+    """The demonstration starts' own greedy outcomes (the learning check's criterion columns), a table."""
+    rows = []
+    for path in sorted((out / "branches").glob("from-demonstrations-*.pt")):
+        record = read_start_record(out, path.stem, path)
+        if record is not None:
+            row = LC.row_from("", "-", 0, record["greedy_train"], record["greedy_test"])
+            rows.append((path.stem, row, bool(LC.meets(row))))
+    if not rows:
+        return []
+    keys = ("train_goal", "train_collision", "yield_goal", "test_crash", "test_near_miss")
+    lines = [
+        "The starts themselves, before any training (greedy, the same grids as the continuations):",
+        "",
+        "| start | train goal % | train collision % | greedy yield-required goal % | test crash % | test near miss % "
+        "| criterion met |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, row, met in rows:
+        lines.append(f"| {name} | " + " | ".join(f"{row[k]:.1f}" for k in keys) + f" | {'yes' if met else 'no'} |")
+    return [*lines, ""]
+
+
 def plan(out: Path, preset: YieldPreset, stages=STAGES, reuse=(), variants=None) -> list[dict]:
     """The jobs of the stages that can run now (branching needs its branch points' records). ``reuse``:
     other studies' folders whose finished runs with a main run's exact config are copied, not trained
@@ -1009,10 +1080,18 @@ def continuation_lines(rows: list[dict], reference: str, what: str) -> list[str]
         a = [scale * start_mean(variant, s, key) for s in starts]
         b = [scale * start_mean(reference, s, key) for s in starts]
         ok = [i for i in range(len(starts)) if np.isfinite(a[i]) and np.isfinite(b[i])]
+        if len(ok) == 1:  # one shared start (fine-tuning): its continuations are paired by seed instead
+            start = starts[ok[0]]
+            seeds = sorted(s for (x, v, s) in per if x == start and v == variant and (start, reference, s) in per)
+            a = [scale * float(per[(start, variant, s)][key]) for s in seeds]
+            b = [scale * float(per[(start, reference, s)][key]) for s in seeds]
+            ok, unit = [i for i in range(len(seeds)) if np.isfinite(a[i]) and np.isfinite(b[i])], "seeds of 1 start"
+        else:
+            unit = "starts"
         if len(ok) >= 2:
             d = statistics.paired_difference([a[i] for i in ok], [b[i] for i in ok])
-            return f"{d.estimate:+.{digits}f} [{d.low:+.{digits}f}, {d.high:+.{digits}f}] ({len(ok)} starts)"
-        return f"{a[ok[0]] - b[ok[0]]:+.{digits}f} (1 start)" if ok else "n/a"
+            return f"{d.estimate:+.{digits}f} [{d.low:+.{digits}f}, {d.high:+.{digits}f}] ({len(ok)} {unit})"
+        return f"{a[ok[0]] - b[ok[0]]:+.{digits}f} (1 {unit.split(' of ')[0].rstrip('s')})" if ok else "n/a"
 
     ref_rows = [r for r in rows if r["variant"] == reference]
     k2, n2 = _rate(ref_rows, "criterion")
@@ -1034,7 +1113,8 @@ def continuation_lines(rows: list[dict], reference: str, what: str) -> list[str]
                 entropy,
                 by_start(variant, "late_entropy", 3),
             ]
-        lines.append(f"| {variant} | {len(starts)} | {n1} | " + " | ".join(cells) + " |")
+        own_starts = len({r["start"] for r in mine})
+        lines.append(f"| {variant} | {own_starts} | {n1} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -1057,6 +1137,8 @@ def yield_noise(preset: YieldPreset, out: Path, args) -> str:
             if stage in stages:
                 jobs = plan(out, preset, (stage,), args.reuse or (), args.variant)
                 execute_jobs(jobs, args.workers, progress)
+                if stage == "finetune" and yielding_available():
+                    evaluate_starts(out, preset)
     return summarise(out, preset)
 
 
@@ -1186,7 +1268,17 @@ def summarise(out: Path, preset: YieldPreset) -> str:
         lines.append("No branching continuation recorded yet.")
     lines += ["", "## Fine-tuning from demonstrations", ""]
     if finetune:
-        lines += [*continuation_lines(finetune, EXACT, "starts"), "", "![fine-tuning](finetune.png)"]
+        lines += [
+            f"Every Nav-Q variant continues the same demonstration-initialised Nav-Q agent for "
+            f"{preset.continuation_episodes} episodes, and NavA2C its own ({len(preset.finetune_seeds)} seeds "
+            'each; `init_from="yielding"`, qnav.initialisation). With one start, a variant is paired with '
+            "Nav-Q exact by continuation seed.",
+            "",
+            *start_lines(out),
+            *continuation_lines(finetune, EXACT, "starts"),
+            "",
+            "![fine-tuning](finetune.png)",
+        ]
         plot_continuations(finetune, out / "finetune.png", "Fine-tuning from the demonstration-initialised agent")
     elif not yielding_available():
         lines.append('Not run: this qnav has no `init_from="yielding"` (a start from demonstrations).')

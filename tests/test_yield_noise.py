@@ -200,6 +200,15 @@ def test_retention_is_paired_by_start():
     assert f"| {c.estimate:+.0f} [{c.low:+.0f}, {c.high:+.0f}] (2 starts) |" in noisy
     e = paired_difference([0.6, 0.8], [0.5, 0.5])
     assert noisy.rstrip(" |").endswith(f"{e.estimate:+.3f} [{e.low:+.3f}, {e.high:+.3f}] (2 starts)")
+    # one shared start (the fine-tuning): its continuations are paired by seed, and each variant counts its own
+    one = [r for r in rows if r["start"] == "b"] + [{**rows[0], "variant": "other model"}]
+    lines = yn.continuation_lines(one, "exact", "starts")
+    noisy = next(line for line in lines if line.startswith("| noisy"))
+    g = paired_difference([40.0, 40.0], [69.0, 71.0])
+    assert noisy.startswith("| noisy | 1 | 2 |")
+    assert f"{g.estimate:+.1f} [{g.low:+.1f}, {g.high:+.1f}] (2 seeds of 1 start)" in noisy
+    other = next(line for line in lines if line.startswith("| other model"))
+    assert other.startswith("| other model | 1 | 1 |") and "n/a" in other  # its start is not the exact one's
 
 
 def test_portable_makes_a_start_inside_the_study_relative(tmp_path):
@@ -245,6 +254,29 @@ def test_fine_tuning_starts_every_variant_from_the_same_demonstration_agent(tmp_
         assert config["init_from"] == f"branches/{path.parent.parent.name}.pt"
     summary = (tmp_path / "summary.md").read_text()
     assert "## Fine-tuning from demonstrations" in summary and "Nav-Q paper noise" in summary.split("Fine-tuning")[1]
+    # each start's own greedy outcomes, against the same agent played on highway-env (the other engine),
+    # a fresh policy (LSTM state) per scene
+    from qnav.evaluation import agent_policy, driving_metrics, run_policy_episodes, spread
+    from qnav.factory import checkpoint_config, make_agent, make_env
+
+    preset = yn.PRESETS["smoke"]
+    for name in ("from-demonstrations-navq", "from-demonstrations-nava2c"):
+        path = tmp_path / "branches" / f"{name}.pt"
+        saved = yn.read_start_record(tmp_path, name, path)
+        state = torch.load(path, weights_only=True)
+        config = checkpoint_config(state, path)
+        env = make_env(config)
+        agent = make_agent(config, env, critic=False)
+        agent.load_state_dict({k: v for k, v in state["agent"].items() if not k.startswith("critic.")})
+        agent.eval()
+        scenes = spread(env.train_scenes(), preset.train_limit)
+        played = [run_policy_episodes(agent_policy(agent), env, [scene], env_impl="highway")[0] for scene in scenes]
+        expected = driving_metrics(played, 1.0 / env.config["policy_frequency"])
+        for key in ("goal_rate_pct", "crash_rate_pct", "near_miss_rate_pct", "mean_return"):
+            assert saved["greedy_train"][key] == pytest.approx(expected[key]), (name, key)
+        assert f"| {name} | " in summary
+    path.write_bytes(path.read_bytes() + b"x")  # another start file: its saved evaluation no longer counts
+    assert yn.read_start_record(tmp_path, name, path) is None
 
 
 def _assert_same(a, b, where: str) -> None:
