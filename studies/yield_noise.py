@@ -658,18 +658,19 @@ def evaluate_starts(out: Path, preset: YieldPreset) -> None:
     import torch
 
     from qnav.evaluation import evaluate_agent
-    from qnav.factory import checkpoint_config, make_agent, make_env
+    from qnav.factory import check_weights, checkpoint_config, make_agent, make_env
     from qnav.rundir import atomic_write_bytes
 
     torch.set_num_threads(1)
     for name, path, _ in demonstration_starts(out, preset):
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()
         if read_start_record(out, name, path) is not None:
             continue
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
         state = torch.load(path, weights_only=True)
         config = checkpoint_config(state, path)
         env = make_env(config)
         agent = make_agent(config, env, critic=False)  # driving needs the actor only
+        check_weights(agent, state["agent"], path, prefix_skip="critic.")  # keys, shapes, finite, as load_agent
         agent.load_state_dict({k: v for k, v in state["agent"].items() if not k.startswith("critic.")})
         agent.eval()
         train, _ = evaluate_agent(agent, env, scenes="train", deterministic=True, limit=preset.train_limit)
