@@ -263,6 +263,15 @@ def spread(scenes: list, limit: int | None) -> list:
     return [scenes[int(i * step)] for i in range(limit)]
 
 
+def check_request(scenes, limit, seed) -> int:
+    """An evaluation's grid, scene limit and seed checked (``ValueError`` naming the bad value); the seed."""
+    if scenes not in SCENE_GRIDS:
+        raise ValueError(f"scenes must be one of {', '.join(SCENE_GRIDS)}, got {scenes!r}")
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, numbers.Integral) or limit < 1):
+        raise ValueError(f"limit must be a positive integer, got {limit!r}")
+    return check_seed(seed)
+
+
 def evaluate_agent(
     agent,
     env,
@@ -277,12 +286,11 @@ def evaluate_agent(
     """The driving metrics (with the yield-required split) and the episode outcomes of ``agent`` in
     ``env``'s scenario on a grid (see :func:`evaluate_run`, which calls it for a run's saved agent and
     saves the result; this one saves nothing, for an agent that is not a run's, such as a start)."""
-    if scenes not in SCENE_GRIDS:
-        raise ValueError(f"scenes must be one of {', '.join(SCENE_GRIDS)}, got {scenes!r}")
+    seed = check_request(scenes, limit, seed)
     grid = env.train_scenes() if scenes == "train" else paper_test_scenes()
     chosen = spread(grid, limit)  # an even spread over the grid, not just its first rows
     outcomes = run_episodes(
-        agent, env, chosen, deterministic=deterministic, seed=check_seed(seed), progress=progress, env_impl=env_impl
+        agent, env, chosen, deterministic=deterministic, seed=seed, progress=progress, env_impl=env_impl
     )
     dt = 1.0 / env.config["policy_frequency"]
     metrics = driving_metrics(outcomes, dt)
@@ -310,11 +318,7 @@ def evaluate_run(
     """
     from .factory import load_agent
 
-    if scenes not in SCENE_GRIDS:
-        raise ValueError(f"scenes must be one of {', '.join(SCENE_GRIDS)}, got {scenes!r}")
-    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, numbers.Integral) or limit < 1):
-        raise ValueError(f"limit must be a positive integer, got {limit!r}")
-    seed = check_seed(seed)
+    seed = check_request(scenes, limit, seed)  # before the run is read: a bad request fails first
     agent_sha256 = RunDir(run_dir).agent_sha256()  # the saved result names the agent it evaluated
     agent, config, env = load_agent(run_dir, critic=False)  # driving needs the actor only
     metrics, outcomes = evaluate_agent(

@@ -1086,13 +1086,14 @@ def continuation_lines(rows: list[dict], reference: str, what: str) -> list[str]
             seeds = sorted(s for (x, v, s) in per if x == start and v == variant and (start, reference, s) in per)
             a = [scale * float(per[(start, variant, s)][key]) for s in seeds]
             b = [scale * float(per[(start, reference, s)][key]) for s in seeds]
-            ok, unit = [i for i in range(len(seeds)) if np.isfinite(a[i]) and np.isfinite(b[i])], "seeds of 1 start"
+            ok = [i for i in range(len(seeds)) if np.isfinite(a[i]) and np.isfinite(b[i])]
+            unit, one = "seeds of 1 start", "1 seed"
         else:
-            unit = "starts"
+            unit, one = "starts", "1 start"
         if len(ok) >= 2:
             d = statistics.paired_difference([a[i] for i in ok], [b[i] for i in ok])
             return f"{d.estimate:+.{digits}f} [{d.low:+.{digits}f}, {d.high:+.{digits}f}] ({len(ok)} {unit})"
-        return f"{a[ok[0]] - b[ok[0]]:+.{digits}f} (1 {unit.split(' of ')[0].rstrip('s')})" if ok else "n/a"
+        return f"{a[ok[0]] - b[ok[0]]:+.{digits}f} ({one})" if ok else "n/a"
 
     ref_rows = [r for r in rows if r["variant"] == reference]
     k2, n2 = _rate(ref_rows, "criterion")

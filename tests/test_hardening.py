@@ -308,6 +308,27 @@ def test_evaluation_seeds_are_checked_and_every_seed_below_2_to_the_64_is_valid(
     assert top["metrics"]["episodes"] == 2
 
 
+def test_an_agent_is_evaluated_as_its_run_and_a_bad_request_is_named(run):
+    """evaluate_agent (an agent that is not a run's) plays and counts as evaluate_run does for the run's agent,
+    and both refuse a bad grid or scene limit with its value, before anything is played."""
+    from qnav.evaluation import evaluate_agent, evaluate_run
+    from qnav.factory import load_agent
+
+    agent, _, env = load_agent(run.path, critic=False)
+    saved = evaluate_run(run.path, scenes="train", limit=3, deterministic=True)
+    metrics, outcomes = evaluate_agent(agent, env, scenes="train", limit=3, deterministic=True)
+    assert metrics == saved["metrics"] and outcomes == saved["episodes"]
+    for kwargs, words in (
+        (dict(scenes="tset"), "scenes must be one of .* got 'tset'"),
+        (dict(limit=0), "limit must be a positive integer, got 0"),
+        (dict(limit=True), "limit must be a positive integer, got True"),
+    ):
+        with pytest.raises(ValueError, match=words):
+            evaluate_agent(agent, env, **kwargs)
+        with pytest.raises(ValueError, match=words):
+            evaluate_run(run.path, **kwargs)
+
+
 # -- 4. the critics check their input --------------------------------------------------------------------
 
 
