@@ -50,6 +50,7 @@ import json
 import math
 import os
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -663,7 +664,7 @@ def evaluate_starts(out: Path, preset: YieldPreset) -> None:
 
     torch.set_num_threads(1)
     for name, path, _ in demonstration_starts(out, preset):
-        if read_start_record(out, name, path) is not None:
+        if read_start_record(out, name, path, preset) is not None:
             continue
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
         state = torch.load(path, weights_only=True)
@@ -683,22 +684,25 @@ def evaluate_starts(out: Path, preset: YieldPreset) -> None:
         atomic_write_bytes(target, (json.dumps(record, indent=1) + "\n").encode())
 
 
-def read_start_record(out: Path, name: str, path: Path) -> dict | None:
-    """A start's saved evaluation, or None: none saved, or one of another start file (its SHA-256)."""
+def read_start_record(out: Path, name: str, path: Path, preset: YieldPreset) -> dict | None:
+    """A start's saved evaluation, or None: none saved, one of another start file (its SHA-256), or one on
+    other grids than the preset's (its scene limits), as a run's record is checked (:func:`load_run_record`)."""
     import hashlib
 
     target = start_record_path(out, name)
     if not target.exists() or not path.exists():
         return None
     record = json.loads(target.read_text())
+    if (record.get("train_limit"), record.get("test_limit")) != (preset.train_limit, preset.main.eval_limit):
+        return None
     return record if record.get("start_sha256") == hashlib.sha256(path.read_bytes()).hexdigest() else None
 
 
-def start_lines(out: Path) -> list[str]:
+def start_lines(out: Path, preset: YieldPreset) -> list[str]:
     """The demonstration starts' own greedy outcomes (the learning check's criterion columns), a table."""
     rows = []
     for path in sorted((out / "branches").glob("from-demonstrations-*.pt")):
-        record = read_start_record(out, path.stem, path)
+        record = read_start_record(out, path.stem, path, preset)
         if record is not None:
             row = LC.row_from("", "-", 0, record["greedy_train"], record["greedy_test"])
             rows.append((path.stem, row, bool(LC.meets(row))))
@@ -1276,7 +1280,7 @@ def summarise(out: Path, preset: YieldPreset) -> str:
             'each; `init_from="yielding"`, qnav.initialisation). With one start, a variant is paired with '
             "Nav-Q exact by continuation seed.",
             "",
-            *start_lines(out),
+            *start_lines(out, preset),
             *continuation_lines(finetune, EXACT, "starts"),
             "",
             "![fine-tuning](finetune.png)",
@@ -1382,13 +1386,16 @@ def plot_speed(curves: dict, preset: YieldPreset, path: Path) -> None:
 def plot_critic(out: Path, preset: YieldPreset, path: Path) -> None:
     """Critic fidelity over training: per variant the mean over runs of each update's value RMSE,
     hidden-state gradient cosine and explained variance, for the yield-required rows and the others,
-    smoothed over ``preset.main.window`` episodes' worth of updates."""
+    smoothed over ``preset.main.window`` episodes' worth of updates. A variant whose runs have no scene
+    groups (runs copied from another study) is drawn from the update's own diagnostics over all its rows,
+    dashed. The explained variance's axis starts at -1: early updates' targets can have almost no variance,
+    and a value of -25 there would flatten every curve that matters."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(CRITIC), figsize=(5 * len(CRITIC), 3.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(CRITIC), figsize=(5 * len(CRITIC), 4.6), squeeze=False)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, variant in enumerate(VARIANTS):
         splits = []
@@ -1404,21 +1411,40 @@ def plot_critic(out: Path, preset: YieldPreset, path: Path) -> None:
         per_update = max(1, int(round(np.median(np.diff(x))))) if n > 1 else 1
         window = max(1, preset.main.window // per_update)
         for ax, (key, label, _) in zip(axes[0], CRITIC, strict=True):
+            curves = []
             for (group, glabel), style in zip(GROUPS, ("-", ":"), strict=True):
                 values = np.array([np.asarray(s[f"{key}_{group}"][:n], dtype=float) for s in splits])
-                with np.errstate(all="ignore"):
-                    mean = np.nanmean(values, axis=0) if np.isfinite(values).any() else None
-                if mean is None:
+                curves.append((values, style, glabel))
+            if not any(np.isfinite(values).any() for values, _, _ in curves):
+                values = np.array([np.asarray(s[key][:n], dtype=float) for s in splits])
+                curves = [(values, "--", "all rows")]
+            for values, style, glabel in curves:
+                if not np.isfinite(values).any():
                     continue
+                with warnings.catch_warnings():  # an update no run of the variant has a row of is NaN
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    mean = np.nanmean(values, axis=0)
                 smooth = _nan_smooth(mean, window)
                 ax.plot(x, smooth, style, color=colors[i % len(colors)], lw=1.3, label=f"{variant.name}, {glabel}")
             ax.set_title(label, fontsize=9)
             ax.set_xlabel("episode")
             ax.grid(alpha=0.3)
-    if axes[0][0].get_legend_handles_labels()[0]:
-        axes[0][0].legend(fontsize=5)
-    fig.suptitle("Critic fidelity over training: mean over runs (solid: yield-required rows, dotted: other rows)")
-    fig.tight_layout()
+            if key == "value_explained_variance":
+                ax.set_ylim(-1.0, 1.05)
+                ax.set_title(f"{label} (axis from -1)", fontsize=9)
+    labels = {}
+    for ax in axes[0]:  # one entry per curve, whichever panel drew it
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            labels.setdefault(label, handle)
+    if labels:
+        fig.legend(labels.values(), labels.keys(), loc="lower center", ncol=4, fontsize=7, frameon=False)
+    fig.suptitle(
+        "Critic fidelity over training: mean over runs "
+        "(solid: yield-required rows, dotted: other rows, dashed: all rows of runs without scene groups)",
+        fontsize=10,
+    )
+    rows = -(-len(labels) // 4)
+    fig.tight_layout(rect=(0, 0.04 * rows + 0.02, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -262,7 +262,7 @@ def test_fine_tuning_starts_every_variant_from_the_same_demonstration_agent(tmp_
     preset = yn.PRESETS["smoke"]
     for name in ("from-demonstrations-navq", "from-demonstrations-nava2c"):
         path = tmp_path / "branches" / f"{name}.pt"
-        saved = yn.read_start_record(tmp_path, name, path)
+        saved = yn.read_start_record(tmp_path, name, path, preset)
         state = torch.load(path, weights_only=True)
         config = checkpoint_config(state, path)
         env = make_env(config)
@@ -275,8 +275,10 @@ def test_fine_tuning_starts_every_variant_from_the_same_demonstration_agent(tmp_
         for key in ("goal_rate_pct", "crash_rate_pct", "near_miss_rate_pct", "mean_return"):
             assert saved["greedy_train"][key] == pytest.approx(expected[key]), (name, key)
         assert f"| {name} | " in summary
+    # another preset's grids: the saved evaluation does not count for it
+    assert yn.read_start_record(tmp_path, name, path, yn.PRESETS["quick"]) is None
     path.write_bytes(path.read_bytes() + b"x")  # another start file: its saved evaluation no longer counts
-    assert yn.read_start_record(tmp_path, name, path) is None
+    assert yn.read_start_record(tmp_path, name, path, preset) is None
 
 
 def _assert_same(a, b, where: str) -> None:
