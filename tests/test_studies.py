@@ -272,6 +272,28 @@ def test_a_finished_run_with_the_same_settings_is_copied_from_another_study(tmp_
     assert not (retrained / COPIED_FROM).exists()
 
 
+def test_a_run_is_found_at_any_depth_under_another_studys_runs(tmp_path):
+    """The yield-noise study keeps its runs as ``runs/<stage>/<variant>/seed<k>``: a study reusing its folder
+    finds them there, and a run of another config or seed beside it is not taken."""
+    import shutil
+
+    from qnav.study.reuse import find_equal_run
+
+    preset = Preset(episodes=1, seeds=(0,), window=1, eval_limit=1, env={"max_steps": 10})
+    variant = Variant("NavA2C", {"model": "nava2c"})
+    run_study([variant], preset, tmp_path / "first", progress=False, workers=1)
+    source = run_dir_for(tmp_path / "first", variant, 0)
+    config = json.loads((source / "config.json").read_text())
+    nested = tmp_path / "yield" / "runs" / "main" / "nava2c" / "seed0"
+    nested.parent.mkdir(parents=True)
+    shutil.move(source, nested)
+    other = nested.parent.parent / "other" / "seed0"  # another config, listed first
+    shutil.copytree(nested, other)
+    (other / "config.json").write_text(json.dumps({**config, "lr": config["lr"] * 2}))
+    assert find_equal_run(config, [tmp_path / "yield"]) == nested
+    assert find_equal_run({**config, "seed": 1}, [tmp_path / "yield"]) is None
+
+
 def test_a_run_trained_under_older_env_defaults_is_not_copied(tmp_path):
     from qnav.config import TrainConfig
     from qnav.study import same_config

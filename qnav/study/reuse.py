@@ -27,14 +27,16 @@ def same_config(saved: dict, config: dict) -> bool:
 
 
 def find_equal_run(config: dict, studies) -> Path | None:
-    """A finished run (``final.pt`` written) under ``<study>/runs/*/seed<seed>/`` of one of the
+    """A finished run (``final.pt`` written) under ``<study>/runs/**/seed<seed>/`` of one of the
     ``studies`` folders whose configuration equals ``config``; the first in the order given, else None.
+    Any depth under ``runs/``: the yield-noise study keeps its runs by stage and variant
+    (``runs/main/<variant>/seed<k>``), the other studies by variant (``runs/<variant>/seed<k>``).
 
     Training is deterministic given the configuration (seeded scenes, actions and initialisation; the
     resume test checks an interrupted run against an unbroken one), so such a run is the run this
     study would train."""
     for study in studies:
-        for candidate in sorted(Path(study).glob(f"runs/*/seed{config['seed']}")):
+        for candidate in sorted(Path(study).glob(f"runs/**/seed{config['seed']}")):
             run = RunDir(candidate)
             if not (run.exists() and run.final_path.exists()):
                 continue
