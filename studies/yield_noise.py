@@ -303,6 +303,24 @@ def split_from_metrics(rows: list[dict], selected: set, config: dict) -> list[di
     return out
 
 
+def split_of_copy(run_dir: Path, rows: list[dict], selected: set, config: dict) -> list[dict]:
+    """A copied run's critic split: the ``critic_split.csv`` it came with, where the study that trained it
+    split by the same scenes (a copy of this study's own runs, e.g. the quick preset's from the paper
+    preset's folder), else :func:`split_from_metrics`. Same scenes: the file has a row for every update,
+    and each row's first episode, episodes and count of ``selected`` episodes are the ones ``metrics.csv``
+    gives for them."""
+    from qnav.callbacks import CriticSplit, read_split
+
+    fallback = split_from_metrics(rows, selected, config)
+    own = read_split(Path(run_dir) / CriticSplit.FILE)
+    keys = ("episode", "episodes", "selected_episodes")
+    if len(own) == len(fallback) and all(
+        int(float(a[key])) == int(b[key]) for a, b in zip(own, fallback, strict=True) for key in keys
+    ):
+        return own
+    return fallback
+
+
 class BranchPointSaved(Exception):
     """Ends :func:`replay_level_snapshot`'s training once its level snapshot is saved."""
 
@@ -421,7 +439,7 @@ def run_job(job: dict) -> str:
     curves = {key: np.round(data[key], RECORD_DECIMALS) for key in records.CURVES}
     curves["yield_required"] = [int((float(r["ped_speed"]), float(r["ped_distance"])) in selected) for r in rows]
     curves["near_miss"] = [int(float(r["near_miss"])) for r in rows]
-    split = read_split(run_dir / CriticSplit.FILE) if copied is None else split_from_metrics(rows, selected, config)
+    split = read_split(run_dir / CriticSplit.FILE) if copied is None else split_of_copy(run_dir, rows, selected, config)
     extra = {
         "train_limit": job["train_limit"],
         "greedy_train": greedy_train,
@@ -1175,21 +1193,42 @@ def collect_rows(out: Path, preset: YieldPreset) -> tuple[dict, list[dict], list
 
 def copied_lines(main: dict) -> list[str]:
     """The summary's note on the main runs copied from another study (``--reuse``), if any."""
-    copied = {name: sum(bool(r["copied_from"]) for r in rows.values()) for name, rows in main.items()}
+    copied = {name: [r for r in rows.values() if r["copied_from"]] for name, rows in main.items()}
     if not any(copied.values()):
         return []
-    counts = ", ".join(f"{name} {k}" for name, k in copied.items() if k)
-    return [
+    counts = ", ".join(f"{name} {len(rows)}" for name, rows in copied.items() if rows)
+    # a copy keeps its critic's scene groups only if the study that trained it split them by the same scenes
+    ungrouped = {
+        name: sum(
+            not any(
+                math.isfinite(r[f"{key}_{group}_{phase}"])
+                for key, _, _ in CRITIC
+                for group, _ in GROUPS
+                for phase, _ in PHASES
+            )
+            for r in rows
+        )
+        for name, rows in copied.items()
+    }
+    text = (
         f"Copied runs ({counts}): trained by another study with the same configuration, field for field, and "
         "copied instead of trained again (`--reuse`; `copied_from` in runs.csv names each). Training is "
-        "deterministic given the configuration, so they are the runs this study would train. That study did not "
-        "split their critic diagnostics by scene group, so the critic's group columns cover only the runs "
-        "trained here (the table over all of an update's rows has them). Their wall time is the other study's, "
-        "under its load. The exact runs' branch points were recovered by training again from the last kept "
-        "snapshot before the level, every replayed episode checked against the run's own "
-        "(`replay_level_snapshot`).",
-        "",
-    ]
+        "deterministic given the configuration, so they are the runs this study would train. "
+    )
+    if any(ungrouped.values()):
+        few = ", ".join(f"{name} {k}" for name, k in ungrouped.items() if k)
+        text += (
+            f"The study that trained some of them ({few}) did not split their critic diagnostics by scene group, "
+            "so the critic's group columns cover only the other runs (the table over all of an update's rows "
+            "has them all). "
+        )
+    text += (
+        "Their wall time is the other study's, under its load. The exact runs' branch points came with the copy "
+        "where its study kept them (`checkpoints/yield_level.pt`); otherwise they were recovered by training "
+        "again from the last kept snapshot before the level, every replayed episode checked against the run's "
+        "own (`replay_level_snapshot`)."
+    )
+    return [text, ""]
 
 
 def summarise(out: Path, preset: YieldPreset) -> str:

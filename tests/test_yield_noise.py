@@ -347,7 +347,31 @@ def test_reuse_copies_equal_runs_whose_records_equal_the_trained_ones(smoke, tmp
     assert not list((out / "runs" / "main" / exact).glob(".*replay*"))  # the scratch is gone
     assert "| Nav-Q exact |" in (out / "summary.md").read_text()
     assert "Copied runs (NavA2C 1, Nav-Q exact 1," in (out / "summary.md").read_text()
+    assert f"({', '.join(f'{v.name} 1' for v in yn.VARIANTS)}) did not split" in (out / "summary.md").read_text()
     assert f"learning_check-x/runs/{exact}/seed0" in (out / "runs.csv").read_text()
+
+
+@pytest.mark.slow
+def test_reusing_a_yield_noise_folder_keeps_its_critic_split_and_branch_points(smoke, tmp_path, monkeypatch):
+    """Another preset reusing this study's own folder (runs/main/<variant>/seed<k>, with critic_split.csv
+    and the level snapshot): nothing trains, not even a replay, and the records are the trained ones,
+    the critic's scene groups included."""
+    import qnav.trainer
+    from qnav.study import records
+
+    trained = []
+    monkeypatch.setattr(qnav.trainer, "train", lambda config, out_dir, **kw: trained.append(out_dir))
+    out = tmp_path / "study"
+    assert _main(out, "--stages", "main", "--reuse", str(smoke)) == 0
+    assert trained == []
+    for variant in yn.VARIANTS:
+        mine = records.read(out / "records" / "main" / variant.slug / "seed0.json.gz")
+        theirs = records.read(smoke / "records" / "main" / variant.slug / "seed0.json.gz")
+        _assert_same(mine["extra"]["critic_split"], theirs["extra"]["critic_split"], variant.name)
+        assert mine["extra"]["branch_episode"] == theirs["extra"]["branch_episode"]
+    assert np.isfinite(mine["extra"]["critic_split"]["value_explained_variance_other"]).any()
+    summary = (out / "summary.md").read_text()
+    assert "Copied runs (NavA2C 1," in summary and "did not split" not in summary
 
 
 def test_a_replay_that_parts_from_the_copied_run_is_refused(smoke, tmp_path):
