@@ -1403,9 +1403,14 @@ def plot_speed(curves: dict, preset: YieldPreset, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.2))
+    last = 0.0  # the last episode at which a line or band still changes
     for name, (ts, fraction, low, high) in curves.items():
         (line,) = ax.step(ts, fraction, where="post", label=name, lw=1.6)
         ax.fill_between(ts, low, high, step="post", color=line.get_color(), alpha=0.12, lw=0)
+        moves = np.flatnonzero(np.diff(np.vstack([fraction, low, high]), axis=1).any(axis=0))
+        last = max(last, float(ts[moves[-1] + 1]) if moves.size else 0.0)
+    if last > 0:  # what follows is flat to the end of training: show a little of it, not all
+        ax.set_xlim(0, min(preset.main.episodes, 1.15 * last))
     ax.set_xlabel("training episode t")
     ax.set_ylabel("fraction of runs that reached the level by t")
     ax.set_ylim(-0.02, 1.02)
@@ -1416,7 +1421,7 @@ def plot_speed(curves: dict, preset: YieldPreset, path: Path) -> None:
     )
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

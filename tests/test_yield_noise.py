@@ -288,7 +288,10 @@ def _assert_same(a, b, where: str) -> None:
         for key in a:
             _assert_same(a[key], b[key], f"{where}.{key}")
     elif isinstance(a, (list, tuple, np.ndarray)) and not isinstance(a, str):
-        np.testing.assert_array_equal(np.asarray(a, dtype=object), np.asarray(b, dtype=object), err_msg=where)
+        # element by element: an object array's NaN equals another NaN only if it is the same object
+        assert isinstance(b, (list, tuple, np.ndarray)) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_same(x, y, f"{where}[{i}]")
     else:
         assert a == b or (a != a and b != b), f"{where}: {a!r} != {b!r}"
 
