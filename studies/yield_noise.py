@@ -36,8 +36,9 @@ continuation of the same branch point) and the criterion rate.
     python studies/yield_noise.py --preset {smoke,quick,paper} [--recipe NAME] [--workers 2] [--no-train]
         [--stages main,branching,finetune] [--variant NAME ...] [--reuse DIR ...] [--out DIR]
 
-``--reuse DIR``: a main run whose config equals a finished run in that study folder (the learning check's
-rate presets train three of these variants) is copied, not trained (:func:`run_job`);
+``--reuse DIR``: a run whose config equals a finished run in that study folder (the learning check's
+rate presets train three of these variants; another preset's folder of this study has the same runs and
+continuations of the same starts) is copied, not trained (:func:`run_job`);
 docs/yield-noise.md#variants-recipe-and-pairing.
 """
 
@@ -459,7 +460,10 @@ def run_job(job: dict) -> str:
 
         atomic_torch_save(slim, branch)
     evaluation = {"limit": job["test_limit"], "seed": 0, "deterministic": True, "draws": None, "metrics": greedy_test}
-    records.write(Path(job["record"]), portable(run.read_config(), root), curves, run_totals(data), evaluation, extra)
+    saved = run.read_config()
+    if copied is not None:  # a copy's start file is its study's, of the same content (same_start): name ours
+        saved["init_from"] = config["init_from"]
+    records.write(Path(job["record"]), portable(saved, root), curves, run_totals(data), evaluation, extra)
     return job["record"]
 
 
@@ -741,13 +745,14 @@ def start_lines(out: Path, preset: YieldPreset) -> list[str]:
 
 def plan(out: Path, preset: YieldPreset, stages=STAGES, reuse=(), variants=None) -> list[dict]:
     """The jobs of the stages that can run now (branching needs its branch points' records). ``reuse``:
-    other studies' folders whose finished runs with a main run's exact config are copied, not trained
-    (``--reuse``; a continuation starts from this study's own branch points, so no other study has it).
-    ``variants``: the names of the variants whose runs to plan (``--variant``; None: all)."""
+    other studies' folders whose finished runs with a run's exact config are copied, not trained
+    (``--reuse``; a continuation's config names this study's own start file, which another study's equals
+    if its content does: qnav.study.reuse.same_start). ``variants``: the names of the variants whose runs
+    to plan (``--variant``; None: all)."""
     scenes = scenes_of(preset)
     jobs = []
+    reuse = [str(Path(folder).resolve()) for folder in reuse]
     if "main" in stages:
-        reuse = [str(Path(folder).resolve()) for folder in reuse]
         for cell in main_cells(preset):
             if variants is not None and cell.variant.name not in variants:
                 continue
@@ -756,12 +761,16 @@ def plan(out: Path, preset: YieldPreset, stages=STAGES, reuse=(), variants=None)
     if "branching" in stages:
         chosen = [v for v in NAVQ_VARIANTS if variants is None or v.name in variants]
         cells = continuation_cells("branching", branch_starts(out, preset), chosen, preset.continuation_seeds)
-        jobs += [job_for(c, out, preset, scenes, continuation_config(c, p, preset), None) for c, p in cells]
+        jobs += [
+            {**job_for(c, out, preset, scenes, continuation_config(c, p, preset), None), "reuse": reuse}
+            for c, p in cells
+        ]
     if "finetune" in stages and yielding_available():
         for name, path, starting in demonstration_starts(out, preset):
             chosen = [v for v in starting if variants is None or v.name in variants]
             for cell, start in continuation_cells("finetune", [(name, path)], chosen, preset.finetune_seeds):
-                jobs.append(job_for(cell, out, preset, scenes, continuation_config(cell, start, preset), None))
+                job = job_for(cell, out, preset, scenes, continuation_config(cell, start, preset), None)
+                jobs.append({**job, "reuse": reuse})
     return [j for j in jobs if not _recorded(j)]
 
 
@@ -1191,11 +1200,22 @@ def collect_rows(out: Path, preset: YieldPreset) -> tuple[dict, list[dict], list
     return main, continuation["branching"], continuation["finetune"]
 
 
-def copied_lines(main: dict) -> list[str]:
-    """The summary's note on the main runs copied from another study (``--reuse``), if any."""
+def copied_lines(main: dict, continuations: dict) -> list[str]:
+    """The summary's note on the runs copied from another study (``--reuse``), if any: the main runs, and
+    ``continuations`` (stage -> its rows)."""
     copied = {name: [r for r in rows.values() if r["copied_from"]] for name, rows in main.items()}
+    again = {stage: sum(bool(r["copied_from"]) for r in rows) for stage, rows in continuations.items()}
+    lines = []
+    if any(again.values()):
+        counts = " and ".join(f"{k} of the {len(continuations[stage])} {stage}" for stage, k in again.items() if k)
+        lines = [
+            f"Copied continuations ({counts} continuations): trained by another study from a start file of the "
+            "same content (SHA-256) with the same configuration otherwise, and copied instead of trained again "
+            "(`--reuse`; `copied_from` in branching.csv names each).",
+            "",
+        ]
     if not any(copied.values()):
-        return []
+        return lines
     counts = ", ".join(f"{name} {len(rows)}" for name, rows in copied.items() if rows)
     # a copy keeps its critic's scene groups only if the study that trained it split them by the same scenes
     ungrouped = {
@@ -1228,7 +1248,7 @@ def copied_lines(main: dict) -> list[str]:
         "again from the last kept snapshot before the level, every replayed episode checked against the run's "
         "own (`replay_level_snapshot`)."
     )
-    return [text, ""]
+    return [text, "", *lines]
 
 
 def summarise(out: Path, preset: YieldPreset) -> str:
@@ -1274,7 +1294,7 @@ def summarise(out: Path, preset: YieldPreset) -> str:
         + ", ".join(f"{name} {len(rows)}" for name, rows in main.items())
         + ".",
         "",
-        *copied_lines(main),
+        *copied_lines(main, {"branching": branching, "fine-tuning": finetune}),
         f"Recipe (every variant, `--recipe {RECIPE['name']}`): {RECIPES[RECIPE['name']][0]} "
         "(`studies/learning_check.py`): "
         + LC.settings_text(RECIPE["settings"])

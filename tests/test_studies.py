@@ -294,6 +294,24 @@ def test_a_run_is_found_at_any_depth_under_another_studys_runs(tmp_path):
     assert find_equal_run({**config, "seed": 1}, [tmp_path / "yield"]) is None
 
 
+def test_a_start_file_is_the_same_if_its_content_is(tmp_path):
+    """same_config's init_from: two studies' start files of the same bytes are the same start, wherever
+    they lie; other bytes, a missing file or a keyword against a file are not."""
+    from qnav.config import TrainConfig
+    from qnav.study import same_config
+
+    a, b, c = (tmp_path / name / "start.pt" for name in ("a", "b", "c"))
+    for path, content in ((a, b"weights"), (b, b"weights"), (c, b"others")):
+        path.parent.mkdir()
+        path.write_bytes(content)
+    config = TrainConfig(model="nava2c", init_from=str(a)).to_dict()
+    assert same_config({**config, "init_from": str(b)}, config)
+    assert not same_config({**config, "init_from": str(c)}, config)
+    assert not same_config({**config, "init_from": str(tmp_path / "gone.pt")}, config)
+    assert not same_config({**config, "init_from": "yielding"}, config)
+    assert not same_config({**config, "init_from": str(b), "lr": config["lr"] * 2}, config)
+
+
 def test_a_run_trained_under_older_env_defaults_is_not_copied(tmp_path):
     from qnav.config import TrainConfig
     from qnav.study import same_config

@@ -356,25 +356,38 @@ def test_reuse_copies_equal_runs_whose_records_equal_the_trained_ones(smoke, tmp
 
 @pytest.mark.slow
 def test_reusing_a_yield_noise_folder_keeps_its_critic_split_and_branch_points(smoke, tmp_path, monkeypatch):
-    """Another preset reusing this study's own folder (runs/main/<variant>/seed<k>, with critic_split.csv
-    and the level snapshot): nothing trains, not even a replay, and the records are the trained ones,
-    the critic's scene groups included."""
+    """Another folder reusing this study's own (runs/<stage>/.../seed<k>, with critic_split.csv and the level
+    snapshot): no run or continuation trains, not even a replay (only the demonstration starts are built,
+    to the same bytes), and every record is the trained one, the critic's scene groups included."""
     import qnav.trainer
     from qnav.study import records
 
-    trained = []
-    monkeypatch.setattr(qnav.trainer, "train", lambda config, out_dir, **kw: trained.append(out_dir))
+    trained, real_train = [], qnav.trainer.train
+
+    def counting_train(config, out_dir, **kwargs):
+        trained.append(Path(out_dir).name)
+        return real_train(config, out_dir, **kwargs)
+
+    monkeypatch.setattr(qnav.trainer, "train", counting_train)
     out = tmp_path / "study"
-    assert _main(out, "--stages", "main", "--reuse", str(smoke)) == 0
-    assert trained == []
-    for variant in yn.VARIANTS:
-        mine = records.read(out / "records" / "main" / variant.slug / "seed0.json.gz")
-        theirs = records.read(smoke / "records" / "main" / variant.slug / "seed0.json.gz")
-        _assert_same(mine["extra"]["critic_split"], theirs["extra"]["critic_split"], variant.name)
-        assert mine["extra"]["branch_episode"] == theirs["extra"]["branch_episode"]
-    assert np.isfinite(mine["extra"]["critic_split"]["value_explained_variance_other"]).any()
+    assert _main(out, "--reuse", str(smoke)) == 0
+    assert set(trained) <= {"start"}  # the demonstration starts' scratch build, which trains no update
+    for start in sorted((smoke / "branches").glob("*.pt")):
+        assert (out / "branches" / start.name).read_bytes() == start.read_bytes(), start.name
+    paths = sorted(p.relative_to(smoke) for p in (smoke / "records").glob("*/**/seed*.json.gz"))
+    assert paths == sorted(p.relative_to(out) for p in (out / "records").glob("*/**/seed*.json.gz"))
+    assert any(p.parts[1] == "branching" for p in paths)
+    for path in paths:
+        mine, theirs = records.read(out / path), records.read(smoke / path)
+        for part in ("config", "curves", "evaluation", "totals"):
+            _assert_same(mine[part], theirs[part], f"{path}: {part}")
+        for key in ("critic_split", "greedy_train", "branch_episode"):
+            _assert_same(mine["extra"][key], theirs["extra"][key], f"{path}: {key}")
+    split = records.read(out / paths[-1])["extra"]["critic_split"]
+    assert np.isfinite(split["value_explained_variance_other"]).any()
     summary = (out / "summary.md").read_text()
     assert "Copied runs (NavA2C 1," in summary and "did not split" not in summary
+    assert f"Copied continuations ({len(yn.NAVQ_VARIANTS)} of the {len(yn.NAVQ_VARIANTS)} branching" in summary
 
 
 def test_a_replay_that_parts_from_the_copied_run_is_refused(smoke, tmp_path):

@@ -18,12 +18,34 @@ def same_config(saved: dict, config: dict) -> bool:
     """True if a saved ``config.json`` resolves to exactly ``config``. A setting added since the saved
     run was made takes its default, which reproduces the old behaviour (``TrainConfig``). The env
     settings must match as written: ``TrainConfig`` merges today's training env defaults into any env
-    it is given, which would make a run trained under older env defaults look equal."""
+    it is given, which would make a run trained under older env defaults look equal. A start file
+    (``init_from``, a checkpoint) is the same if its content is (:func:`same_start`), wherever it lies:
+    each study keeps its starts in its own folder."""
     try:
-        resolved = TrainConfig.from_dict(saved).to_dict()
+        resolved = normalised(TrainConfig.from_dict(saved).to_dict())
     except (TypeError, ValueError):  # a key this version does not know: another configuration
         return False
-    return normalised(resolved) == normalised(config) and normalised(saved.get("env")) == normalised(config.get("env"))
+    wanted = normalised(config)
+    if normalised(saved.get("env")) != normalised(config.get("env")):
+        return False
+    theirs, mine = resolved.pop("init_from", None), wanted.pop("init_from", None)
+    return resolved == wanted and (theirs == mine or same_start(theirs, mine))
+
+
+def same_start(a, b) -> bool:
+    """True if ``a`` and ``b`` name start files (not ``INIT_FROM``'s keywords) that both exist and hold the
+    same bytes (SHA-256)."""
+    import hashlib
+
+    from ..config import INIT_FROM
+
+    if not (isinstance(a, str) and isinstance(b, str)) or a in INIT_FROM or b in INIT_FROM:
+        return False
+    paths = Path(a), Path(b)
+    if not all(p.is_file() for p in paths):
+        return False
+    digest_a, digest_b = (hashlib.sha256(p.read_bytes()).hexdigest() for p in paths)
+    return digest_a == digest_b
 
 
 def find_equal_run(config: dict, studies) -> Path | None:
