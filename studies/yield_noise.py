@@ -874,14 +874,26 @@ def _diff_pct(interval: statistics.Interval) -> str:
     return f"{100 * interval.estimate:+.0f} [{100 * interval.low:+.0f}, {100 * interval.high:+.0f}] points"
 
 
-def _mean(values, digits: int = 3) -> str:
+PERCENT = (0.0, 100.0)  # the range of a rate in %
+# the range each critic column can take: an RMSE is >= 0, a cosine in [-1, 1], an explained variance <= 1
+CRITIC_RANGE = {
+    "value_rmse": (0.0, math.inf),
+    "grad_cos_hidden": (-1.0, 1.0),
+    "value_explained_variance": (-math.inf, 1.0),
+}
+
+
+def _mean(values, digits: int = 3, bounds: tuple[float, float] = (-math.inf, math.inf)) -> str:
+    """The mean of the finite ``values`` with its Student-t 95 % interval, the interval cut to ``bounds``
+    (the range the quantity can take: with few runs, a t interval of a rate near 0 or 100 % reaches past it)."""
     v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
     if v.size == 0:
         return "n/a"
     ci = statistics.mean_interval(v)
     if v.size < 2:
         return f"{ci.estimate:.{digits}f} (1 run)"
-    return f"{ci.estimate:.{digits}f} [{ci.low:.{digits}f}, {ci.high:.{digits}f}]"
+    low, high = max(ci.low, bounds[0]), min(ci.high, bounds[1])
+    return f"{ci.estimate:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
 def _paired(a: dict, b: dict, key: str, digits: int = 3) -> str:
@@ -976,7 +988,8 @@ def summary_tables(main: dict, preset: YieldPreset) -> list[str]:
         "",
         "## Safety",
         "",
-        "Greedy final agents on the test grid, crash and near-miss rates in %, mean over runs [95 % t interval], "
+        "Greedy final agents on the test grid, crash and near-miss rates in %, mean over runs [95 % t interval, cut "
+        "to 0-100 %], "
         "for the yield-required test scenes and the rest:",
         "",
         "| variant | crash % | near miss % | yield-required: crash % | near miss % | rest: crash % | near miss % |",
@@ -986,18 +999,19 @@ def summary_tables(main: dict, preset: YieldPreset) -> list[str]:
         if rows:
             r = list(rows.values())
             cells = [
-                _mean([x["test_crash"] for x in r], 1),
-                _mean([x["test_near_miss"] for x in r], 1),
-                _mean([x["test_yield_crash"] for x in r], 1),
-                _mean([x["test_yield_near_miss"] for x in r], 1),
-                _mean([x["test_rest_crash"] for x in r], 1),
-                _mean([x["test_rest_near_miss"] for x in r], 1),
+                _mean([x["test_crash"] for x in r], 1, PERCENT),
+                _mean([x["test_near_miss"] for x in r], 1, PERCENT),
+                _mean([x["test_yield_crash"] for x in r], 1, PERCENT),
+                _mean([x["test_yield_near_miss"] for x in r], 1, PERCENT),
+                _mean([x["test_rest_crash"] for x in r], 1, PERCENT),
+                _mean([x["test_rest_near_miss"] for x in r], 1, PERCENT),
             ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "## The critic", ""]
     lines += [
         "Per run the mean over its updates (the update's rows of yield-required episodes, or of the others; "
-        "before the run first reaches the level, or from then on), then the mean over runs [95 % t interval]. "
+        "before the run first reaches the level, or from then on), then the mean over runs [95 % t interval, cut "
+        "to the range the column can take]. "
         "Value RMSE and the hidden-state gradient cosine compare with the same critic's noiseless twin (0 and "
         "1 on an exact backend; n/a for NavA2C); explained variance is of the update's value targets.",
         "",
@@ -1010,7 +1024,7 @@ def summary_tables(main: dict, preset: YieldPreset) -> list[str]:
         if rows:
             r = list(rows.values())
             cells = [
-                _mean([x[f"{key}_{g}_{p}"] for x in r], digits)
+                _mean([x[f"{key}_{g}_{p}"] for x in r], digits, CRITIC_RANGE[key])
                 for key, _, digits in CRITIC
                 for g, _ in GROUPS
                 for p, _ in PHASES
@@ -1027,7 +1041,11 @@ def summary_tables(main: dict, preset: YieldPreset) -> list[str]:
     for name, rows in main.items():
         if rows:
             r = list(rows.values())
-            cells = [_mean([x[f"{key}_all_{p}"] for x in r], digits) for key, _, digits in CRITIC for p, _ in PHASES]
+            cells = [
+                _mean([x[f"{key}_all_{p}"] for x in r], digits, CRITIC_RANGE[key])
+                for key, _, digits in CRITIC
+                for p, _ in PHASES
+            ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "![critic fidelity](critic_fidelity.png)", "", "## Training and the paper's claims", ""]
     lines += [
@@ -1043,7 +1061,7 @@ def summary_tables(main: dict, preset: YieldPreset) -> list[str]:
             r = list(rows.values())
             vs = name != EXACT and exact
             lines.append(
-                f"| {name} | {_mean([x['late_entropy'] for x in r])} | "
+                f"| {name} | {_mean([x['late_entropy'] for x in r], 3, (0.0, math.inf))} | "
                 f"{_paired(rows, exact, 'late_entropy') if vs else '-'} | {_mean([x['auc'] for x in r], 1)} | "
                 f"{_paired(rows, exact, 'auc', 1) if vs else '-'} |"
             )
@@ -1131,7 +1149,10 @@ def continuation_lines(rows: list[dict], reference: str, what: str) -> list[str]
     for variant in variants:
         mine = [r for r in rows if r["variant"] == variant]
         k1, n1 = _rate(mine, "criterion")
-        goal, entropy = _mean([r["yield_goal"] for r in mine], 1), _mean([r["late_entropy"] for r in mine])
+        goal, entropy = (
+            _mean([r["yield_goal"] for r in mine], 1, PERCENT),
+            _mean([r["late_entropy"] for r in mine], 3, (0.0, math.inf)),
+        )
         rate = f"{k1} of {n1}: {_pct(statistics.wilson_interval(k1, n1))}"
         if variant == reference or not ref_rows:
             cells = [goal, "-", rate, "-", "-", "-", entropy, "-"]
@@ -1321,7 +1342,8 @@ def summarise(out: Path, preset: YieldPreset) -> str:
             "seeds, then Student t over starts). The criterion's Newcombe interval and Barnard's test treat "
             "the continuations as independent, but the seeds of one start share it; its paired column (each "
             "start's share of seeds that meet the criterion, then Student t over starts) allows for that. "
-            "Every variant is compared with Nav-Q exact, and no interval or p value is corrected for the "
+            "A goal's and an entropy's mean over continuations has a Student-t interval cut to the range it can "
+            "take. Every variant is compared with Nav-Q exact, and no interval or p value is corrected for the "
             "number of comparisons.",
             "",
             *continuation_lines(branching, EXACT, "starts"),

@@ -178,6 +178,14 @@ def test_critic_phases_by_hand():
     assert never["value_rmse_other_before"] == pytest.approx(2.5) and math.isnan(never["value_rmse_other_after"])
 
 
+def test_a_mean_interval_is_cut_to_the_range_its_quantity_can_take():
+    """Three runs' goal rates of 90, 100 and 100 %: the mean 96.7 % has a Student-t interval of
+    96.7 +- 4.303 * 5.774 / sqrt(3) = [82.3, 111.0], shown as [82.3, 100.0]; unbounded, as computed."""
+    assert yn._mean([90.0, 100.0, 100.0], 1, yn.PERCENT) == "96.7 [82.3, 100.0]"
+    assert yn._mean([90.0, 100.0, 100.0], 1) == "96.7 [82.3, 111.0]"
+    assert yn._mean([0.01, 0.02], 3, yn.CRITIC_RANGE["value_rmse"]).endswith("[0.000, 0.079]")
+
+
 def test_retention_is_paired_by_start():
     # two starts x two seeds; the noisy continuation keeps 10 points less at start a and 30 less at start b
     rows = []
