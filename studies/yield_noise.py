@@ -627,6 +627,14 @@ def yielding_available() -> bool:
     return True
 
 
+def demonstration_plan() -> list[tuple[str, Variant, list[Variant]]]:
+    """``(start, the variant whose config builds it, the variants that continue it)`` per demonstration start."""
+    return [
+        ("from-demonstrations-navq", NAVQ_VARIANTS[0], NAVQ_VARIANTS),
+        ("from-demonstrations-nava2c", VARIANTS[0], VARIANTS[:1]),
+    ]
+
+
 def demonstration_starts(out: Path, preset: YieldPreset) -> list[tuple[str, Path, list[Variant]]]:
     """The demonstration-initialised agents (``init_from="yielding"``), one for the Nav-Q variants (built with
     the exact Nav-Q's config) and one for NavA2C, saved once to ``branches/`` and shared by every variant.
@@ -648,10 +656,7 @@ def demonstration_starts(out: Path, preset: YieldPreset) -> list[tuple[str, Path
             raise Captured
 
     starts = []
-    for name, base, variants in (
-        ("from-demonstrations-navq", NAVQ_VARIANTS[0], NAVQ_VARIANTS),
-        ("from-demonstrations-nava2c", VARIANTS[0], VARIANTS[:1]),
-    ):
+    for name, base, variants in demonstration_plan():
         path = start_path(out, name)
         if not path.exists():
             config = TrainConfig.from_dict({**config_for(base, preset.main, 0), "init_from": "yielding"})
@@ -1196,6 +1201,82 @@ def yield_noise(preset: YieldPreset, out: Path, args) -> str:
     return summarise(out, preset)
 
 
+def _seeds_text(seeds: list[int]) -> str:
+    """``[0, 1, 2, 5, 7, 8]`` as ``0-2, 5, 7-8``."""
+    parts, run = [], []
+    for seed in sorted(seeds):
+        if run and seed != run[-1] + 1:
+            parts.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else f"{run[0]}")
+            run = []
+        run.append(seed)
+    if run:
+        parts.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else f"{run[0]}")
+    return ", ".join(parts)
+
+
+def status(preset: YieldPreset, out: Path) -> str:
+    """Where the study stands (``--status``), read from its folder; nothing is trained, built or written. Per
+    stage and variant: the runs recorded, those whose run folder exists without a record (in progress, or
+    stopped: with the episodes logged so far) and those not started. A record counts as it lies; the
+    summary also checks it against the run's config (:func:`load_run_record`)."""
+    from qnav.rundir import RunDir
+
+    use_recipe(folder_recipe(out, None))
+    starts = branch_starts(out, preset)
+    demos = [(name, start_path(out, name), variants) for name, _, variants in demonstration_plan()]
+    stages = [
+        ("main", preset.main.episodes, [(c, None) for c in main_cells(preset)]),
+        (
+            "branching",
+            preset.continuation_episodes,
+            continuation_cells("branching", starts, NAVQ_VARIANTS, preset.continuation_seeds),
+        ),
+        (
+            "fine-tuning",
+            preset.continuation_episodes,
+            [
+                pair
+                for name, path, variants in demos
+                if path.exists()
+                for pair in continuation_cells("finetune", [(name, path)], variants, preset.finetune_seeds)
+            ],
+        ),
+    ]
+    lines = [f"{out}: recipe {RECIPE['name']}"]
+    for stage, episodes, cells in stages:
+        done = sum(cell.record(out).exists() for cell, _ in cells)
+        head = f"{stage} ({episodes} episodes per run): {done} of {len(cells)} recorded"
+        if stage == "branching":
+            head += f"; {len(starts)} of {preset.branch_points} branch points"
+        elif stage == "fine-tuning":
+            head += f"; {sum(p.exists() for _, p, _ in demos)} of {len(demos)} demonstration starts built"
+        lines.append(head)
+        width = max((len(v.name) for v in VARIANTS), default=0)
+        for variant in VARIANTS:
+            mine = [cell for cell, _ in cells if cell.variant == variant]
+            if not mine:
+                continue
+            recorded = [c.seed for c in mine if c.record(out).exists()]
+            started = [c for c in mine if not c.record(out).exists() and RunDir(c.run_dir(out)).exists()]
+            waiting = [c.seed for c in mine if not c.record(out).exists() and c not in started]
+            parts = [f"{len(recorded)} of {len(mine)} recorded"]
+            if started:
+                parts.append(
+                    "in progress or stopped: "
+                    + ", ".join(
+                        f"{c.start + ' ' if c.start else ''}seed {c.seed} at episode "
+                        f"{len(RunDir(c.run_dir(out)).read_metrics())}"
+                        for c in started
+                    )
+                )
+            if waiting:
+                parts.append(
+                    f"not started: seeds {_seeds_text(waiting)}" if stage == "main" else f"not started: {len(waiting)}"
+                )
+            lines.append(f"  {variant.name:<{width}}  " + "; ".join(parts))
+    return "\n".join(lines)
+
+
 def collect_rows(out: Path, preset: YieldPreset) -> tuple[dict, list[dict], list[dict]]:
     """The recorded runs: ``main`` (variant -> {seed: row}), and the branching and fine-tuning rows."""
     everything = preset.level_scenes == "all"
@@ -1569,9 +1650,17 @@ def add_arguments(parser) -> None:
 
 
 def main(argv=None) -> int:
-    """The study's command line (``--reuse DIR`` copies another study's finished main runs of the same config)."""
+    """The study's command line (``--reuse DIR`` copies another study's finished runs of the same config;
+    ``--status`` says where the folder stands: :func:`status`)."""
     return study_main(
-        "yield_noise", PRESETS, yield_noise, HERE / "results", argv, add_arguments=add_arguments, reuses=True
+        "yield_noise",
+        PRESETS,
+        yield_noise,
+        HERE / "results",
+        argv,
+        add_arguments=add_arguments,
+        reuses=True,
+        status=status,
     )
 
 

@@ -76,6 +76,36 @@ def test_the_summary_rebuilds_from_the_records_and_nothing_is_trained_again(smok
     assert record["config"]["init_from"] == "branches/from-exact-seed0.pt"
 
 
+def test_status_counts_what_the_folder_holds_and_writes_nothing(smoke, tmp_path, capsys):
+    """--status on the smoke study: every stage recorded; on a folder holding one main run stopped after 2
+    of its episodes (no record): that run in progress, the others not started, no branch point yet."""
+    import shutil
+
+    assert _main(smoke, "--status") == 0
+    text = capsys.readouterr().out
+    n = len(yn.VARIANTS)
+    assert f"main (4 episodes per run): {n} of {n} recorded" in text
+    assert "branching (2 episodes per run): 6 of 6 recorded; 1 of 1 branch points" in text
+    if yn.yielding_available():
+        assert f"fine-tuning (2 episodes per run): {n} of {n} recorded; 2 of 2 demonstration starts built" in text
+    out = tmp_path / "study"
+    exact = next(v for v in yn.VARIANTS if v.name == yn.EXACT)
+    run = yn.Cell("main", None, exact, 0).run_dir(out)
+    shutil.copytree(yn.Cell("main", None, exact, 0).run_dir(smoke), run)
+    metrics = (run / "metrics.csv").read_text().splitlines(keepends=True)
+    (run / "metrics.csv").write_text("".join(metrics[:3]))  # the header and 2 episodes
+    (run / "final.pt").unlink()
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    assert _main(out, "--status") == 0
+    text = capsys.readouterr().out
+    assert f"main (4 episodes per run): 0 of {n} recorded" in text
+    assert "Nav-Q exact" in text and "0 of 1 recorded; in progress or stopped: seed 0 at episode 2" in text
+    assert "NavA2C" in text and "0 of 1 recorded; not started: seeds 0" in text
+    assert "branching (2 episodes per run): 0 of 0 recorded; 0 of 1 branch points" in text
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before  # nothing written
+    assert yn._seeds_text([7, 0, 1, 2, 5, 8]) == "0-2, 5, 7-8"
+
+
 def test_bad_stages_exit_2_with_one_line(tmp_path, capsys):
     assert _main(tmp_path / "x", "--stages", "main,everything", "--no-train") == 2
     err = capsys.readouterr().err.strip().splitlines()

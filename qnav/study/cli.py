@@ -108,12 +108,21 @@ def add_study_arguments(parser, presets: dict) -> None:
 
 
 def study_main(
-    name: str, presets: dict, body, results_root, argv=None, add_arguments=None, variants=None, reuses: bool = False
+    name: str,
+    presets: dict,
+    body,
+    results_root,
+    argv=None,
+    add_arguments=None,
+    variants=None,
+    reuses: bool = False,
+    status=None,
 ) -> int:
     """Shared command line of the study scripts: one-line errors, exit status 2. ``add_arguments(parser)``
     adds a study's own flags (the body reads them from ``args``). A training study passes its
     ``variants``, which adds ``--status`` (:func:`study_status`); one that lays out its runs itself and
-    copies them with ``--reuse`` on its own (yield_noise) passes ``reuses=True``."""
+    copies them with ``--reuse`` on its own (yield_noise) passes ``reuses=True``, and its own
+    ``status(preset, out) -> str`` for ``--status``."""
     import argparse
 
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
@@ -125,7 +134,7 @@ def study_main(
 
     parser = Parser(prog=f"studies/{name}.py", description=(body.__doc__ or "").strip())
     add_study_arguments(parser, presets)
-    if variants is not None:
+    if variants is not None or status is not None:
         parser.add_argument(
             "--status",
             action="store_true",
@@ -154,7 +163,7 @@ def study_main(
         preset = preset.with_seeds(seeds) if hasattr(preset, "with_seeds") else dataclasses.replace(preset, seeds=seeds)
     if getattr(args, "status", False):
         try:
-            print(study_status(variants, preset, out))
+            print(status(preset, out) if status is not None else study_status(variants, preset, out))
         except ValueError as err:  # RunDirError: a run folder that cannot be read
             print(f"studies/{name}.py: error: {err}", file=sys.stderr)
             return 2
