@@ -137,4 +137,39 @@ def reached_band(
     return reached_fraction(t, ts), low, high, (float(m_low), float(m_high))
 
 
-__all__ = ["Level", "LevelWatch", "median_reach", "reach_episode", "reached_band", "reached_fraction"]
+def median_difference(
+    a, b, *, reps: int = BOOTSTRAP_REPS, seed: int = 0, level: float = LEVEL
+) -> tuple[float, float, float]:
+    """``(difference, low, high)``: :func:`median_reach` of ``a`` minus that of ``b``, two variants' reach
+    times on the same seeds (``a[k]`` and ``b[k]`` are seed ``k``'s), with a paired percentile bootstrap
+    interval: the seeds are resampled with replacement, the same draw for both, so each keeps its pair.
+    A censored median (``inf``) on either side makes a draw's difference undefined; such draws count as
+    unbounded (``+inf`` when only ``a``'s median is censored, ``-inf`` when only ``b``'s, NaN when both, and
+    a NaN bound then), so the interval is never narrower than the censoring allows."""
+    ta, tb = _times(a), _times(b)
+    if ta.shape != tb.shape:
+        raise ValueError(f"paired reach times need the same seeds: got {ta.size} and {tb.size}")
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, ta.size, size=(reps, ta.size))
+    k = math.ceil(ta.size / 2) - 1
+    ma, mb = np.sort(ta[draws], axis=1)[:, k], np.sort(tb[draws], axis=1)[:, k]
+    with np.errstate(invalid="ignore"):
+        diffs = ma - mb  # inf - inf is NaN
+    alpha = (1 - level) / 2
+    if np.isnan(diffs).any():
+        low = high = math.nan
+    else:
+        low, high = (float(x) for x in np.quantile(diffs, [alpha, 1 - alpha], method="inverted_cdf"))
+    with np.errstate(invalid="ignore"):
+        return float(median_reach(ta) - median_reach(tb)), low, high
+
+
+__all__ = [
+    "Level",
+    "LevelWatch",
+    "median_difference",
+    "median_reach",
+    "reach_episode",
+    "reached_band",
+    "reached_fraction",
+]

@@ -58,7 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from qnav import statistics
-from qnav.learning_speed import Level, median_reach, reach_episode, reached_band
+from qnav.learning_speed import Level, median_difference, median_reach, reach_episode, reached_band
 from qnav.study import Preset, Variant, records, study_main
 
 HERE = Path(__file__).resolve().parent
@@ -963,6 +963,152 @@ def speed_lines(by_variant: dict, episodes: int, points: int) -> tuple[list[str]
     return lines, curves
 
 
+# The answer's outcomes: (key, label, unit, what its n counts, the sign of a cost: -1 where less is worse,
+# +1 where more is)
+ANSWER = (
+    ("yields", "runs that yield", "points", "runs", -1),
+    ("criterion", "runs that meet the criterion", "points", "runs", -1),
+    ("reach", "median episodes to the yield level", "episodes", "seeds", +1),
+    ("test_crash", "test-grid crash rate", "points", "seeds", +1),
+    ("retention", "branching: greedy yield-required goal kept", "points", "starts", -1),
+)
+
+
+def answer_intervals(main: dict, branching: list[dict]) -> dict:
+    """Per noisy variant, each :data:`ANSWER` outcome minus Nav-Q exact's as ``(estimate, low, high, n)``
+    (None where it cannot be formed): the two rates by Newcombe's interval, in points; the median reach
+    time by the paired bootstrap of :func:`qnav.learning_speed.median_difference` over the shared seeds;
+    the test crash rate paired by seed (Student t); retention paired by branch point (each start's mean
+    over its continuation seeds, Student t over starts)."""
+    exact = main.get(EXACT, {})
+    out = {}
+    for variant in NOISY:
+        rows = main.get(variant.name, {})
+        if not rows or not exact:
+            continue
+        cells = {}
+        for key in ("yields", "criterion"):
+            k1, n1 = _rate(rows.values(), key)
+            k2, n2 = _rate(exact.values(), key)
+            d = statistics.rate_difference(k1, n1, k2, n2)
+            cells[key] = (100 * d.estimate, 100 * d.low, 100 * d.high, n1)
+        seeds = sorted(set(rows) & set(exact))
+        if seeds:
+            cells["reach"] = (
+                *median_difference([rows[s]["reach"] for s in seeds], [exact[s]["reach"] for s in seeds]),
+                len(seeds),
+            )
+        pairs = [s for s in seeds if np.isfinite(rows[s]["test_crash"]) and np.isfinite(exact[s]["test_crash"])]
+        if len(pairs) >= 2:
+            d = statistics.paired_difference(
+                [rows[s]["test_crash"] for s in pairs], [exact[s]["test_crash"] for s in pairs]
+            )
+            cells["test_crash"] = (d.estimate, d.low, d.high, len(pairs))
+        per = {}
+        for r in branching:
+            per.setdefault((r["start"], r["variant"]), []).append(r["yield_goal"])
+        starts = sorted({a for a, v in per if v == variant.name and (a, EXACT) in per})
+        if len(starts) >= 2:
+            d = statistics.paired_difference(
+                [np.mean(per[(a, variant.name)]) for a in starts], [np.mean(per[(a, EXACT)]) for a in starts]
+            )
+            cells["retention"] = (d.estimate, d.low, d.high, len(starts))
+        out[variant.name] = cells
+    return out
+
+
+def _reading(cells: dict) -> str:
+    """Which outcomes' intervals resolve a cost, or a gain, of the variant against Nav-Q exact."""
+    cost, gain = [], []
+    for key, label, _, _, sign in ANSWER:
+        if key not in cells:
+            continue
+        _, low, high, _ = cells[key]
+        if math.isnan(low) or math.isnan(high):  # no interval: nothing resolved
+            continue
+        worse, better = (low > 0, high < 0) if sign > 0 else (high < 0, low > 0)
+        if worse:
+            cost.append(label)
+        elif better:
+            gain.append(label)
+    text = ("cost resolved: " + ", ".join(cost)) if cost else "no cost resolved"
+    return text + ("; gain resolved: " + ", ".join(gain) if gain else "")
+
+
+def answer_lines(intervals: dict) -> list[str]:
+    """The summary's answer table: every noisy variant against Nav-Q exact, outcome by outcome."""
+    if not intervals:
+        return []
+
+    def show(cell, unit, noun):
+        if cell is None:
+            return "n/a"
+        estimate, low, high, n = cell
+        digits = 0 if unit == "episodes" else 1
+        bounds = "[n/a]" if math.isnan(low) or math.isnan(high) else f"[{low:+.{digits}f}, {high:+.{digits}f}]"
+        return f"{estimate:+.{digits}f} {bounds} ({n} {noun})"
+
+    header = " | ".join(f"{label}, {unit}" for _, label, unit, _, _ in ANSWER)
+    lines = [
+        "## The answer: each noisy variant minus Nav-Q exact",
+        "",
+        "Does the noise cost the agent its yield, its speed of learning or its safety? Each cell is the variant's "
+        "outcome minus Nav-Q exact's, with its 95 % interval and how many runs (or, for retention, branch "
+        "points) it rests on: the two rates by Newcombe's interval (as in Success), the median episodes to the "
+        "yield level by a paired bootstrap over the shared seeds (an undefined bound where resampled medians "
+        "are censored), the test-grid crash rate paired by seed, retention paired by branch point (as in "
+        "Branching). With few seeds the bootstrap interval of a median is rough: it can only take the values "
+        "of resampled order statistics, and it covers less than 95 % (read a 3- or 6-seed speed difference as "
+        "a hint). A cost is resolved where the interval lies wholly on the worse side of 0 (fewer runs "
+        "yield or meet the criterion, more episodes, more crashes, less kept), a gain where it lies on the "
+        f"better side. None of the intervals is corrected for the {len(intervals)} x {len(ANSWER)} comparisons.",
+        "",
+        f"| variant | {header} | reading |",
+        "|---|" + "---|" * len(ANSWER) + "---|",
+    ]
+    for name, cells in intervals.items():
+        shown = [show(cells.get(key), unit, noun) for key, _, unit, noun, _ in ANSWER]
+        lines.append(f"| {name} | " + " | ".join(shown) + f" | {_reading(cells)} |")
+    return [*lines, "", "![the answer](answer.png)", ""]
+
+
+def plot_answer(intervals: dict, path: Path) -> None:
+    """The answer table as a figure: one panel per outcome, each noisy variant's difference from Nav-Q
+    exact with its interval, 0 marked, the side of a cost shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(intervals)
+    fig, axes = plt.subplots(1, len(ANSWER), figsize=(3.3 * len(ANSWER), 0.5 * len(names) + 1.6), sharey=True)
+    for ax, (key, label, unit, _, sign) in zip(axes, ANSWER, strict=True):
+        for i, name in enumerate(names):
+            cell = intervals[name].get(key)
+            if cell is None:
+                continue
+            estimate, low, high, _ = cell
+            y = len(names) - 1 - i
+            if np.isfinite(low) and np.isfinite(high):
+                ax.plot([low, high], [y, y], color="C0", lw=2)
+            ax.plot([estimate], [y], "o", color="C0")
+        ax.axvline(0, color="k", lw=0.8)
+        lo, hi = ax.get_xlim()
+        span = max(abs(lo), abs(hi))
+        ax.set_xlim(-span, span)
+        ax.axvspan(*((0, span) if sign > 0 else (-span, 0)), color="C3", alpha=0.06)  # the side of a cost
+        ax.set_title(f"{label}\n(cost: {'right' if sign > 0 else 'left'}, shaded)", fontsize=8)
+        ax.set_xlabel(unit, fontsize=8)
+        ax.grid(alpha=0.3)
+    runs = {n: intervals[n]["yields"][3] for n in names if "yields" in intervals[n]}
+    ticks = [f"{n.replace('Nav-Q ', '')} ({runs.get(n, 0)} runs)" for n in reversed(names)]
+    axes[0].set_yticks(range(len(names)), ticks, fontsize=8)
+    fig.suptitle("Each noisy variant minus Nav-Q exact, 95 % intervals", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def summary_tables(main: dict, preset: YieldPreset) -> list[str]:
     """The summary's tables of the main runs (``main``: variant -> {seed: run row})."""
     lines = ["## Success", ""]
@@ -1382,6 +1528,9 @@ def summarise(out: Path, preset: YieldPreset) -> str:
     _, curves = speed_lines(main, preset.main.episodes, preset.speed_points)
     plot_speed(curves, preset, out / "learning_speed.png")
     plot_critic(out, preset, out / "critic_fidelity.png")
+    answers = answer_intervals(main, branching)
+    if answers:
+        plot_answer(answers, out / "answer.png")
     total = sum(len(r) for r in main.values())
     if total + len(branching) + len(finetune):  # records read as this recipe's runs: the folder's recipe
         write_folder_recipe(out)
@@ -1406,6 +1555,7 @@ def summarise(out: Path, preset: YieldPreset) -> str:
         + f"; training scenes: {'all' if preset.train_limit is None else preset.train_limit}, test scenes: "
         f"{'all 1242' if preset.main.eval_limit is None else preset.main.eval_limit}.",
         "",
+        *answer_lines(answers),
         "![success rates](success_rates.png)",
         "",
         *summary_tables(main, preset),

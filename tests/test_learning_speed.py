@@ -68,3 +68,22 @@ def test_level_refuses_bad_settings():
         Level(0, 0.5)
     with pytest.raises(ValueError, match="share"):
         Level(10, 1.5)
+
+
+def test_median_difference_by_hand_and_under_censoring():
+    """The paired bootstrap of the median difference, on cases with an answer by hand."""
+    from qnav.learning_speed import median_difference
+
+    # b is a shifted by 100 on every seed: every resample has the same shift
+    a = [1200, 1500, 2100, 2400, 3000]
+    assert median_difference(a, [t + 100 for t in a]) == (-100.0, -100.0, -100.0)
+    # two seeds: the median of two is the smaller; a resample draws seed 1 twice with probability 1/4 (a's
+    # median 10), else 0, and b's is always 0, so the 2.5 % and 97.5 % points of the difference are 0 and 10
+    assert median_difference([0, 10], [0, 0]) == (0.0, 0.0, 10.0)
+    # a censored on every seed: its median is infinite in every resample, so is the difference
+    assert median_difference([None, None, None], [100, 200, 300]) == (math.inf, math.inf, math.inf)
+    # both censored on a seed that can make both medians infinite: the difference is undefined there
+    low, high = median_difference([None, None, 100], [None, None, 300])[1:]
+    assert math.isnan(low) and math.isnan(high)
+    with pytest.raises(ValueError, match="same seeds"):
+        median_difference([1, 2], [1, 2, 3])
