@@ -137,18 +137,36 @@ def reached_band(
     return reached_fraction(t, ts), low, high, (float(m_low), float(m_high))
 
 
+MEDIAN_DIFFERENCE_MIN_SEEDS = 10
+
+
 def median_difference(
-    a, b, *, reps: int = BOOTSTRAP_REPS, seed: int = 0, level: float = LEVEL
+    a,
+    b,
+    *,
+    reps: int = BOOTSTRAP_REPS,
+    seed: int = 0,
+    level: float = LEVEL,
+    min_seeds: int = MEDIAN_DIFFERENCE_MIN_SEEDS,
 ) -> tuple[float, float, float]:
     """``(difference, low, high)``: :func:`median_reach` of ``a`` minus that of ``b``, two variants' reach
     times on the same seeds (``a[k]`` and ``b[k]`` are seed ``k``'s), with a paired percentile bootstrap
     interval: the seeds are resampled with replacement, the same draw for both, so each keeps its pair.
     A censored median (``inf``) on either side makes a draw's difference undefined; such draws count as
     unbounded (``+inf`` when only ``a``'s median is censored, ``-inf`` when only ``b``'s, NaN when both, and
-    a NaN bound then), so the interval is never narrower than the censoring allows."""
+    a NaN bound then), so the interval is never narrower than the censoring allows.
+
+    With fewer than ``min_seeds`` pairs the bounds are NaN: a bootstrap of a median of a handful of values
+    takes only a few distinct values and covers less than ``level``. Under no difference (paired normal
+    reach times, 200 simulated studies, two draws of them) its 95 % interval excluded 0 in 28-29 % of them at
+    3 seeds, 7-7.5 % at 6, 3.5-4 % at 10 and 1.5-2 % at 20
+    (``test_the_median_difference_is_not_resolved_by_chance_from_10_seeds``)."""
     ta, tb = _times(a), _times(b)
     if ta.shape != tb.shape:
         raise ValueError(f"paired reach times need the same seeds: got {ta.size} and {tb.size}")
+    if ta.size < min_seeds:
+        with np.errstate(invalid="ignore"):
+            return float(median_reach(ta) - median_reach(tb)), math.nan, math.nan
     rng = np.random.default_rng(seed)
     draws = rng.integers(0, ta.size, size=(reps, ta.size))
     k = math.ceil(ta.size / 2) - 1
@@ -167,6 +185,7 @@ def median_difference(
 __all__ = [
     "Level",
     "LevelWatch",
+    "MEDIAN_DIFFERENCE_MIN_SEEDS",
     "median_difference",
     "median_reach",
     "reach_episode",

@@ -1057,9 +1057,9 @@ def answer_lines(intervals: dict) -> list[str]:
         "points) it rests on: the two rates by Newcombe's interval (as in Success), the median episodes to the "
         "yield level by a paired bootstrap over the shared seeds (an undefined bound where resampled medians "
         "are censored), the test-grid crash rate paired by seed, retention paired by branch point (as in "
-        "Branching). With few seeds the bootstrap interval of a median is rough: it can only take the values "
-        "of resampled order statistics, and it covers less than 95 % (read a 3- or 6-seed speed difference as "
-        "a hint). A cost is resolved where the interval lies wholly on the worse side of 0 (fewer runs "
+        "Branching). The speed difference has an interval only from 10 paired seeds on "
+        "(qnav.learning_speed.MEDIAN_DIFFERENCE_MIN_SEEDS): with fewer, a bootstrap of a median covers much "
+        "less than 95 %. A cost is resolved where the interval lies wholly on the worse side of 0 (fewer runs "
         "yield or meet the criterion, more episodes, more crashes, less kept), a gain where it lies on the "
         f"better side. None of the intervals is corrected for the {len(intervals)} x {len(ANSWER)} comparisons.",
         "",

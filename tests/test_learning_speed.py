@@ -76,14 +76,39 @@ def test_median_difference_by_hand_and_under_censoring():
 
     # b is a shifted by 100 on every seed: every resample has the same shift
     a = [1200, 1500, 2100, 2400, 3000]
-    assert median_difference(a, [t + 100 for t in a]) == (-100.0, -100.0, -100.0)
+    assert median_difference(a, [t + 100 for t in a], min_seeds=5) == (-100.0, -100.0, -100.0)
+    assert median_difference(a * 2, [t + 100 for t in a * 2]) == (-100.0, -100.0, -100.0)  # 10 seeds
     # two seeds: the median of two is the smaller; a resample draws seed 1 twice with probability 1/4 (a's
     # median 10), else 0, and b's is always 0, so the 2.5 % and 97.5 % points of the difference are 0 and 10
-    assert median_difference([0, 10], [0, 0]) == (0.0, 0.0, 10.0)
+    assert median_difference([0, 10], [0, 0], min_seeds=2) == (0.0, 0.0, 10.0)
     # a censored on every seed: its median is infinite in every resample, so is the difference
-    assert median_difference([None, None, None], [100, 200, 300]) == (math.inf, math.inf, math.inf)
+    assert median_difference([None, None, None], [100, 200, 300], min_seeds=3) == (math.inf, math.inf, math.inf)
     # both censored on a seed that can make both medians infinite: the difference is undefined there
-    low, high = median_difference([None, None, 100], [None, None, 300])[1:]
+    low, high = median_difference([None, None, 100], [None, None, 300], min_seeds=3)[1:]
     assert math.isnan(low) and math.isnan(high)
+    # below min_seeds, no interval: the estimate alone
+    estimate, low, high = median_difference(a, [t + 100 for t in a])
+    assert estimate == -100 and math.isnan(low) and math.isnan(high)
     with pytest.raises(ValueError, match="same seeds"):
         median_difference([1, 2], [1, 2, 3])
+
+
+@pytest.mark.parametrize("seeds, most", [(10, 0.05), (3, None)])
+def test_the_median_difference_is_not_resolved_by_chance_from_10_seeds(seeds, most):
+    """Under no difference (each seed's two reach times share a seed effect, sd 300, plus independent noise,
+    sd 500, about the study's spread), 200 simulated studies: from 10 seeds the 95 % interval excludes 0 in
+    at most 5 % of them plus 2 standard errors of that rate (sqrt(0.05 * 0.95 / 200) = 1.5 points); at 3
+    seeds it does in about 3 of 10 (and at 6 in about 7 of 100), which is why min_seeds is 10."""
+    from qnav.learning_speed import median_difference
+
+    rng = np.random.default_rng(1)
+    trials, wrong = 200, 0
+    for trial in range(trials):
+        shared = rng.normal(0, 300, seeds)
+        a, b = 2600 + shared + rng.normal(0, 500, seeds), 2600 + shared + rng.normal(0, 500, seeds)
+        _, low, high = median_difference(list(a), list(b), reps=500, seed=trial, min_seeds=1)
+        wrong += low > 0 or high < 0
+    if most is not None:
+        assert wrong / trials <= most + 2 * math.sqrt(0.05 * 0.95 / trials)
+    else:
+        assert wrong / trials > 0.15

@@ -217,18 +217,18 @@ def test_a_mean_interval_is_cut_to_the_range_its_quantity_can_take():
 
 
 def test_the_answer_reads_a_cost_only_where_its_interval_is_on_the_worse_side():
-    """A noisy variant that yields on none of 8 seeds where Nav-Q exact yields on all, reaches the level
+    """A noisy variant that yields on none of 10 seeds where Nav-Q exact yields on all, reaches the level
     100 episodes later on every seed and crashes as often: Newcombe's interval of -100 points lies below 0
     (a cost), the shift gives the median difference +100 on every resample (a cost), and the equal crash
     rates give 0 [0, 0] (nothing). Without branching rows there is no retention."""
     base = {"yields": True, "criterion": True, "reach": 1000, "test_crash": 5.0}
-    exact = {s: {**base, "reach": 1000 + 10 * s} for s in range(8)}
-    noisy = {s: {**exact[s], "yields": False, "reach": exact[s]["reach"] + 100} for s in range(8)}
+    exact = {s: {**base, "reach": 1000 + 10 * s} for s in range(10)}
+    noisy = {s: {**exact[s], "yields": False, "reach": exact[s]["reach"] + 100} for s in range(10)}
     name = yn.NOISY[0].name
     cells = yn.answer_intervals({yn.EXACT: exact, name: noisy}, [])[name]
     assert cells["yields"][0] == -100 and cells["yields"][2] < 0
     assert cells["criterion"][0] == 0 and cells["criterion"][1] < 0 < cells["criterion"][2]
-    assert cells["reach"] == (100.0, 100.0, 100.0, 8)
+    assert cells["reach"] == (100.0, 100.0, 100.0, 10)
     assert cells["test_crash"][:3] == (0.0, 0.0, 0.0) and "retention" not in cells
     assert yn._reading(cells) == "cost resolved: runs that yield, median episodes to the yield level"
     assert (
@@ -237,7 +237,7 @@ def test_the_answer_reads_a_cost_only_where_its_interval_is_on_the_worse_side():
     )
     assert yn._reading({"reach": (100.0, math.nan, math.nan, 8)}) == "no cost resolved"  # no interval
     table = "\n".join(yn.answer_lines({name: cells}))
-    assert f"| {name} | -100.0 [" in table and "+100 [+100, +100] (8 seeds)" in table and "| n/a |" in table
+    assert f"| {name} | -100.0 [" in table and "+100 [+100, +100] (10 seeds)" in table and "| n/a |" in table
 
 
 def test_retention_is_paired_by_start():
