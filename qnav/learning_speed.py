@@ -137,6 +137,25 @@ def reached_band(
     return reached_fraction(t, ts), low, high, (float(m_low), float(m_high))
 
 
+def median_interval(times, *, level: float = LEVEL) -> tuple[float, float]:
+    """A distribution-free ``level`` interval for the population median of the reach time: the pair of
+    order statistics whose binomial coverage is at least ``level`` (``scipy.stats.quantile_test``'s
+    ``confidence_interval``, Conover's interval), with censored runs as ``inf`` (every one of them lies
+    beyond every reach time, which is all the order statistics need). ``inf`` as the upper bound: the
+    median may lie beyond the run length. NaN bounds where no pair covers ``level`` (fewer than 6 runs at
+    95 %). Unlike a bootstrap percentile interval of the median, which covered only 78-91 % of simulated
+    studies at 3-20 runs, it never covers less than ``level``
+    (``test_the_median_interval_covers_at_least_its_level``)."""
+    import scipy.stats
+
+    t = _times(times)
+    if t.size < 2:
+        return math.nan, math.nan
+    # q is the tested value, which the interval does not depend on
+    interval = scipy.stats.quantile_test(t, q=0.0, p=0.5).confidence_interval(confidence_level=level)
+    return float(interval.low), float(interval.high)
+
+
 MEDIAN_DIFFERENCE_MIN_SEEDS = 10
 
 
@@ -187,6 +206,7 @@ __all__ = [
     "LevelWatch",
     "MEDIAN_DIFFERENCE_MIN_SEEDS",
     "median_difference",
+    "median_interval",
     "median_reach",
     "reach_episode",
     "reached_band",

@@ -58,7 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from qnav import statistics
-from qnav.learning_speed import Level, median_difference, median_reach, reach_episode, reached_band
+from qnav.learning_speed import Level, median_difference, median_interval, median_reach, reach_episode, reached_band
 from qnav.study import Preset, Variant, records, study_main
 
 HERE = Path(__file__).resolve().parent
@@ -940,7 +940,7 @@ def rate_lines(by_variant: dict, reference: str, what: str, key: str) -> list[st
 
 def speed_lines(by_variant: dict, episodes: int, points: int) -> tuple[list[str], dict]:
     lines = [
-        "| variant | runs | reached the level | median episodes to reach [95 % bootstrap] |",
+        "| variant | runs | reached the level | median episodes to reach [95 % distribution-free interval] |",
         "|---|---|---|---|",
     ]
     ts = np.linspace(0, episodes, points)
@@ -949,17 +949,16 @@ def speed_lines(by_variant: dict, episodes: int, points: int) -> tuple[list[str]
         if not rows:
             continue
         times = [r["reach"] for r in rows.values()]
-        fraction, low, high, (m_low, m_high) = reached_band(times, ts)
+        fraction, low, high, _ = reached_band(times, ts)
         curves[name] = (ts, fraction, low, high)
-        median = median_reach(times)
+        median, (m_low, m_high) = median_reach(times), median_interval(times)
         k = sum(t is not None for t in times)
 
         def show(x):
             return f"> {episodes}" if not np.isfinite(x) else f"{x:.0f}"
 
-        lines.append(
-            f"| {name} | {len(times)} | {k} of {len(times)} | {show(median)} [{show(m_low)}, {show(m_high)}] |"
-        )
+        bounds = "n/a (too few runs)" if math.isnan(m_low) else f"{show(m_low)}, {show(m_high)}"
+        lines.append(f"| {name} | {len(times)} | {k} of {len(times)} | {show(median)} [{bounds}] |")
     return lines, curves
 
 
@@ -1128,7 +1127,9 @@ def summary_tables(main: dict, preset: YieldPreset) -> list[str]:
         f"Reach: the episodes played when a trailing window of {preset.level.window} training episodes first "
         f"passes at least {100 * preset.level.share:g} % of its yield-required episodes (sampled actions); runs "
         "that never do are censored at their length. The median is the first reach time by which half the runs "
-        "have reached it (Kaplan-Meier's median); bootstrap over runs.",
+        "have reached it (Kaplan-Meier's median); its interval is the distribution-free one from the order "
+        "statistics (qnav.learning_speed.median_interval: at least 95 % coverage, none below 6 runs), the "
+        "curve's band a bootstrap over runs.",
         "",
     ]
     speed, _ = speed_lines(main, preset.main.episodes, preset.speed_points)

@@ -112,3 +112,24 @@ def test_the_median_difference_is_not_resolved_by_chance_from_10_seeds(seeds, mo
         assert wrong / trials <= most + 2 * math.sqrt(0.05 * 0.95 / trials)
     else:
         assert wrong / trials > 0.15
+
+
+def test_the_median_interval_covers_at_least_its_level():
+    """By hand: of 10 runs the 95 % interval is the 2nd to the 9th smallest reach time (binomial coverage
+    P(2 <= B <= 8), B ~ Bin(10, 1/2), = 1 - 2 * 11 / 1024 = 97.9 %, while the 3rd to 8th would give 89 %);
+    3 censored runs of 13 put the upper bound beyond the run length; 3 runs give no interval. In 300
+    simulated studies of 6, 10 and 20 normal reach times it covers the true median in at least 95 % minus
+    2 standard errors (1.3 points)."""
+    from qnav.learning_speed import median_interval
+
+    times = [2600, 2400, 2900, 3100, 2200, 2500, 2700, 2800, 3300, 2000]
+    assert median_interval(times) == (2200.0, 3100.0)
+    assert median_interval(times + [None] * 3) == (2400.0, math.inf)
+    assert all(math.isnan(x) for x in median_interval([1, 2, 3]))
+    rng = np.random.default_rng(3)
+    for n in (6, 10, 20):
+        covered = 0
+        for _ in range(300):
+            low, high = median_interval(list(2600 + rng.normal(0, 583, n)))
+            covered += low <= 2600 <= high
+        assert covered / 300 >= 0.95 - 2 * math.sqrt(0.05 * 0.95 / 300), n
