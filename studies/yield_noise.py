@@ -901,13 +901,37 @@ def _mean(values, digits: int = 3, bounds: tuple[float, float] = (-math.inf, mat
     return f"{ci.estimate:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
-def _paired(a: dict, b: dict, key: str, digits: int = 3) -> str:
-    """The per-seed difference ``a - b`` of ``key`` (dicts seed -> row) with its Student-t interval."""
+def _paired_interval(a: dict, b: dict, key: str) -> statistics.Interval | None:
+    """The per-seed difference ``a - b`` of ``key`` (dicts seed -> row) with its Student-t interval, over
+    the seeds finite in both (None with fewer than 2)."""
     seeds = sorted(s for s in set(a) & set(b) if np.isfinite(a[s][key]) and np.isfinite(b[s][key]))
     if len(seeds) < 2:
+        return None
+    return statistics.paired_difference([a[s][key] for s in seeds], [b[s][key] for s in seeds])
+
+
+def _paired(a: dict, b: dict, key: str, digits: int = 3) -> str:
+    """:func:`_paired_interval` as text."""
+    d = _paired_interval(a, b, key)
+    if d is None:
         return "n/a (fewer than 2 paired seeds)"
-    d = statistics.paired_difference([a[s][key] for s in seeds], [b[s][key] for s in seeds])
-    return f"{d.estimate:+.{digits}f} [{d.low:+.{digits}f}, {d.high:+.{digits}f}] ({len(seeds)} seeds)"
+    return f"{d.estimate:+.{digits}f} [{d.low:+.{digits}f}, {d.high:+.{digits}f}] ({d.n} seeds)"
+
+
+def _claim(d: statistics.Interval | None, sign: int) -> str:
+    """A claim that a variant's value is higher (``sign`` +1) or lower (-1) than Nav-Q exact's, read from the
+    paired interval of the difference: it holds only where the whole interval is on the claimed side."""
+    if d is None or math.isnan(d.low):
+        return "no interval"
+    if (sign > 0 and d.low > 0) or (sign < 0 and d.high < 0):
+        return "holds"
+    return "the opposite is resolved" if d.excludes(0) else "not resolved"
+
+
+def claims_reading(d_entropy: statistics.Interval | None, d_auc: statistics.Interval | None) -> str:
+    """What a noisy variant's paired intervals say of the paper's two claims: noise keeps the entropy higher
+    (the late entropy above Nav-Q exact's), and noise deteriorates training (a lower AUC of the return)."""
+    return f"higher entropy: {_claim(d_entropy, +1)}; deteriorated training: {_claim(d_auc, -1)}"
 
 
 def rate_lines(by_variant: dict, reference: str, what: str, key: str) -> list[str]:
@@ -1202,20 +1226,28 @@ def summary_tables(main: dict, preset: YieldPreset) -> list[str]:
     lines += ["", "![critic fidelity](critic_fidelity.png)", "", "## Training and the paper's claims", ""]
     lines += [
         f"Late entropy (mean over the last 10 % of training episodes) and AUC of the smoothed return (window "
-        f"{preset.main.window}); each noisy variant minus Nav-Q exact, paired by seed [95 % t interval]:",
+        f"{preset.main.window}); each noisy variant minus Nav-Q exact, paired by seed [95 % t interval]. The "
+        "paper's claims, per noisy variant: noise keeps the entropy higher (holds where the late entropy's "
+        "interval lies above 0), and noise deteriorates training (holds where the AUC's lies below 0):",
         "",
-        "| variant | late entropy | minus Nav-Q exact | AUC | minus Nav-Q exact |",
-        "|---|---|---|---|---|",
+        "| variant | late entropy | minus Nav-Q exact | AUC | minus Nav-Q exact | the paper's claims |",
+        "|---|---|---|---|---|---|",
     ]
     exact = main.get(EXACT, {})
     for name, rows in main.items():
         if rows:
             r = list(rows.values())
             vs = name != EXACT and exact
+            noisy = vs and name in {v.name for v in NOISY}
+            reading = (
+                claims_reading(_paired_interval(rows, exact, "late_entropy"), _paired_interval(rows, exact, "auc"))
+                if noisy
+                else "-"
+            )
             lines.append(
                 f"| {name} | {_mean([x['late_entropy'] for x in r], 3, (0.0, math.inf))} | "
                 f"{_paired(rows, exact, 'late_entropy') if vs else '-'} | {_mean([x['auc'] for x in r], 1)} | "
-                f"{_paired(rows, exact, 'auc', 1) if vs else '-'} |"
+                f"{_paired(rows, exact, 'auc', 1) if vs else '-'} | {reading} |"
             )
     lines += ["", "## Cost", ""]
     per_shot = seconds_per_shot()

@@ -240,6 +240,27 @@ def test_the_answer_reads_a_cost_only_where_its_interval_is_on_the_worse_side():
     assert f"| {name} | -100.0 [" in table and "+100 [+100, +100] (10 seeds)" in table and "| n/a |" in table
 
 
+def test_the_papers_claims_hold_only_where_the_interval_is_on_their_side():
+    from qnav.statistics import Interval
+
+    above, below, across = (
+        Interval(0.1, 0.02, 0.18, 20),
+        Interval(-30.0, -50.0, -10.0, 20),
+        Interval(0.0, -1.0, 1.0, 20),
+    )
+    assert yn.claims_reading(above, below) == "higher entropy: holds; deteriorated training: holds"
+    assert yn.claims_reading(across, across) == "higher entropy: not resolved; deteriorated training: not resolved"
+    flipped = Interval(-0.1, -0.18, -0.02, 20), Interval(30.0, 10.0, 50.0, 20)
+    assert yn.claims_reading(*flipped) == (
+        "higher entropy: the opposite is resolved; deteriorated training: the opposite is resolved"
+    )
+    assert yn.claims_reading(None, Interval(1.0, math.nan, math.nan, 1)).count("no interval") == 2
+    rows = {s: {"late_entropy": 0.1 * s, "auc": float(s)} for s in range(4)}
+    exact = {s: {"late_entropy": 0.1 * s - 0.05, "auc": float(s) + 3} for s in range(4)}
+    d = yn._paired_interval(rows, exact, "late_entropy")
+    assert d.n == 4 and d.estimate == pytest.approx(0.05) and d.low == pytest.approx(0.05)
+
+
 def test_retention_is_paired_by_start():
     # two starts x two seeds; the noisy continuation keeps 10 points less at start a and 30 less at start b
     rows = []
