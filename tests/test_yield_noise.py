@@ -379,6 +379,20 @@ def _assert_same(a, b, where: str) -> None:
         assert a == b or (a != a and b != b), f"{where}: {a!r} != {b!r}"
 
 
+def _count_training(monkeypatch) -> list[str]:
+    """The names of the run folders qnav.trainer.train is called on from now on (it still trains)."""
+    import qnav.trainer
+
+    trained, real_train = [], qnav.trainer.train
+
+    def counting_train(config, out_dir, **kwargs):
+        trained.append(Path(out_dir).name)
+        return real_train(config, out_dir, **kwargs)
+
+    monkeypatch.setattr(qnav.trainer, "train", counting_train)
+    return trained
+
+
 def _as_another_study(smoke, folder, keep_snapshots=True):
     """The smoke study's main runs laid out as another study keeps its runs (``runs/<slug>/seed<k>``), as
     trained without the yield-noise study's callbacks: no critic_split.csv, no level snapshot."""
@@ -395,18 +409,11 @@ def _as_another_study(smoke, folder, keep_snapshots=True):
 def test_reuse_copies_equal_runs_whose_records_equal_the_trained_ones(smoke, tmp_path, monkeypatch):
     import torch
 
-    import qnav.trainer
     from qnav.study import records
 
     other = tmp_path / "learning_check-x"
     _as_another_study(smoke, other)
-    trained, real_train = [], qnav.trainer.train
-
-    def counting_train(config, out_dir, **kwargs):
-        trained.append(Path(out_dir).name)
-        return real_train(config, out_dir, **kwargs)
-
-    monkeypatch.setattr(qnav.trainer, "train", counting_train)
+    trained = _count_training(monkeypatch)
     out = tmp_path / "study"
     assert _main(out, "--stages", "main", "--reuse", str(other)) == 0
     # only the exact run trains again, and only in the scratch replay of its branch point
@@ -442,16 +449,9 @@ def test_reusing_a_yield_noise_folder_keeps_its_critic_split_and_branch_points(s
     """Another folder reusing this study's own (runs/<stage>/.../seed<k>, with critic_split.csv and the level
     snapshot): no run or continuation trains, not even a replay (only the demonstration starts are built,
     to the same bytes), and every record is the trained one, the critic's scene groups included."""
-    import qnav.trainer
     from qnav.study import records
 
-    trained, real_train = [], qnav.trainer.train
-
-    def counting_train(config, out_dir, **kwargs):
-        trained.append(Path(out_dir).name)
-        return real_train(config, out_dir, **kwargs)
-
-    monkeypatch.setattr(qnav.trainer, "train", counting_train)
+    trained = _count_training(monkeypatch)
     out = tmp_path / "study"
     assert _main(out, "--reuse", str(smoke)) == 0
     assert set(trained) <= {"start"}  # the demonstration starts' scratch build, which trains no update
