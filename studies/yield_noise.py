@@ -997,12 +997,17 @@ ANSWER = (
 )
 
 
-def answer_intervals(main: dict, branching: list[dict]) -> dict:
+def answer_intervals(main: dict, branching: list[dict], *, level: float = statistics.LEVEL) -> dict:
     """Per noisy variant, each :data:`ANSWER` outcome minus Nav-Q exact's as ``(estimate, low, high, n)``
-    (None where it cannot be formed): the two rates by Newcombe's interval, in points; the median reach
-    time by the paired bootstrap of :func:`qnav.learning_speed.median_difference` over the shared seeds;
-    the test crash rate paired by seed (Student t); retention paired by branch point (each start's mean
-    over its continuation seeds, Student t over starts)."""
+    (absent where it cannot be formed), the interval at ``level``: the two rates by Newcombe's interval, in
+    points; the median reach time by the paired bootstrap of :func:`qnav.learning_speed.median_difference`
+    over the shared seeds; the test crash rate paired by seed (Student t); retention paired by branch point
+    (each start's mean over its continuation seeds, Student t over starts)."""
+    # At least 25 resampled medians beyond each bound, so a family-wise level's tail is not a handful of
+    # draws. At 99.8 % the paired bootstrap holds its level: under no difference (the null of
+    # test_the_median_difference_is_not_resolved_by_chance_from_10_seeds, 2000 simulated studies) it
+    # excluded 0 in 0.2 % of them at 10 seeds and 0.05 % at 20.
+    reps = max(statistics.BOOTSTRAP_REPS, math.ceil(25 / ((1 - level) / 2)))
     exact = main.get(EXACT, {})
     out = {}
     for variant in NOISY:
@@ -1013,18 +1018,16 @@ def answer_intervals(main: dict, branching: list[dict]) -> dict:
         for key in ("yields", "criterion"):
             k1, n1 = _rate(rows.values(), key)
             k2, n2 = _rate(exact.values(), key)
-            d = statistics.rate_difference(k1, n1, k2, n2)
+            d = statistics.rate_difference(k1, n1, k2, n2, level=level)
             cells[key] = (100 * d.estimate, 100 * d.low, 100 * d.high, n1)
         seeds = sorted(set(rows) & set(exact))
         if seeds:
-            cells["reach"] = (
-                *median_difference([rows[s]["reach"] for s in seeds], [exact[s]["reach"] for s in seeds]),
-                len(seeds),
-            )
+            a, b = [rows[s]["reach"] for s in seeds], [exact[s]["reach"] for s in seeds]
+            cells["reach"] = (*median_difference(a, b, level=level, reps=reps), len(seeds))
         pairs = [s for s in seeds if np.isfinite(rows[s]["test_crash"]) and np.isfinite(exact[s]["test_crash"])]
         if len(pairs) >= 2:
             d = statistics.paired_difference(
-                [rows[s]["test_crash"] for s in pairs], [exact[s]["test_crash"] for s in pairs]
+                [rows[s]["test_crash"] for s in pairs], [exact[s]["test_crash"] for s in pairs], level=level
             )
             cells["test_crash"] = (d.estimate, d.low, d.high, len(pairs))
         per = {}
@@ -1033,11 +1036,21 @@ def answer_intervals(main: dict, branching: list[dict]) -> dict:
         starts = sorted({a for a, v in per if v == variant.name and (a, EXACT) in per})
         if len(starts) >= 2:
             d = statistics.paired_difference(
-                [np.mean(per[(a, variant.name)]) for a in starts], [np.mean(per[(a, EXACT)]) for a in starts]
+                [np.mean(per[(a, variant.name)]) for a in starts],
+                [np.mean(per[(a, EXACT)]) for a in starts],
+                level=level,
             )
             cells["retention"] = (d.estimate, d.low, d.high, len(starts))
         out[variant.name] = cells
     return out
+
+
+def familywise_level(intervals: dict) -> float:
+    """The Bonferroni level for the answer table ``intervals`` (from :func:`answer_intervals`): 95 % spread
+    over the comparisons it holds, ``1 - 0.05 / m``. Read at this level, the chance that the table shows
+    any cost (or gain) where there is none is at most 5 %, however the outcomes depend on each other."""
+    m = sum(len(cells) for cells in intervals.values())
+    return 1 - (1 - statistics.LEVEL) / max(m, 1)
 
 
 def _reading(cells: dict) -> str:
@@ -1058,10 +1071,13 @@ def _reading(cells: dict) -> str:
     return text + ("; gain resolved: " + ", ".join(gain) if gain else "")
 
 
-def answer_lines(intervals: dict) -> list[str]:
-    """The summary's answer table: every noisy variant against Nav-Q exact, outcome by outcome."""
+def answer_lines(intervals: dict, familywise: dict | None = None) -> list[str]:
+    """The summary's answer table: every noisy variant against Nav-Q exact, outcome by outcome, read at
+    95 % and, where ``familywise`` (the same table at :func:`familywise_level`) is given, family-wise."""
     if not intervals:
         return []
+    familywise = familywise or {}
+    m = sum(len(cells) for cells in intervals.values())
 
     def show(cell, unit, noun):
         if cell is None:
@@ -1084,20 +1100,27 @@ def answer_lines(intervals: dict) -> list[str]:
         "(qnav.learning_speed.MEDIAN_DIFFERENCE_MIN_SEEDS): with fewer, a bootstrap of a median covers much "
         "less than 95 %. A cost is resolved where the interval lies wholly on the worse side of 0 (fewer runs "
         "yield or meet the criterion, more episodes, more crashes, less kept), a gain where it lies on the "
-        f"better side. None of the intervals is corrected for the {len(intervals)} x {len(ANSWER)} comparisons.",
+        "better side. The reading reads each 95 % interval on its own; across the table's "
+        f"{m} comparisons, some would exclude 0 by chance. The family-wise reading reads the same outcomes at "
+        f"the Bonferroni level 1 - 0.05 / {m} = {100 * familywise_level(intervals):.2f} % (wider intervals, "
+        "drawn thin in the figure), at which the chance that any cell shows a cost or a gain where there is "
+        "none is at most 5 % (Bonferroni's inequality, where each interval holds its own level).",
         "",
-        f"| variant | {header} | reading |",
-        "|---|" + "---|" * len(ANSWER) + "---|",
+        f"| variant | {header} | reading | family-wise reading |",
+        "|---|" + "---|" * len(ANSWER) + "---|---|",
     ]
     for name, cells in intervals.items():
         shown = [show(cells.get(key), unit, noun) for key, _, unit, noun, _ in ANSWER]
-        lines.append(f"| {name} | " + " | ".join(shown) + f" | {_reading(cells)} |")
+        family = _reading(familywise[name]) if name in familywise else "n/a"
+        lines.append(f"| {name} | " + " | ".join(shown) + f" | {_reading(cells)} | {family} |")
     return [*lines, "", "![the answer](answer.png)", ""]
 
 
-def plot_answer(intervals: dict, path: Path) -> None:
+def plot_answer(intervals: dict, path: Path, familywise: dict | None = None) -> None:
     """The answer table as a figure: one panel per outcome, each noisy variant's difference from Nav-Q
-    exact with its interval, 0 marked, the side of a cost shaded."""
+    exact with its 95 % interval (thick) and its family-wise interval (thin, where ``familywise`` is given),
+    0 marked, the side of a cost shaded."""
+    familywise = familywise or {}
     import matplotlib
 
     matplotlib.use("Agg")
@@ -1112,6 +1135,9 @@ def plot_answer(intervals: dict, path: Path) -> None:
                 continue
             estimate, low, high, _ = cell
             y = len(names) - 1 - i
+            wide = familywise.get(name, {}).get(key)
+            if wide is not None and np.isfinite(wide[1]) and np.isfinite(wide[2]):
+                ax.plot([wide[1], wide[2]], [y, y], color="C0", lw=0.8)
             if np.isfinite(low) and np.isfinite(high):
                 ax.plot([low, high], [y, y], color="C0", lw=2)
             ax.plot([estimate], [y], "o", color="C0")
@@ -1126,7 +1152,7 @@ def plot_answer(intervals: dict, path: Path) -> None:
     runs = {n: intervals[n]["yields"][3] for n in names if "yields" in intervals[n]}
     ticks = [f"{n.replace('Nav-Q ', '')} ({runs.get(n, 0)} runs)" for n in reversed(names)]
     axes[0].set_yticks(range(len(names)), ticks, fontsize=8)
-    fig.suptitle("Each noisy variant minus Nav-Q exact, 95 % intervals", fontsize=10)
+    fig.suptitle("Each noisy variant minus Nav-Q exact: 95 % intervals (thick), family-wise (thin)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -1562,8 +1588,9 @@ def summarise(out: Path, preset: YieldPreset) -> str:
     plot_speed(curves, preset, out / "learning_speed.png")
     plot_critic(out, preset, out / "critic_fidelity.png")
     answers = answer_intervals(main, branching)
+    familywise = answer_intervals(main, branching, level=familywise_level(answers))
     if answers:
-        plot_answer(answers, out / "answer.png")
+        plot_answer(answers, out / "answer.png", familywise)
     total = sum(len(r) for r in main.values())
     if total + len(branching) + len(finetune):  # records read as this recipe's runs: the folder's recipe
         write_folder_recipe(out)
@@ -1588,7 +1615,7 @@ def summarise(out: Path, preset: YieldPreset) -> str:
         + f"; training scenes: {'all' if preset.train_limit is None else preset.train_limit}, test scenes: "
         f"{'all 1242' if preset.main.eval_limit is None else preset.main.eval_limit}.",
         "",
-        *answer_lines(answers),
+        *answer_lines(answers, familywise),
         "![success rates](success_rates.png)",
         "",
         *summary_tables(main, preset),

@@ -240,6 +240,49 @@ def test_the_answer_reads_a_cost_only_where_its_interval_is_on_the_worse_side():
     assert f"| {name} | -100.0 [" in table and "+100 [+100, +100] (10 seeds)" in table and "| n/a |" in table
 
 
+def test_the_family_wise_reading_uses_the_bonferroni_level_of_the_whole_table():
+    """Five noisy variants x four outcomes: 20 comparisons, so the family-wise level is 1 - 0.05 / 20.
+    Yielding on 5 of 10 seeds where Nav-Q exact yields on all 10 resolves a cost at 95 % but not at that
+    level, and 0 of 10 resolves it at both. The bounds are Newcombe's, computed here by hand from Wilson's
+    score intervals (Newcombe 1998, method 10)."""
+    from scipy.stats import norm
+
+    base = {"yields": True, "criterion": True, "test_crash": 5.0}
+    exact = {s: {**base, "reach": 1000 + 10 * s} for s in range(10)}
+    main = {yn.EXACT: exact}
+    for i, variant in enumerate(yn.NOISY):
+        kept = {0: 5, 1: 0}.get(i, 10)  # seeds that still yield
+        main[variant.name] = {s: {**exact[s], "yields": s < kept} for s in range(10)}
+    answers = yn.answer_intervals(main, [])
+    level = yn.familywise_level(answers)
+    assert len(answers) == 5 and level == pytest.approx(1 - 0.05 / 20)
+    familywise = yn.answer_intervals(main, [], level=level)
+
+    def wilson(k, n, z):
+        p, centre = k / n, (k + z * z / 2) / (n + z * z)
+        half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+        return p, centre - half, centre + half
+
+    def newcombe_high(k1, k2, n, lvl):  # the upper bound of k1/n - k2/n, in points
+        z = norm.ppf(0.5 + lvl / 2)
+        (p1, _, u1), (p2, l2, _) = wilson(k1, n, z), wilson(k2, n, z)
+        return 100 * (p1 - p2 + math.hypot(u1 - p1, p2 - l2))
+
+    half, none = yn.NOISY[0].name, yn.NOISY[1].name
+    highs = answers[half]["yields"][2], familywise[half]["yields"][2], familywise[none]["yields"][2]
+    assert highs == pytest.approx(
+        [newcombe_high(5, 10, 10, 0.95), newcombe_high(5, 10, 10, level), newcombe_high(0, 10, 10, level)]
+    )
+    assert highs[0] < 0 < highs[1] and highs[2] < 0
+    assert yn._reading(answers[half]) == "cost resolved: runs that yield"
+    assert yn._reading(familywise[half]) == "no cost resolved"
+    assert yn._reading(familywise[none]) == "cost resolved: runs that yield"
+    table = "\n".join(yn.answer_lines(answers, familywise))
+    assert "1 - 0.05 / 20 = 99.75 %" in table
+    row = next(line for line in table.splitlines() if line.startswith(f"| {half} |"))
+    assert row.endswith("| cost resolved: runs that yield | no cost resolved |")
+
+
 def test_the_papers_claims_hold_only_where_the_interval_is_on_their_side():
     from qnav.statistics import Interval
 
