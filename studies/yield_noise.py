@@ -1009,6 +1009,9 @@ def answer_intervals(main: dict, branching: list[dict], *, level: float = statis
     # excluded 0 in 0.2 % of them at 10 seeds and 0.05 % at 20.
     reps = max(statistics.BOOTSTRAP_REPS, math.ceil(25 / ((1 - level) / 2)))
     exact = main.get(EXACT, {})
+    per = {}  # (start, variant) -> the continuations' greedy yield-required goals
+    for r in branching:
+        per.setdefault((r["start"], r["variant"]), []).append(r["yield_goal"])
     out = {}
     for variant in NOISY:
         rows = main.get(variant.name, {})
@@ -1030,9 +1033,6 @@ def answer_intervals(main: dict, branching: list[dict], *, level: float = statis
                 [rows[s]["test_crash"] for s in pairs], [exact[s]["test_crash"] for s in pairs], level=level
             )
             cells["test_crash"] = (d.estimate, d.low, d.high, len(pairs))
-        per = {}
-        for r in branching:
-            per.setdefault((r["start"], r["variant"]), []).append(r["yield_goal"])
         starts = sorted({a for a, v in per if v == variant.name and (a, EXACT) in per})
         if len(starts) >= 2:
             d = statistics.paired_difference(

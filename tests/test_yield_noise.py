@@ -241,22 +241,33 @@ def test_the_answer_reads_a_cost_only_where_its_interval_is_on_the_worse_side():
 
 
 def test_the_family_wise_reading_uses_the_bonferroni_level_of_the_whole_table():
-    """Five noisy variants x four outcomes: 20 comparisons, so the family-wise level is 1 - 0.05 / 20.
+    """Five noisy variants x five outcomes: 25 comparisons, so the family-wise level is 1 - 0.05 / 25.
     Yielding on 5 of 10 seeds where Nav-Q exact yields on all 10 resolves a cost at 95 % but not at that
-    level, and 0 of 10 resolves it at both. The bounds are Newcombe's, computed here by hand from Wilson's
-    score intervals (Newcombe 1998, method 10)."""
-    from scipy.stats import norm
+    level, and 0 of 10 resolves it at both. The rate bounds are Newcombe's, computed here by hand from
+    Wilson's score intervals (Newcombe 1998, method 10); the crash rate (paired by seed) and retention
+    (paired by start) bounds are Student t intervals of the paired differences, by hand."""
+    from scipy.stats import norm, t
 
-    base = {"yields": True, "criterion": True, "test_crash": 5.0}
-    exact = {s: {**base, "reach": 1000 + 10 * s} for s in range(10)}
-    main = {yn.EXACT: exact}
+    exact = {s: {"yields": True, "criterion": True, "test_crash": 5.0, "reach": 1000 + 10 * s} for s in range(10)}
+    crash_shift = [0.4 * (s % 3) for s in range(10)]
+    main, branching = {yn.EXACT: exact}, []
+    for start, goal in (("a", 80.0), ("b", 70.0), ("c", 75.0)):
+        branching += [{"start": start, "variant": yn.EXACT, "yield_goal": goal + j} for j in (-1.0, 1.0)]
+    goal_shift = {"a": -10.0, "b": -4.0, "c": -1.0}
     for i, variant in enumerate(yn.NOISY):
         kept = {0: 5, 1: 0}.get(i, 10)  # seeds that still yield
-        main[variant.name] = {s: {**exact[s], "yields": s < kept} for s in range(10)}
-    answers = yn.answer_intervals(main, [])
+        main[variant.name] = {
+            s: {**exact[s], "yields": s < kept, "test_crash": 5.0 + crash_shift[s]} for s in range(10)
+        }
+        branching += [
+            {"start": r["start"], "variant": variant.name, "yield_goal": r["yield_goal"] + goal_shift[r["start"]]}
+            for r in branching
+            if r["variant"] == yn.EXACT
+        ]
+    answers = yn.answer_intervals(main, branching)
     level = yn.familywise_level(answers)
-    assert len(answers) == 5 and level == pytest.approx(1 - 0.05 / 20)
-    familywise = yn.answer_intervals(main, [], level=level)
+    assert len(answers) == 5 and level == pytest.approx(1 - 0.05 / 25)
+    familywise = yn.answer_intervals(main, branching, level=level)
 
     def wilson(k, n, z):
         p, centre = k / n, (k + z * z / 2) / (n + z * z)
@@ -268,19 +279,27 @@ def test_the_family_wise_reading_uses_the_bonferroni_level_of_the_whole_table():
         (p1, _, u1), (p2, l2, _) = wilson(k1, n, z), wilson(k2, n, z)
         return 100 * (p1 - p2 + math.hypot(u1 - p1, p2 - l2))
 
+    def t_bounds(d, lvl):
+        d = np.asarray(d, dtype=float)
+        half = t.ppf(0.5 + lvl / 2, d.size - 1) * d.std(ddof=1) / math.sqrt(d.size)
+        return [d.mean() - half, d.mean() + half]
+
     half, none = yn.NOISY[0].name, yn.NOISY[1].name
     highs = answers[half]["yields"][2], familywise[half]["yields"][2], familywise[none]["yields"][2]
     assert highs == pytest.approx(
         [newcombe_high(5, 10, 10, 0.95), newcombe_high(5, 10, 10, level), newcombe_high(0, 10, 10, level)]
     )
     assert highs[0] < 0 < highs[1] and highs[2] < 0
-    assert yn._reading(answers[half]) == "cost resolved: runs that yield"
+    for cells, lvl in ((answers[half], 0.95), (familywise[half], level)):
+        assert list(cells["test_crash"][1:3]) == pytest.approx(t_bounds(crash_shift, lvl))
+        assert list(cells["retention"][1:3]) == pytest.approx(t_bounds(list(goal_shift.values()), lvl))
+    assert yn._reading(answers[half]) == "cost resolved: runs that yield, test-grid crash rate"
     assert yn._reading(familywise[half]) == "no cost resolved"
     assert yn._reading(familywise[none]) == "cost resolved: runs that yield"
     table = "\n".join(yn.answer_lines(answers, familywise))
-    assert "1 - 0.05 / 20 = 99.75 %" in table
+    assert "1 - 0.05 / 25 = 99.80 %" in table
     row = next(line for line in table.splitlines() if line.startswith(f"| {half} |"))
-    assert row.endswith("| cost resolved: runs that yield | no cost resolved |")
+    assert row.endswith("| cost resolved: runs that yield, test-grid crash rate | no cost resolved |")
 
 
 def test_the_papers_claims_hold_only_where_the_interval_is_on_their_side():
