@@ -302,6 +302,49 @@ def test_the_family_wise_reading_uses_the_bonferroni_level_of_the_whole_table():
     assert row.endswith("| cost resolved: runs that yield, test-grid crash rate | no cost resolved |")
 
 
+def test_the_speed_interval_is_the_exact_bootstraps_quantile_at_each_level():
+    """The answer table's speed cell, at 95 % and at the family-wise level, against the exact paired
+    bootstrap distribution of the median difference: with 10 seeds every resample is one of the
+    C(19, 10) = 92378 multisets of seeds (c_i draws of seed i), with multinomial probability
+    10! / prod(c_i!) / 10^10, so the bootstrap distribution is enumerable. Each Monte Carlo bound must
+    lie between the exact distribution's quantiles at its tail probability plus and minus 4 binomial
+    standard errors of that many draws; the fixture's 2.5 % and 0.1 % bands do not overlap, so an interval
+    left at 95 % fails."""
+    from itertools import combinations_with_replacement
+
+    rng = np.random.default_rng(7)
+    a, b = rng.integers(500, 3000, 10), rng.integers(500, 3000, 10)
+    exact = {s: {"yields": True, "criterion": True, "test_crash": 5.0, "reach": int(b[s])} for s in range(10)}
+    main = {yn.EXACT: exact}
+    for variant in yn.NOISY:
+        main[variant.name] = {s: {**exact[s], "reach": int(a[s])} for s in range(10)}
+    idx = np.array(list(combinations_with_replacement(range(10), 10)))
+    counts = (idx[:, :, None] == np.arange(10)).sum(axis=1)
+    weight = math.factorial(10) / np.prod([[math.factorial(c) for c in row] for row in counts], axis=1) / 10**10
+    assert weight.sum() == pytest.approx(1)
+    k = 4  # the median of 10 is the 5th smallest (median_reach)
+    diffs = np.sort(a[idx], axis=1)[:, k] - np.sort(b[idx], axis=1)[:, k]
+    order = np.argsort(diffs, kind="stable")
+    values, cdf = diffs[order], np.cumsum(weight[order])
+
+    def quantile(p):  # the exact distribution's inverted-cdf quantile
+        return values[np.searchsorted(cdf, p - 1e-12)]
+
+    answers = yn.answer_intervals(main, [])
+    level = yn.familywise_level(answers)
+    familywise = yn.answer_intervals(main, [], level=level)
+    bands = {}
+    for cells, lvl in ((answers, 0.95), (familywise, level)):
+        alpha = (1 - lvl) / 2
+        reps = max(5000, math.ceil(25 / alpha))  # the study's draws at this level
+        slack = 4 * math.sqrt(alpha * (1 - alpha) / reps)
+        low, high = cells[yn.NOISY[0].name]["reach"][1:3]
+        bands[lvl] = (quantile(alpha - slack), quantile(alpha + slack))
+        assert quantile(alpha - slack) <= low <= quantile(alpha + slack)
+        assert quantile(1 - alpha - slack) <= high <= quantile(1 - alpha + slack)
+    assert bands[level][1] < bands[0.95][0]  # the two levels' lower bounds cannot be confused
+
+
 def test_the_papers_claims_hold_only_where_the_interval_is_on_their_side():
     from qnav.statistics import Interval
 
