@@ -901,13 +901,13 @@ def _mean(values, digits: int = 3, bounds: tuple[float, float] = (-math.inf, mat
     return f"{ci.estimate:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
-def _paired_interval(a: dict, b: dict, key: str) -> statistics.Interval | None:
-    """The per-seed difference ``a - b`` of ``key`` (dicts seed -> row) with its Student-t interval, over
-    the seeds finite in both (None with fewer than 2)."""
+def _paired_interval(a: dict, b: dict, key: str, level: float = statistics.LEVEL) -> statistics.Interval | None:
+    """The per-seed difference ``a - b`` of ``key`` (dicts seed -> row) with its Student-t interval at
+    ``level``, over the seeds finite in both (None with fewer than 2)."""
     seeds = sorted(s for s in set(a) & set(b) if np.isfinite(a[s][key]) and np.isfinite(b[s][key]))
     if len(seeds) < 2:
         return None
-    return statistics.paired_difference([a[s][key] for s in seeds], [b[s][key] for s in seeds])
+    return statistics.paired_difference([a[s][key] for s in seeds], [b[s][key] for s in seeds], level=level)
 
 
 def _paired(a: dict, b: dict, key: str, digits: int = 3) -> str:
@@ -932,6 +932,28 @@ def claims_reading(d_entropy: statistics.Interval | None, d_auc: statistics.Inte
     """What a noisy variant's paired intervals say of the paper's two claims: noise keeps the entropy higher
     (the late entropy above Nav-Q exact's), and noise deteriorates training (a lower AUC of the return)."""
     return f"higher entropy: {_claim(d_entropy, +1)}; deteriorated training: {_claim(d_auc, -1)}"
+
+
+CLAIMS = ("late_entropy", "auc")  # the paired differences that claims_reading reads
+
+
+def claims_readings(main: dict) -> tuple[float, dict[str, tuple[str, str]]]:
+    """``(level, readings)``: per noisy variant, :func:`claims_reading` at 95 % and at the claims table's
+    Bonferroni level ``1 - 0.05 / m`` (m: the (variant, claim) pairs with a paired interval against Nav-Q
+    exact). Read at that level, the chance that the table shows any claim holding (or its opposite) where
+    neither does is at most 5 %."""
+    exact = main.get(EXACT, {})
+    noisy = {v.name: main[v.name] for v in NOISY if main.get(v.name)} if exact else {}
+    m = sum(_paired_interval(rows, exact, key) is not None for rows in noisy.values() for key in CLAIMS)
+    level = 1 - (1 - statistics.LEVEL) / max(m, 1)
+    readings = {
+        name: tuple(
+            claims_reading(*(_paired_interval(rows, exact, key, lvl) for key in CLAIMS))
+            for lvl in (statistics.LEVEL, level)
+        )
+        for name, rows in noisy.items()
+    }
+    return level, readings
 
 
 def rate_lines(by_variant: dict, reference: str, what: str, key: str) -> list[str]:
@@ -1250,30 +1272,28 @@ def summary_tables(main: dict, preset: YieldPreset) -> list[str]:
             ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", "![critic fidelity](critic_fidelity.png)", "", "## Training and the paper's claims", ""]
+    claims_level, claims = claims_readings(main)
     lines += [
         f"Late entropy (mean over the last 10 % of training episodes) and AUC of the smoothed return (window "
         f"{preset.main.window}); each noisy variant minus Nav-Q exact, paired by seed [95 % t interval]. The "
         "paper's claims, per noisy variant: noise keeps the entropy higher (holds where the late entropy's "
-        "interval lies above 0), and noise deteriorates training (holds where the AUC's lies below 0):",
+        "interval lies above 0), and noise deteriorates training (holds where the AUC's lies below 0). The "
+        f"last column reads them family-wise, each interval at the Bonferroni level {100 * claims_level:.2f} % "
+        "of the table's comparisons:",
         "",
-        "| variant | late entropy | minus Nav-Q exact | AUC | minus Nav-Q exact | the paper's claims |",
-        "|---|---|---|---|---|---|",
+        "| variant | late entropy | minus Nav-Q exact | AUC | minus Nav-Q exact | the paper's claims | family-wise |",
+        "|---|---|---|---|---|---|---|",
     ]
     exact = main.get(EXACT, {})
     for name, rows in main.items():
         if rows:
             r = list(rows.values())
             vs = name != EXACT and exact
-            noisy = vs and name in {v.name for v in NOISY}
-            reading = (
-                claims_reading(_paired_interval(rows, exact, "late_entropy"), _paired_interval(rows, exact, "auc"))
-                if noisy
-                else "-"
-            )
+            readings = claims.get(name, ("-", "-"))  # NavA2C and Nav-Q exact are not noisy variants
             lines.append(
                 f"| {name} | {_mean([x['late_entropy'] for x in r], 3, (0.0, math.inf))} | "
                 f"{_paired(rows, exact, 'late_entropy') if vs else '-'} | {_mean([x['auc'] for x in r], 1)} | "
-                f"{_paired(rows, exact, 'auc', 1) if vs else '-'} | {reading} |"
+                f"{_paired(rows, exact, 'auc', 1) if vs else '-'} | {' | '.join(readings)} |"
             )
     lines += ["", "## Cost", ""]
     per_shot = seconds_per_shot()

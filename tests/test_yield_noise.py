@@ -55,6 +55,9 @@ def test_smoke_preset_end_to_end(smoke):
     assert "rests on 7 of the 7 main runs" in summary
     for variant in yn.VARIANTS:
         assert variant.name in summary
+    # one seed per variant: no paired interval, so the claims table reads none, at 95 % and family-wise
+    none = "higher entropy: no interval; deteriorated training: no interval"
+    assert f"| {none} | {none} |" in summary and "| the paper's claims | family-wise |" in summary
 
 
 def test_the_summary_rebuilds_from_the_records_and_nothing_is_trained_again(smoke, tmp_path, monkeypatch):
@@ -364,6 +367,34 @@ def test_the_papers_claims_hold_only_where_the_interval_is_on_their_side():
     exact = {s: {"late_entropy": 0.1 * s - 0.05, "auc": float(s) + 3} for s in range(4)}
     d = yn._paired_interval(rows, exact, "late_entropy")
     assert d.n == 4 and d.estimate == pytest.approx(0.05) and d.low == pytest.approx(0.05)
+
+
+def test_the_claims_table_reads_family_wise_at_the_bonferroni_level_of_its_comparisons():
+    """Five noisy variants x two claims: 10 comparisons, so 1 - 0.05 / 10 = 99.5 %. One variant's AUC is
+    30 lower on average, with per-seed differences -30 +- 30 (standard error 10, so t = 3 on 9 degrees of
+    freedom): below 0 at 95 % (t 2.26) but not at 99.5 % (t 3.69). The bounds are Student t's by hand. A
+    variant with one seed forms no comparison, so the level counts the rest."""
+    from scipy.stats import t
+
+    exact = {s: {"late_entropy": 0.1, "auc": 1000.0 + s} for s in range(10)}
+    shift = [-30 + 30 * (-1) ** s for s in range(10)]
+    main = {yn.EXACT: exact}
+    for i, variant in enumerate(yn.NOISY):
+        main[variant.name] = {s: {**exact[s], "auc": exact[s]["auc"] + (shift[s] if i == 0 else 0)} for s in range(10)}
+    level, readings = yn.claims_readings(main)
+    assert level == pytest.approx(0.995) and set(readings) == {v.name for v in yn.NOISY}
+    first = yn.NOISY[0].name
+    assert readings[first] == (
+        "higher entropy: not resolved; deteriorated training: holds",
+        "higher entropy: not resolved; deteriorated training: not resolved",
+    )
+    d = np.asarray(shift, dtype=float)
+    for lvl in (0.95, level):
+        half = t.ppf(0.5 + lvl / 2, 9) * d.std(ddof=1) / math.sqrt(10)
+        got = yn._paired_interval(main[first], exact, "auc", lvl)
+        assert (got.low, got.high) == pytest.approx((d.mean() - half, d.mean() + half))
+    main[yn.NOISY[1].name] = {0: main[yn.NOISY[1].name][0]}
+    assert yn.claims_readings(main)[0] == pytest.approx(1 - 0.05 / 8)
 
 
 def test_retention_is_paired_by_start():
