@@ -52,6 +52,7 @@ import math
 import os
 import sys
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -127,6 +128,15 @@ NOISES = (
     ("Nav-Q strong depolarizing", {**PARAMETER_SHIFT, "backend": "depolarizing", "p1": 0.005, "p2": 0.05}),
     (f"Nav-Q {DEVICE}", {**ON_DEVICE, "diff_method": "parameter-shift"}),
     (f"Nav-Q {DEVICE} SPSA K=1", {**ON_DEVICE, "diff_method": "spsa", "spsa_directions": 1}),
+)
+# Where a cost comes from: (variant, reference, what the variant adds to the reference), each pair the same
+# but for that one change, so a cost against Nav-Q exact can be laid at the shots, the noise or the gradient.
+STEPS = (
+    ("Nav-Q parameter-shift, 1000 shots", EXACT, "parameter-shift with 1000 shots"),
+    ("Nav-Q paper noise", "Nav-Q parameter-shift, 1000 shots", "the paper's depolarizing and gate error"),
+    ("Nav-Q strong depolarizing", "Nav-Q parameter-shift, 1000 shots", "strong depolarizing"),
+    (f"Nav-Q {DEVICE}", "Nav-Q parameter-shift, 1000 shots", f"{DEVICE}'s device noise"),
+    (f"Nav-Q {DEVICE} SPSA K=1", f"Nav-Q {DEVICE}", "SPSA K=1 in place of parameter-shift"),
 )
 
 
@@ -1019,51 +1029,60 @@ ANSWER = (
 )
 
 
-def answer_intervals(main: dict, branching: list[dict], *, level: float = statistics.LEVEL) -> dict:
-    """Per noisy variant, each :data:`ANSWER` outcome minus Nav-Q exact's as ``(estimate, low, high, n)``
-    (absent where it cannot be formed), the interval at ``level``: the two rates by Newcombe's interval, in
-    points; the median reach time by the paired bootstrap of :func:`qnav.learning_speed.median_difference`
-    over the shared seeds; the test crash rate paired by seed (Student t); retention paired by branch point
-    (each start's mean over its continuation seeds, Student t over starts)."""
+def answer_intervals(
+    main: dict,
+    branching: list[dict],
+    *,
+    level: float = statistics.LEVEL,
+    pairs: Sequence[tuple[str, str]] | None = None,
+) -> dict:
+    """Per ``(variant, reference)`` pair (by default every noisy variant against Nav-Q exact), each
+    :data:`ANSWER` outcome of the variant minus the reference's as ``(estimate, low, high, n)`` (absent where
+    it cannot be formed), keyed by the pair, or by the variant's name alone for the default pairs; the
+    interval at ``level``: the two rates by Newcombe's interval, in points; the median reach time by the
+    paired bootstrap of :func:`qnav.learning_speed.median_difference` over the shared seeds; the test crash
+    rate paired by seed (Student t); retention paired by branch point (each start's mean over its
+    continuation seeds, Student t over starts)."""
     # At least 25 resampled medians beyond each bound, so a family-wise level's tail is not a handful of
     # draws. At 99.8 % the paired bootstrap holds its level: under no difference (the null of
     # test_the_median_difference_is_not_resolved_by_chance_from_10_seeds, 2000 simulated studies) it
     # excluded 0 in 0.2 % of them at 10 seeds and 0.05 % at 20.
     reps = max(statistics.BOOTSTRAP_REPS, math.ceil(25 / ((1 - level) / 2)))
-    exact = main.get(EXACT, {})
+    by_name = pairs is None
+    pairs = [(v.name, EXACT) for v in NOISY] if pairs is None else pairs
     per = {}  # (start, variant) -> the continuations' greedy yield-required goals
     for r in branching:
         per.setdefault((r["start"], r["variant"]), []).append(r["yield_goal"])
     out = {}
-    for variant in NOISY:
-        rows = main.get(variant.name, {})
-        if not rows or not exact:
+    for name, reference in pairs:
+        rows, ref = main.get(name, {}), main.get(reference, {})
+        if not rows or not ref:
             continue
         cells = {}
         for key in ("yields", "criterion"):
             k1, n1 = _rate(rows.values(), key)
-            k2, n2 = _rate(exact.values(), key)
+            k2, n2 = _rate(ref.values(), key)
             d = statistics.rate_difference(k1, n1, k2, n2, level=level)
             cells[key] = (100 * d.estimate, 100 * d.low, 100 * d.high, n1)
-        seeds = sorted(set(rows) & set(exact))
+        seeds = sorted(set(rows) & set(ref))
         if seeds:
-            a, b = [rows[s]["reach"] for s in seeds], [exact[s]["reach"] for s in seeds]
+            a, b = [rows[s]["reach"] for s in seeds], [ref[s]["reach"] for s in seeds]
             cells["reach"] = (*median_difference(a, b, level=level, reps=reps), len(seeds))
-        pairs = [s for s in seeds if np.isfinite(rows[s]["test_crash"]) and np.isfinite(exact[s]["test_crash"])]
-        if len(pairs) >= 2:
+        paired = [s for s in seeds if np.isfinite(rows[s]["test_crash"]) and np.isfinite(ref[s]["test_crash"])]
+        if len(paired) >= 2:
             d = statistics.paired_difference(
-                [rows[s]["test_crash"] for s in pairs], [exact[s]["test_crash"] for s in pairs], level=level
+                [rows[s]["test_crash"] for s in paired], [ref[s]["test_crash"] for s in paired], level=level
             )
-            cells["test_crash"] = (d.estimate, d.low, d.high, len(pairs))
-        starts = sorted({a for a, v in per if v == variant.name and (a, EXACT) in per})
+            cells["test_crash"] = (d.estimate, d.low, d.high, len(paired))
+        starts = sorted({a for a, v in per if v == name and (a, reference) in per})
         if len(starts) >= 2:
             d = statistics.paired_difference(
-                [np.mean(per[(a, variant.name)]) for a in starts],
-                [np.mean(per[(a, EXACT)]) for a in starts],
+                [np.mean(per[(a, name)]) for a in starts],
+                [np.mean(per[(a, reference)]) for a in starts],
                 level=level,
             )
             cells["retention"] = (d.estimate, d.low, d.high, len(starts))
-        out[variant.name] = cells
+        out[name if by_name else (name, reference)] = cells
     return out
 
 
@@ -1093,6 +1112,16 @@ def _reading(cells: dict) -> str:
     return text + ("; gain resolved: " + ", ".join(gain) if gain else "")
 
 
+def _cell_text(cell: tuple | None, unit: str, noun: str) -> str:
+    """An answer cell, ``(estimate, low, high, n)``, as text."""
+    if cell is None:
+        return "n/a"
+    estimate, low, high, n = cell
+    digits = 0 if unit == "episodes" else 1
+    bounds = "[n/a]" if math.isnan(low) or math.isnan(high) else f"[{low:+.{digits}f}, {high:+.{digits}f}]"
+    return f"{estimate:+.{digits}f} {bounds} ({n} {noun})"
+
+
 def answer_lines(intervals: dict, familywise: dict | None = None) -> list[str]:
     """The summary's answer table: every noisy variant against Nav-Q exact, outcome by outcome, read at
     95 % and, where ``familywise`` (the same table at :func:`familywise_level`) is given, family-wise."""
@@ -1100,15 +1129,6 @@ def answer_lines(intervals: dict, familywise: dict | None = None) -> list[str]:
         return []
     familywise = familywise or {}
     m = sum(len(cells) for cells in intervals.values())
-
-    def show(cell, unit, noun):
-        if cell is None:
-            return "n/a"
-        estimate, low, high, n = cell
-        digits = 0 if unit == "episodes" else 1
-        bounds = "[n/a]" if math.isnan(low) or math.isnan(high) else f"[{low:+.{digits}f}, {high:+.{digits}f}]"
-        return f"{estimate:+.{digits}f} {bounds} ({n} {noun})"
-
     header = " | ".join(f"{label}, {unit}" for _, label, unit, _, _ in ANSWER)
     lines = [
         "## The answer: each noisy variant minus Nav-Q exact",
@@ -1132,10 +1152,41 @@ def answer_lines(intervals: dict, familywise: dict | None = None) -> list[str]:
         "|---|" + "---|" * len(ANSWER) + "---|---|",
     ]
     for name, cells in intervals.items():
-        shown = [show(cells.get(key), unit, noun) for key, _, unit, noun, _ in ANSWER]
+        shown = [_cell_text(cells.get(key), unit, noun) for key, _, unit, noun, _ in ANSWER]
         family = _reading(familywise[name]) if name in familywise else "n/a"
         lines.append(f"| {name} | " + " | ".join(shown) + f" | {_reading(cells)} | {family} |")
     return [*lines, "", "![the answer](answer.png)", ""]
+
+
+def steps_lines(intervals: dict, familywise: dict) -> list[str]:
+    """The summary's table of where a cost comes from: each :data:`STEPS` pair (``intervals`` from
+    :func:`answer_intervals` with ``pairs``), read at 95 % and family-wise over this table's comparisons
+    (``familywise``, the same pairs at its :func:`familywise_level`)."""
+    if not intervals:
+        return []
+    m = sum(len(cells) for cells in intervals.values())
+    header = " | ".join(f"{label}, {unit}" for _, label, unit, _, _ in ANSWER)
+    lines = [
+        "## Where a cost comes from: one change at a time",
+        "",
+        "Each row is a variant minus the variant it differs from in one thing only (same seeds, same recipe), "
+        "so a cost in the answer table can be laid at the shots and the parameter-shift rule, at the noise, or "
+        "at the gradient estimator. Cells as in the answer table; the family-wise reading is at the Bonferroni "
+        f"level of this table's own {m} comparisons, 1 - 0.05 / {m} = {100 * familywise_level(intervals):.2f} %.",
+        "",
+        f"| variant | minus | what it adds | {header} | reading | family-wise reading |",
+        "|---|---|---|" + "---|" * len(ANSWER) + "---|---|",
+    ]
+    adds = {(name, reference): what for name, reference, what in STEPS}
+    for (name, reference), cells in intervals.items():
+        shown = [_cell_text(cells.get(key), unit, noun) for key, _, unit, noun, _ in ANSWER]
+        family = _reading(familywise[(name, reference)]) if (name, reference) in familywise else "n/a"
+        lines.append(
+            f"| {name} | {reference} | {adds.get((name, reference), '')} | "
+            + " | ".join(shown)
+            + f" | {_reading(cells)} | {family} |"
+        )
+    return [*lines, ""]
 
 
 def plot_answer(intervals: dict, path: Path, familywise: dict | None = None) -> None:
@@ -1609,6 +1660,9 @@ def summarise(out: Path, preset: YieldPreset) -> str:
     plot_critic(out, preset, out / "critic_fidelity.png")
     answers = answer_intervals(main, branching)
     familywise = answer_intervals(main, branching, level=familywise_level(answers))
+    step_pairs = [(name, reference) for name, reference, _ in STEPS]
+    steps = answer_intervals(main, branching, pairs=step_pairs)
+    steps_familywise = answer_intervals(main, branching, pairs=step_pairs, level=familywise_level(steps))
     if answers:
         plot_answer(answers, out / "answer.png", familywise)
     total = sum(len(r) for r in main.values())
@@ -1636,6 +1690,7 @@ def summarise(out: Path, preset: YieldPreset) -> str:
         f"{'all 1242' if preset.main.eval_limit is None else preset.main.eval_limit}.",
         "",
         *answer_lines(answers, familywise),
+        *steps_lines(steps, steps_familywise),
         "![success rates](success_rates.png)",
         "",
         *summary_tables(main, preset),

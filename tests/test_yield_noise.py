@@ -58,6 +58,7 @@ def test_smoke_preset_end_to_end(smoke):
     # one seed per variant: no paired interval, so the claims table reads none, at 95 % and family-wise
     none = "higher entropy: no interval; deteriorated training: no interval"
     assert f"| {none} | {none} |" in summary and "| the paper's claims | family-wise |" in summary
+    assert f"| {yn.STEPS[-1][0]} | {yn.STEPS[-1][1]} | {yn.STEPS[-1][2]} |" in summary
 
 
 def test_the_summary_rebuilds_from_the_records_and_nothing_is_trained_again(smoke, tmp_path, monkeypatch):
@@ -346,6 +347,40 @@ def test_the_speed_interval_is_the_exact_bootstraps_quantile_at_each_level():
         assert quantile(alpha - slack) <= low <= quantile(alpha + slack)
         assert quantile(1 - alpha - slack) <= high <= quantile(1 - alpha + slack)
     assert bands[level][1] < bands[0.95][0]  # the two levels' lower bounds cannot be confused
+
+
+def test_each_step_of_the_cost_table_changes_one_thing():
+    """Each STEPS pair's two configs differ only in the settings of the change it names, so its row can lay
+    a cost at that change; and the table shows each pair against its own reference, not Nav-Q exact."""
+    configs = {v.name: v.config for v in yn.VARIANTS}
+    changed = {
+        (name, reference): {
+            k
+            for k in configs[name].keys() | configs[reference].keys()
+            if configs[name].get(k) != configs[reference].get(k)
+        }
+        for name, reference, _ in yn.STEPS
+    }
+    assert list(changed.values()) == [
+        {"diff_method", "shots"},
+        {"backend", "p1", "p2", "gate_error"},
+        {"backend", "p1", "p2"},
+        {"backend", "engine", "device"},
+        {"diff_method", "spsa_directions"},
+    ]
+    # the SPSA variant yields on 2 seeds fewer than FakeManilaV2, which yields as Nav-Q exact does
+    exact = {s: {"yields": True, "criterion": True, "test_crash": 5.0, "reach": 1000 + 10 * s} for s in range(10)}
+    main = {name: {s: dict(row) for s, row in exact.items()} for name in configs}
+    spsa = yn.STEPS[-1][0]
+    for s in (0, 1):
+        main[spsa][s]["yields"] = False
+    pairs = [(name, reference) for name, reference, _ in yn.STEPS]
+    steps = yn.answer_intervals(main, [], pairs=pairs)
+    assert list(steps) == pairs and steps[pairs[-1]]["yields"][0] == pytest.approx(-20.0)
+    assert steps[pairs[0]]["yields"][0] == 0 and yn.answer_intervals(main, [])[spsa]["yields"][0] == pytest.approx(-20)
+    table = "\n".join(yn.steps_lines(steps, yn.answer_intervals(main, [], pairs=pairs, level=0.99)))
+    row = next(line for line in table.splitlines() if line.startswith(f"| {spsa} | {yn.STEPS[-1][1]} |"))
+    assert "| SPSA K=1 in place of parameter-shift | -20.0 [" in row and "1 - 0.05 / 20 = 99.75 %" in table
 
 
 def test_the_papers_claims_hold_only_where_the_interval_is_on_their_side():
