@@ -1186,13 +1186,21 @@ def steps_lines(intervals: dict, familywise: dict) -> list[str]:
             + " | ".join(shown)
             + f" | {_reading(cells)} | {family} |"
         )
-    return [*lines, ""]
+    return [*lines, "", "![where a cost comes from](steps.png)", ""]
 
 
-def plot_answer(intervals: dict, path: Path, familywise: dict | None = None) -> None:
-    """The answer table as a figure: one panel per outcome, each noisy variant's difference from Nav-Q
-    exact with its 95 % interval (thick) and its family-wise interval (thin, where ``familywise`` is given),
-    0 marked, the side of a cost shaded."""
+def plot_answer(
+    intervals: dict,
+    path: Path,
+    familywise: dict | None = None,
+    *,
+    title: str = "Each noisy variant minus Nav-Q exact",
+    labels: dict | None = None,
+) -> None:
+    """The answer table as a figure: one panel per outcome, each row's difference (by default each noisy
+    variant's from Nav-Q exact) with its 95 % interval (thick) and its family-wise interval (thin, where
+    ``familywise`` is given), 0 marked, the side of a cost shaded. ``labels`` names the rows (by default
+    the variant's name without "Nav-Q")."""
     familywise = familywise or {}
     import matplotlib
 
@@ -1223,9 +1231,10 @@ def plot_answer(intervals: dict, path: Path, familywise: dict | None = None) -> 
         ax.set_xlabel(unit, fontsize=8)
         ax.grid(alpha=0.3)
     runs = {n: intervals[n]["yields"][3] for n in names if "yields" in intervals[n]}
-    ticks = [f"{n.replace('Nav-Q ', '')} ({runs.get(n, 0)} runs)" for n in reversed(names)]
+    labels = labels or {n: n.replace("Nav-Q ", "") for n in names}
+    ticks = [f"{labels[n]} ({runs.get(n, 0)} runs)" for n in reversed(names)]
     axes[0].set_yticks(range(len(names)), ticks, fontsize=8)
-    fig.suptitle("Each noisy variant minus Nav-Q exact: 95 % intervals (thick), family-wise (thin)", fontsize=10)
+    fig.suptitle(f"{title}: 95 % intervals (thick), family-wise (thin)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -1665,6 +1674,9 @@ def summarise(out: Path, preset: YieldPreset) -> str:
     steps_familywise = answer_intervals(main, branching, pairs=step_pairs, level=familywise_level(steps))
     if answers:
         plot_answer(answers, out / "answer.png", familywise)
+    if steps:
+        labels = {(name, reference): what for name, reference, what in STEPS}
+        plot_answer(steps, out / "steps.png", steps_familywise, title="Each change on its own", labels=labels)
     total = sum(len(r) for r in main.values())
     if total + len(branching) + len(finetune):  # records read as this recipe's runs: the folder's recipe
         write_folder_recipe(out)

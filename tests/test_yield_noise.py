@@ -23,7 +23,15 @@ def _load():
 
 
 yn = _load()
-FILES = ["summary.md", "runs.csv", "summary.csv", "branching.csv", "success_rates.png", "learning_speed.png"]
+FILES = [
+    "summary.md",
+    "runs.csv",
+    "summary.csv",
+    "branching.csv",
+    "success_rates.png",
+    "learning_speed.png",
+    "steps.png",
+]
 FILES += ["critic_fidelity.png", "branching.png", "answer.png"]
 
 
