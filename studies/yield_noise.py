@@ -1090,8 +1090,12 @@ def familywise_level(intervals: dict) -> float:
     """The Bonferroni level for the answer table ``intervals`` (from :func:`answer_intervals`): 95 % spread
     over the comparisons it holds, ``1 - 0.05 / m``. Read at this level, the chance that the table shows
     any cost (or gain) where there is none is at most 5 %, however the outcomes depend on each other."""
-    m = sum(len(cells) for cells in intervals.values())
-    return 1 - (1 - statistics.LEVEL) / max(m, 1)
+    return 1 - (1 - statistics.LEVEL) / max(comparisons(intervals), 1)
+
+
+def comparisons(intervals: dict) -> int:
+    """How many comparisons (cells) the answer-style table ``intervals`` holds."""
+    return sum(len(cells) for cells in intervals.values())
 
 
 def _reading(cells: dict) -> str:
@@ -1122,14 +1126,24 @@ def _cell_text(cell: tuple | None, unit: str, noun: str) -> str:
     return f"{estimate:+.{digits}f} {bounds} ({n} {noun})"
 
 
+def _outcome_header() -> str:
+    """The outcome columns of an answer-style table."""
+    return " | ".join(f"{label}, {unit}" for _, label, unit, _, _ in ANSWER)
+
+
+def _outcome_cells(cells: dict, family: dict | None) -> str:
+    """A row's outcome cells and its two readings, at 95 % and (``family``, absent: n/a) family-wise."""
+    shown = [_cell_text(cells.get(key), unit, noun) for key, _, unit, noun, _ in ANSWER]
+    return " | ".join(shown) + f" | {_reading(cells)} | {'n/a' if family is None else _reading(family)} |"
+
+
 def answer_lines(intervals: dict, familywise: dict | None = None) -> list[str]:
     """The summary's answer table: every noisy variant against Nav-Q exact, outcome by outcome, read at
     95 % and, where ``familywise`` (the same table at :func:`familywise_level`) is given, family-wise."""
     if not intervals:
         return []
     familywise = familywise or {}
-    m = sum(len(cells) for cells in intervals.values())
-    header = " | ".join(f"{label}, {unit}" for _, label, unit, _, _ in ANSWER)
+    m = comparisons(intervals)
     lines = [
         "## The answer: each noisy variant minus Nav-Q exact",
         "",
@@ -1148,13 +1162,11 @@ def answer_lines(intervals: dict, familywise: dict | None = None) -> list[str]:
         "drawn thin in the figure), at which the chance that any cell shows a cost or a gain where there is "
         "none is at most 5 % (Bonferroni's inequality, where each interval holds its own level).",
         "",
-        f"| variant | {header} | reading | family-wise reading |",
+        f"| variant | {_outcome_header()} | reading | family-wise reading |",
         "|---|" + "---|" * len(ANSWER) + "---|---|",
     ]
     for name, cells in intervals.items():
-        shown = [_cell_text(cells.get(key), unit, noun) for key, _, unit, noun, _ in ANSWER]
-        family = _reading(familywise[name]) if name in familywise else "n/a"
-        lines.append(f"| {name} | " + " | ".join(shown) + f" | {_reading(cells)} | {family} |")
+        lines.append(f"| {name} | " + _outcome_cells(cells, familywise.get(name)))
     return [*lines, "", "![the answer](answer.png)", ""]
 
 
@@ -1164,8 +1176,7 @@ def steps_lines(intervals: dict, familywise: dict) -> list[str]:
     (``familywise``, the same pairs at its :func:`familywise_level`)."""
     if not intervals:
         return []
-    m = sum(len(cells) for cells in intervals.values())
-    header = " | ".join(f"{label}, {unit}" for _, label, unit, _, _ in ANSWER)
+    m = comparisons(intervals)
     lines = [
         "## Where a cost comes from: one change at a time",
         "",
@@ -1174,17 +1185,14 @@ def steps_lines(intervals: dict, familywise: dict) -> list[str]:
         "at the gradient estimator. Cells as in the answer table; the family-wise reading is at the Bonferroni "
         f"level of this table's own {m} comparisons, 1 - 0.05 / {m} = {100 * familywise_level(intervals):.2f} %.",
         "",
-        f"| variant | minus | what it adds | {header} | reading | family-wise reading |",
+        f"| variant | minus | what it adds | {_outcome_header()} | reading | family-wise reading |",
         "|---|---|---|" + "---|" * len(ANSWER) + "---|---|",
     ]
     adds = {(name, reference): what for name, reference, what in STEPS}
     for (name, reference), cells in intervals.items():
-        shown = [_cell_text(cells.get(key), unit, noun) for key, _, unit, noun, _ in ANSWER]
-        family = _reading(familywise[(name, reference)]) if (name, reference) in familywise else "n/a"
         lines.append(
             f"| {name} | {reference} | {adds.get((name, reference), '')} | "
-            + " | ".join(shown)
-            + f" | {_reading(cells)} | {family} |"
+            + _outcome_cells(cells, familywise.get((name, reference)))
         )
     return [*lines, "", "![where a cost comes from](steps.png)", ""]
 
